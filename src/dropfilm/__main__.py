@@ -1,0 +1,3 @@
+from dropfilm.cli import main
+
+raise SystemExit(main())

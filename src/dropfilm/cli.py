@@ -1,0 +1,187 @@
+"""The ``dropfilm`` command line: parsing and printing only.
+
+Every subcommand calls one library function; bad input raises
+:class:`dropfilm.errors.InputError`, which is printed as one line on stderr with
+exit status 2. Each handler below belongs to the module it calls.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from dropfilm import __version__
+from dropfilm.errors import InputError
+
+log = logging.getLogger("dropfilm")
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars or info messages")
+    p.add_argument("-v", "--verbose", action="store_true", help="debug messages on stderr")
+
+
+# ---------------------------------------------------------------- extract (frame reader)
+def _cmd_extract(args) -> int:
+    from dropfilm.extract import extract_film
+    summary = extract_film(Path(args.film), Path(args.output),
+                           overlays=Path(args.overlays) if args.overlays else None,
+                           template=Path(args.template) if args.template else None,
+                           progress=not args.quiet)
+    print(summary.text())
+    return 0
+
+
+# ---------------------------------------------------------------- identify
+def _cmd_identify(args) -> int:
+    from dropfilm.identify import identify_command
+    result_text = identify_command([Path(p) for p in args.trajectories],
+                                   config=Path(args.config) if args.config else None,
+                                   method=args.method, output=Path(args.output),
+                                   per_frame=Path(args.per_frame) if args.per_frame else None)
+    print(result_text)
+    return 0
+
+
+# ---------------------------------------------------------------- diagnose
+def _cmd_diagnose(args) -> int:
+    from dropfilm.diagnose import diagnose_command
+    text = diagnose_command([Path(p) for p in args.trajectories],
+                            config=Path(args.config) if args.config else None,
+                            output=Path(args.output))
+    print(text)
+    return 0
+
+
+# ---------------------------------------------------------------- run / batch / report
+def _cmd_run(args) -> int:
+    from dropfilm.pipeline import run_command
+    print(run_command([Path(p) for p in args.films], Path(args.output), progress=not args.quiet,
+                      diagnose=not args.no_diagnose))
+    return 0
+
+
+def _cmd_batch(args) -> int:
+    from dropfilm.batch import batch_command
+    text, n_failed = batch_command(Path(args.root), Path(args.output), workers=args.workers,
+                                   scheduler=args.scheduler, progress=not args.quiet)
+    print(text)
+    return 1 if n_failed else 0
+
+
+def _cmd_report(args) -> int:
+    from dropfilm.report import report_command
+    print(report_command(Path(args.output_dir)))
+    return 0
+
+
+# ---------------------------------------------------------------- synth
+def _cmd_synth(args) -> int:
+    import synth
+    if args.list:
+        for name, desc in synth.list_scenarios().items():
+            print(f"{name:18s} {desc}")
+        return 0
+    if not args.output or not args.scenario:
+        raise InputError("synth: give OUT and --scenario NAME (or --list)")
+    truth = synth.render_film(args.scenario, Path(args.output), seed=args.seed)
+    print(f"rendered {truth.n_frames} frames of scenario {args.scenario!r} (seed {args.seed}) to {args.output}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="dropfilm",
+        description="Store trajectories, lift and pitching moment from drop-test film "
+                    "(measure each frame, reduce, identify, re-simulate, diagnose).")
+    parser.add_argument("--version", action="version", version=f"dropfilm {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+
+    p = sub.add_parser("extract", help="measure every frame of a film folder into trajectory.csv",
+                       description="Find the roundel, the aircraft axis and the store in every frame of FILM "
+                                   "(a folder with film.toml and one image per frame) and write trajectory.csv.")
+    p.add_argument("film", metavar="FILM", help="film folder (film.toml + frame images)")
+    p.add_argument("-o", "--output", required=True, metavar="CSV", help="trajectory.csv to write")
+    p.add_argument("--overlays", metavar="DIR", help="write QA images with the detections drawn")
+    p.add_argument("--template", metavar="IMAGE", help="roundel template image (default: built from the roundel model)")
+    _add_common(p)
+    p.set_defaults(func=_cmd_extract)
+
+    p = sub.add_parser("identify", help="identify C_L and C_M (Eqs. 9, 11) from one or more trajectory.csv",
+                       description="Fit the seed's polynomial models of C_L and C_M to one or several drops "
+                                   "(pooled) and re-simulate. film.toml is read from beside each CSV unless "
+                                   "--config is given.")
+    p.add_argument("trajectories", nargs="+", metavar="TRAJ.csv")
+    p.add_argument("--config", metavar="film.toml", help="one film.toml for all the CSVs")
+    p.add_argument("--method", choices=("output-error", "equation-error"), default="output-error",
+                   help="output-error (default: integrate Eq. 5, fit positions) or equation-error (the seed's)")
+    p.add_argument("-o", "--output", required=True, metavar="JSON", help="identification.json to write")
+    p.add_argument("--per-frame", metavar="CSV", help="per-frame alpha, alpha-dot, C_L, C_D, C_M (default: beside the JSON)")
+    _add_common(p)
+    p.set_defaults(func=_cmd_identify)
+
+    p = sub.add_parser("diagnose", help="locate model/film mismatches and test candidate physics",
+                       description="Identify, then test each effect of the catalog (drag, interference, "
+                                   "ejection, frame-rate, aircraft-motion, apparent-mass) against the residuals.")
+    p.add_argument("trajectories", nargs="+", metavar="TRAJ.csv")
+    p.add_argument("--config", metavar="film.toml")
+    p.add_argument("-o", "--output", required=True, metavar="JSON", help="diagnosis.json to write")
+    _add_common(p)
+    p.set_defaults(func=_cmd_diagnose)
+
+    p = sub.add_parser("run", help="extract, identify, diagnose and report one or more films",
+                       description="The whole job: OUT/trajectory.csv (OUT/<film>/ when several), "
+                                   "identification.json, diagnosis.json, report.html and plots.")
+    p.add_argument("films", nargs="+", metavar="FILM")
+    p.add_argument("-o", "--output", required=True, metavar="OUT")
+    p.add_argument("--no-diagnose", action="store_true", help="skip the diagnosis stage")
+    _add_common(p)
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("batch", help="extract every film folder under ROOT in parallel",
+                       description="Every folder under ROOT holding a film.toml is extracted to "
+                                   "OUT/<film>/trajectory.csv; OUT/batch.csv lists each film's status. "
+                                   "Films whose inputs are unchanged since their outputs were written are skipped.")
+    p.add_argument("root", metavar="ROOT")
+    p.add_argument("-o", "--output", required=True, metavar="OUT")
+    p.add_argument("--workers", type=int, default=None, help="parallel worker processes (default: CPU count)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="a Dask distributed scheduler address (tcp://host:port)")
+    _add_common(p)
+    p.set_defaults(func=_cmd_batch)
+
+    p = sub.add_parser("report", help="(re)write report.html and the plots of a run's OUT folder")
+    p.add_argument("output_dir", metavar="OUT")
+    _add_common(p)
+    p.set_defaults(func=_cmd_report)
+
+    p = sub.add_parser("synth", help="render a synthetic drop-test film with its truth",
+                       description="Render a film folder (film.toml + frames) and its truth (truth.csv, "
+                                   "truth.json) from a scenario of synth/scenarios.")
+    p.add_argument("output", nargs="?", metavar="OUT")
+    p.add_argument("--scenario", metavar="NAME")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--list", action="store_true", help="list the scenarios")
+    _add_common(p)
+    p.set_defaults(func=_cmd_synth)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    level = logging.DEBUG if args.verbose else (logging.ERROR if args.quiet else logging.WARNING)
+    logging.basicConfig(level=level, format="dropfilm: %(levelname)s: %(message)s", stream=sys.stderr)
+    try:
+        return int(args.func(args) or 0)
+    except InputError as exc:
+        msg = " ".join(str(exc).split())
+        print(f"dropfilm: error: {msg}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("dropfilm: interrupted", file=sys.stderr)
+        return 130

@@ -1,0 +1,179 @@
+"""film.toml: the store, the flight condition and the film (contract.md).
+
+Every key is checked: a missing key, a wrong type, a non-positive physical
+quantity or an unknown key (probably a typo) raises :class:`ConfigError` with
+one line naming the file and the key.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Any
+
+from dropfilm.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class Store:
+    """The store: length l, mass m, c.g. distance d from the tail, I_yy, area S."""
+
+    length_m: float
+    mass_kg: float
+    cg_from_tail_m: float
+    pitch_inertia_kg_m2: float
+    reference_area_m2: float
+
+    @property
+    def k_yy(self) -> float:
+        """Nondimensional radius of gyration K_yy = sqrt(I/m)/l."""
+        return math.sqrt(self.pitch_inertia_kg_m2 / self.mass_kg) / self.length_m
+
+
+@dataclass(frozen=True)
+class Flight:
+    """Parent aircraft true airspeed U and ambient density rho at release."""
+
+    airspeed_m_s: float
+    air_density_kg_m3: float
+
+
+@dataclass(frozen=True)
+class Film:
+    """The camera and the print."""
+
+    frame_rate_hz: float
+    release_frame: int
+    flight_direction: str = "right"
+    print_px_per_mm: float | None = None
+    length_tolerance_mm: float = 0.5
+    roundel_diameter_m: float | None = None
+
+
+@dataclass(frozen=True)
+class FilmConfig:
+    store: Store
+    flight: Flight
+    film: Film
+    path: Path | None = None
+
+    def mu(self) -> float:
+        """Relative density mu = m / (rho S l)."""
+        s = self.store
+        return s.mass_kg / (self.flight.air_density_kg_m3 * s.reference_area_m2 * s.length_m)
+
+    def delta_s(self) -> float:
+        """Aerodynamic time delta = l / U, seconds."""
+        return self.store.length_m / self.flight.airspeed_m_s
+
+
+# key -> (type, rule); rule "pos" = strictly positive, "nonneg" = >= 0, None = no check
+_SCHEMA: dict[str, dict[str, tuple[type, str | None, bool]]] = {
+    "store": {
+        "length_m": (float, "pos", True),
+        "mass_kg": (float, "pos", True),
+        "cg_from_tail_m": (float, "pos", True),
+        "pitch_inertia_kg_m2": (float, "pos", True),
+        "reference_area_m2": (float, "pos", True),
+    },
+    "flight": {
+        "airspeed_m_s": (float, "pos", True),
+        "air_density_kg_m3": (float, "pos", True),
+    },
+    "film": {
+        "frame_rate_hz": (float, "pos", True),
+        "release_frame": (int, None, True),
+        "flight_direction": (str, None, False),
+        "print_px_per_mm": (float, "pos", False),
+        "length_tolerance_mm": (float, "pos", False),
+        "roundel_diameter_m": (float, "pos", False),
+    },
+}
+
+
+def _check_value(where: str, key: str, value: Any, kind: type, rule: str | None) -> Any:
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where} {key}: expected a number, got {type(value).__name__} {value!r}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise ConfigError(f"{where} {key}: must be finite, got {value!r}")
+        if rule == "pos" and value <= 0:
+            raise ConfigError(f"{where} {key}: must be positive, got {value!r}")
+    elif kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where} {key}: expected an integer, got {type(value).__name__} {value!r}")
+    elif kind is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where} {key}: expected a string, got {type(value).__name__} {value!r}")
+    return value
+
+
+def parse_config(data: dict[str, Any], name: str = "film.toml") -> FilmConfig:
+    """Validate a parsed film.toml mapping and build a :class:`FilmConfig`."""
+    for section in data:
+        if section not in _SCHEMA:
+            raise ConfigError(f"{name}: unknown section [{section}] (expected store, flight, film)")
+    sections: dict[str, dict[str, Any]] = {}
+    for section, schema in _SCHEMA.items():
+        table = data.get(section)
+        if table is None:
+            raise ConfigError(f"{name}: missing section [{section}]")
+        if not isinstance(table, dict):
+            raise ConfigError(f"{name}: [{section}] must be a table")
+        where = f"{name}: [{section}]"
+        for key in table:
+            if key not in schema:
+                raise ConfigError(f"{where} {key}: unknown key (known: {', '.join(schema)})")
+        values = {}
+        for key, (kind, rule, required) in schema.items():
+            if key not in table:
+                if required:
+                    raise ConfigError(f"{where} {key}: missing required key")
+                continue
+            values[key] = _check_value(where, key, table[key], kind, rule)
+        sections[section] = values
+    film = sections["film"]
+    direction = film.get("flight_direction", "right")
+    if direction not in ("right", "left"):
+        raise ConfigError(f"{name}: [film] flight_direction: must be \"right\" or \"left\", got {direction!r}")
+    store = Store(**sections["store"])
+    if store.cg_from_tail_m >= store.length_m:
+        raise ConfigError(f"{name}: [store] cg_from_tail_m: must be less than length_m ({store.length_m})")
+    return FilmConfig(store=store, flight=Flight(**sections["flight"]), film=Film(**film))
+
+
+def load_config(path: str | Path) -> FilmConfig:
+    """Read and validate a film.toml file."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: film.toml not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read ({exc.__class__.__name__})") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML ({str(exc).splitlines()[0]})") from None
+    cfg = parse_config(data, str(path))
+    return FilmConfig(store=cfg.store, flight=cfg.flight, film=cfg.film, path=path)
+
+
+def config_to_toml(cfg: FilmConfig) -> str:
+    """Write a config back as film.toml text (used by the renderer and tests)."""
+    lines = []
+    for section, obj in (("store", cfg.store), ("flight", cfg.flight), ("film", cfg.film)):
+        lines.append(f"[{section}]")
+        for f in fields(obj):
+            v = getattr(obj, f.name)
+            if v is None:
+                continue
+            if isinstance(v, str):
+                lines.append(f'{f.name} = "{v}"')
+            else:
+                lines.append(f"{f.name} = {v!r}")
+        lines.append("")
+    return "\n".join(lines)

@@ -1,0 +1,166 @@
+"""From per-frame pixel measurements to the c.g. trajectory (seed Eqs. 1-4) and the gate.
+
+Image axes: u = column (right), v = row (down). The aircraft's axes in the image:
+e_x along its nose (image angle psi = aircraft_axis_deg), e_z its "down", which is
+e_x turned +90 deg for a right-flying aircraft and -90 deg for a left-flying one
+(the camera is upright either way). Then, per frame i:
+
+    x_t-hat = (tail - roundel) . e_x,   z_t-hat = (tail - roundel) . e_z     (pixels)
+    x-hat = x_t-hat + d-hat cos(theta-hat),  z-hat = z_t-hat + d-hat sin(theta-hat)   (Eq. 1)
+    d-hat = d l-hat / l                                                     (Eq. 1c)
+    x = U t + s_i x-hat_i - s_0 x-hat_0,  z = s_i z-hat_i - s_0 z-hat_0,  theta = theta-hat  (Eq. 2)
+
+with the scale s_i = l / (l-hat_0 k_i) metres per pixel: l-hat_0 the apparent length
+in the reference (first usable) frame and k_i = D-hat_i / D-hat_0 the zoom ratio
+from the roundel's apparent diameter (k_i = 1 when the roundel diameter is not
+measured, which is the seed's constant scale). Frame times t = (F_N - F_release)/N
+(Eq. 4), so a dropped frame keeps its place.
+
+The length gate (seed): a frame is usable while its zoom-corrected apparent length
+stays within the tolerance of the reference frame's: +-length_tolerance_mm on the
+print (print_px_per_mm pixels per mm) or, when print_px_per_mm is not given, the
+same tolerance relative to a print on which the store is 100 mm long (the seed's
+prints), i.e. +-0.5 % of the length by default. The gate catches yaw out of the
+film plane, which shortens the store but not the roundel; the yaw estimate is
+arccos(l-hat_i / (k_i l-hat_0)).
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from dropfilm.config import FilmConfig
+from dropfilm.trajectory import FrameMeasurement, Trajectory
+
+ASSUMED_PRINT_STORE_LENGTH_MM = 100.0
+
+
+def frame_times(frames, cfg: FilmConfig) -> np.ndarray:
+    """Eq. 4: t = (F_N - release_frame) / N, seconds."""
+    return (np.asarray(frames, float) - cfg.film.release_frame) / cfg.film.frame_rate_hz
+
+
+def aircraft_axes(psi_deg, direction: str):
+    """Unit vectors e_x (nose) and e_z (down) in image (u, v) for image angles psi."""
+    psi = np.radians(psi_deg)
+    sgn = 1.0 if direction == "right" else -1.0
+    ex = np.stack([np.cos(psi), np.sin(psi)], axis=-1)
+    ez = sgn * np.stack([-np.sin(psi), np.cos(psi)], axis=-1)
+    return ex, ez
+
+
+def length_tolerance_px(cfg: FilmConfig, reference_length_px: float) -> float:
+    """The gate's half-width in scan pixels (see module doc)."""
+    tol_mm = cfg.film.length_tolerance_mm
+    if cfg.film.print_px_per_mm is not None:
+        return tol_mm * cfg.film.print_px_per_mm
+    return reference_length_px * tol_mm / ASSUMED_PRINT_STORE_LENGTH_MM
+
+
+def _col(ms, name):
+    return np.array([getattr(m, name) for m in ms], float)
+
+
+def reduce(measurements: Sequence[FrameMeasurement], cfg: FilmConfig, name: str = "") -> Trajectory:
+    """Reduce a film's measurements (frame order) to a :class:`Trajectory` (Eqs. 1-4, gate)."""
+    ms = sorted(measurements, key=lambda m: m.frame)
+    n = len(ms)
+    frame = np.array([m.frame for m in ms], int)
+    reason = np.array([m.reason for m in ms], dtype=object)
+    c = {f: _col(ms, f) for f in ("roundel_u_px", "roundel_v_px", "roundel_diam_px", "aircraft_axis_deg",
+                                  "tail_u_px", "tail_v_px", "axis_deg", "length_px", "sigma_roundel_px",
+                                  "sigma_tail_px", "sigma_axis_deg", "sigma_length_px", "quality")}
+    default_psi = 0.0 if cfg.film.flight_direction == "right" else 180.0
+    psi = np.where(np.isfinite(c["aircraft_axis_deg"]), c["aircraft_axis_deg"], default_psi)
+    ex, ez = aircraft_axes(psi, cfg.film.flight_direction)
+    r = np.stack([c["tail_u_px"] - c["roundel_u_px"], c["tail_v_px"] - c["roundel_v_px"]], axis=-1)
+    xt = np.sum(r * ex, axis=-1)
+    zt = np.sum(r * ez, axis=-1)
+    th = np.radians(c["axis_deg"])
+    lhat = c["length_px"]
+    dhat = cfg.store.cg_from_tail_m * lhat / cfg.store.length_m          # Eq. 1c
+    xh = xt + dhat * np.cos(th)                                            # Eq. 1a
+    zh = zt + dhat * np.sin(th)                                            # Eq. 1b
+
+    measured = np.array([m.reason == "" for m in ms]) & np.isfinite(xh) & np.isfinite(zh) & (lhat > 0)
+    reason = np.where((reason == "") & ~measured, "not-measured", reason)
+    t = frame_times(frame, cfg)
+    usable = measured.copy()
+    x = np.full(n, np.nan)
+    z = np.full(n, np.nan)
+    scale = np.full(n, np.nan)
+    yaw = np.full(n, np.nan)
+    if measured.any():
+        i0 = int(np.argmax(measured))
+        D = c["roundel_diam_px"]
+        zoom = np.ones(n)
+        if np.isfinite(D[i0]) and D[i0] > 0:
+            zoom = np.where(np.isfinite(D) & (D > 0), D / D[i0], np.nan)
+            bad_zoom = measured & ~np.isfinite(zoom)
+            usable &= ~bad_zoom
+            reason = np.where(bad_zoom & (reason == ""), "no-roundel-size", reason)
+        lref = lhat[i0]
+        corrected = lhat / zoom
+        tol = length_tolerance_px(cfg, lref)
+        with np.errstate(invalid="ignore"):
+            gate = np.abs(corrected - lref) <= tol
+            yaw = np.degrees(np.arccos(np.clip(corrected / lref, -1.0, 1.0)))
+        gated = usable & ~gate
+        reason = np.where(gated & (reason == ""), "length-gate", reason)
+        usable &= gate
+        scale = cfg.store.length_m / (lref * zoom)
+        U = cfg.flight.airspeed_m_s
+        x = U * t + scale * xh - scale[i0] * xh[i0]                            # Eq. 2a
+        z = scale * zh - scale[i0] * zh[i0]                                    # Eq. 2b
+    theta_deg = c["axis_deg"]                                                  # Eq. 2b
+    sr = np.nan_to_num(c["sigma_roundel_px"])
+    stl = np.nan_to_num(c["sigma_tail_px"])
+    sth = np.radians(np.nan_to_num(c["sigma_axis_deg"]))
+    sx = scale * np.sqrt(sr**2 + stl**2 + (dhat * np.sin(th) * sth) ** 2)
+    sz = scale * np.sqrt(sr**2 + stl**2 + (dhat * np.cos(th) * sth) ** 2)
+    return Trajectory(
+        frame=frame, t_s=t, usable=usable, reason=reason,
+        roundel_u_px=c["roundel_u_px"], roundel_v_px=c["roundel_v_px"],
+        tail_u_px=c["tail_u_px"], tail_v_px=c["tail_v_px"], axis_deg=c["axis_deg"],
+        length_px=lhat, x_m=np.where(measured, x, np.nan), z_m=np.where(measured, z, np.nan),
+        theta_deg=np.where(measured, theta_deg, np.nan),
+        file=np.array([m.file for m in ms], dtype=object), roundel_diam_px=c["roundel_diam_px"],
+        aircraft_axis_deg=c["aircraft_axis_deg"], sigma_roundel_px=c["sigma_roundel_px"],
+        sigma_tail_px=c["sigma_tail_px"], sigma_axis_deg=c["sigma_axis_deg"],
+        sigma_length_px=c["sigma_length_px"], quality=c["quality"], yaw_deg=yaw,
+        scale_m_per_px=scale, sigma_x_m=sx, sigma_z_m=sz, sigma_theta_deg=c["sigma_axis_deg"],
+        name=name)
+
+
+def project(t_s, x_m, z_m, theta_deg, cfg: FilmConfig, *, px_per_m, roundel_uv, aircraft_axis_deg=None,
+            yaw_deg=0.0, roundel_diam_m: float | None = None):
+    """The inverse of :func:`reduce`: a c.g. trajectory to the pixel measurements.
+
+    ``px_per_m``, ``roundel_uv`` (shape (T, 2) or (2,)), ``aircraft_axis_deg`` and
+    ``yaw_deg`` may vary per frame. x_m is inertial (includes U t). Returns a dict of
+    per-frame arrays: tail_u_px, tail_v_px, axis_deg, length_px, roundel_u_px,
+    roundel_v_px, roundel_diam_px (when ``roundel_diam_m`` is given).
+    """
+    t = np.asarray(t_s, float)
+    k = np.broadcast_to(np.asarray(px_per_m, float), t.shape)
+    psi = aircraft_axis_deg
+    if psi is None:
+        psi = 0.0 if cfg.film.flight_direction == "right" else 180.0
+    psi = np.broadcast_to(np.asarray(psi, float), t.shape)
+    ru = np.broadcast_to(np.asarray(roundel_uv, float), t.shape + (2,))
+    ex, ez = aircraft_axes(psi, cfg.film.flight_direction)
+    th = np.radians(theta_deg)
+    lhat = cfg.store.length_m * k * np.cos(np.radians(yaw_deg))
+    dhat = cfg.store.cg_from_tail_m * lhat / cfg.store.length_m
+    rel_x = (np.asarray(x_m) - cfg.flight.airspeed_m_s * t) * k      # x-hat up to the constant offset
+    rel_z = np.asarray(z_m) * k
+    xt = rel_x - dhat * np.cos(th)
+    zt = rel_z - dhat * np.sin(th)
+    tail = ru + xt[..., None] * ex + zt[..., None] * ez
+    out = dict(tail_u_px=tail[..., 0], tail_v_px=tail[..., 1], axis_deg=np.asarray(theta_deg, float) * np.ones_like(t),
+               length_px=lhat, roundel_u_px=ru[..., 0], roundel_v_px=ru[..., 1])
+    if roundel_diam_m is not None:
+        out["roundel_diam_px"] = roundel_diam_m * k
+    return out

@@ -1,0 +1,226 @@
+"""Per-frame records and trajectory.csv (contract.md), written and read in one place.
+
+A :class:`FrameMeasurement` is what the frame reader found in one frame (the
+seed's hat quantities, in pixels). :func:`dropfilm.reduce.reduce` turns a film's
+measurements into a :class:`Trajectory`: one row per frame on disk with the
+reduced c.g. position (Eqs. 1-4), whether the frame is usable and why not.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import os
+import tempfile
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+from dropfilm.errors import InputError
+
+REQUIRED_COLUMNS = ("frame", "t_s", "usable", "reason", "roundel_u_px", "roundel_v_px",
+                    "tail_u_px", "tail_v_px", "axis_deg", "length_px", "x_m", "z_m", "theta_deg")
+# Written after the required ones; optional when reading.
+EXTRA_COLUMNS = ("file", "roundel_diam_px", "aircraft_axis_deg", "sigma_roundel_px", "sigma_tail_px",
+                 "sigma_axis_deg", "sigma_length_px", "quality", "yaw_deg", "scale_m_per_px",
+                 "sigma_x_m", "sigma_z_m", "sigma_theta_deg")
+_TEXT = ("reason", "file")
+_INT = ("frame", "usable")
+
+NAN = float("nan")
+
+
+@dataclass(frozen=True)
+class FrameMeasurement:
+    """What the frame reader measured in one frame (pixels, degrees).
+
+    ``axis_deg`` is the store axis (tail to nose) relative to the aircraft axis
+    in the seed's sense (positive nose-down); ``aircraft_axis_deg`` is the image
+    direction of the aircraft's nose, from +u toward +v (0 for a right-flying
+    aircraft, 180 for a left-flying one, plus the chase camera's roll).
+    ``reason`` is empty when the frame was measured, else a short code.
+    """
+
+    frame: int
+    file: str = ""
+    reason: str = ""
+    roundel_u_px: float = NAN
+    roundel_v_px: float = NAN
+    roundel_diam_px: float = NAN
+    aircraft_axis_deg: float = NAN
+    tail_u_px: float = NAN
+    tail_v_px: float = NAN
+    axis_deg: float = NAN
+    length_px: float = NAN
+    sigma_roundel_px: float = NAN
+    sigma_tail_px: float = NAN
+    sigma_axis_deg: float = NAN
+    sigma_length_px: float = NAN
+    quality: float = NAN
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """One film's reduced trajectory: every field an array with one entry per frame.
+
+    x_m, z_m: c.g. in the inertial frame of Eq. 2 (x includes U t); theta_deg: Eq. 2b.
+    """
+
+    frame: np.ndarray
+    t_s: np.ndarray
+    usable: np.ndarray          # bool
+    reason: np.ndarray          # str
+    roundel_u_px: np.ndarray
+    roundel_v_px: np.ndarray
+    tail_u_px: np.ndarray
+    tail_v_px: np.ndarray
+    axis_deg: np.ndarray
+    length_px: np.ndarray
+    x_m: np.ndarray
+    z_m: np.ndarray
+    theta_deg: np.ndarray
+    file: np.ndarray
+    roundel_diam_px: np.ndarray
+    aircraft_axis_deg: np.ndarray
+    sigma_roundel_px: np.ndarray
+    sigma_tail_px: np.ndarray
+    sigma_axis_deg: np.ndarray
+    sigma_length_px: np.ndarray
+    quality: np.ndarray
+    yaw_deg: np.ndarray
+    scale_m_per_px: np.ndarray
+    sigma_x_m: np.ndarray
+    sigma_z_m: np.ndarray
+    sigma_theta_deg: np.ndarray
+    name: str = ""
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+    def used(self) -> "Trajectory":
+        """Only the usable rows."""
+        return self.select(self.usable)
+
+    def select(self, mask) -> "Trajectory":
+        kw = {f.name: getattr(self, f.name)[mask] for f in fields(self) if f.name != "name"}
+        return Trajectory(name=self.name, **kw)
+
+
+def _fmt(v) -> str:
+    if isinstance(v, (str, np.str_)):
+        return str(v)
+    if isinstance(v, (bool, np.bool_)):
+        return "1" if v else "0"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    v = float(v)
+    if math.isnan(v):
+        return ""
+    return repr(v)
+
+
+def atomic_write_text(path: str | Path, text: str) -> None:
+    """Write ``text`` to ``path`` atomically: a temporary file, then a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def trajectory_to_csv_text(traj: Trajectory) -> str:
+    cols = REQUIRED_COLUMNS + EXTRA_COLUMNS
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(cols)
+    for i in range(len(traj)):
+        w.writerow([_fmt(getattr(traj, c)[i]) for c in cols])
+    return buf.getvalue()
+
+
+def write_trajectory_csv(path: str | Path, traj: Trajectory) -> None:
+    """Write trajectory.csv (contract columns first, then the extras), atomically."""
+    atomic_write_text(path, trajectory_to_csv_text(traj))
+
+
+def _parse_float(text: str, where: str) -> float:
+    text = text.strip()
+    if text == "":
+        return NAN
+    try:
+        return float(text)
+    except ValueError:
+        raise InputError(f"{where}: not a number: {text[:40]!r}") from None
+
+
+def parse_trajectory_csv(text: str, name: str = "trajectory.csv") -> Trajectory:
+    """Parse trajectory.csv text; any malformation raises :class:`InputError` (one line)."""
+    rows = list(csv.reader(io.StringIO(text)))
+    if not rows:
+        raise InputError(f"{name}: empty file (expected a header with {', '.join(REQUIRED_COLUMNS)})")
+    header = [h.strip() for h in rows[0]]
+    missing = [c for c in REQUIRED_COLUMNS if c not in header]
+    if missing:
+        raise InputError(f"{name}: missing column(s): {', '.join(missing)}")
+    index = {c: header.index(c) for c in REQUIRED_COLUMNS + EXTRA_COLUMNS if c in header}
+    data: dict[str, list] = {c: [] for c in REQUIRED_COLUMNS + EXTRA_COLUMNS}
+    for lineno, row in enumerate(rows[1:], start=2):
+        if not row or all(not c.strip() for c in row):
+            continue
+        if len(row) < len(header):
+            raise InputError(f"{name}: line {lineno}: {len(row)} fields, expected {len(header)}")
+        for c in data:
+            j = index.get(c)
+            raw = row[j] if j is not None else ""
+            where = f"{name}: line {lineno}, column {c}"
+            if c in _TEXT:
+                data[c].append(raw.strip())
+            elif c in _INT:
+                v = _parse_float(raw, where)
+                if not math.isfinite(v) or v != int(v):
+                    raise InputError(f"{where}: expected an integer, got {raw.strip()[:40]!r}")
+                data[c].append(int(v))
+            else:
+                data[c].append(_parse_float(raw, where))
+    if not data["frame"]:
+        raise InputError(f"{name}: no data rows")
+    frame = np.array(data["frame"], int)
+    if np.any(np.diff(frame) <= 0):
+        raise InputError(f"{name}: frame numbers must increase down the file")
+    usable = np.array(data["usable"], int)
+    if np.any((usable != 0) & (usable != 1)):
+        raise InputError(f"{name}: column usable must be 0 or 1")
+    usable = usable.astype(bool)
+    arrays = {c: np.array(v, float) for c, v in data.items() if c not in _TEXT + _INT}
+    for c in ("t_s", "x_m", "z_m", "theta_deg"):
+        bad = usable & ~np.isfinite(arrays[c])
+        if np.any(bad):
+            first = int(frame[np.argmax(bad)])
+            raise InputError(f"{name}: column {c} is missing or NaN in usable frame {first}")
+    return Trajectory(frame=frame, usable=usable,
+                      reason=np.array(data["reason"], dtype=object),
+                      file=np.array(data["file"], dtype=object),
+                      name=Path(name).parent.name or Path(name).stem, **arrays)
+
+
+def read_trajectory_csv(path: str | Path) -> Trajectory:
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read ({exc.__class__.__name__})") from None
+    return parse_trajectory_csv(text, str(path))
