@@ -1,0 +1,369 @@
+"""``dropfilm batch``: extract every film folder under a root, in parallel, resumably.
+
+A *film folder* is a folder holding a ``film.toml`` (contract.md); the search does
+not descend into film folders, hidden folders or the output folder. Film
+``ROOT/a/b`` is extracted to ``OUT/a/b/trajectory.csv`` (a film at ROOT itself to
+``OUT/<ROOT's name>/``), and ``OUT/batch.csv`` lists every film with its status:
+
+- ``done``: extracted in this run;
+- ``skipped``: its inputs are unchanged since its output was written;
+- ``failed``: with the reason (one line). One bad film never stops the others.
+
+Resuming. Beside each output sits ``manifest.json``: the fingerprint of the
+film's inputs (film.toml by SHA-256; every frame file by name, size and
+modification time in ns), the extractor, the dropfilm version, the outcome and
+the SHA-256 of the trajectory.csv written. A re-run skips a film whose
+fingerprint matches and whose trajectory.csv still has the recorded hash. A film
+that failed on bad input (:class:`~dropfilm.errors.InputError`) is not retried
+while its inputs stay unchanged; any other failure (a crash, a lost worker) is.
+
+Interruptions. A worker first removes the film's old manifest, then extracts
+(trajectory.csv is written to a temporary name and renamed), then writes the new
+manifest (also atomically). A run killed at any point therefore leaves, per film,
+either a complete output with its manifest or no manifest (redone on the next run),
+never a truncated CSV under the final name. ``batch.csv`` is written at the end.
+
+Parallelism. Local worker processes by default (``spawn`` start method, one
+thread each so that N workers use N cores); with ``scheduler`` the same tasks go
+to a Dask distributed cluster (``tcp://host:port``), whose workers must see ROOT
+and OUT at the same paths (a shared file system) and have dropfilm installed.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import importlib
+import io
+import json
+import logging
+import multiprocessing
+import os
+import socket
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator, Sequence
+
+from dropfilm import __version__
+from dropfilm.errors import InputError
+from dropfilm.progress import ProgressBar
+from dropfilm.trajectory import atomic_write_text
+
+log = logging.getLogger(__name__)
+
+FRAME_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+DEFAULT_EXTRACTOR = "dropfilm.extract:extract_film"
+MANIFEST = "manifest.json"
+TRAJECTORY = "trajectory.csv"
+BATCH_COLUMNS = ("film", "status", "frames", "frames_used", "reason", "seconds", "trajectory")
+MAX_WORKER_DEATHS = 2   # a film in flight when a local worker died this often is reported failed
+
+
+@dataclass(frozen=True)
+class FilmJob:
+    """One film to extract: its name (relative path under ROOT), folders and input fingerprint."""
+
+    name: str
+    film_dir: str
+    out_dir: str
+    fingerprint: dict
+    extractor: str = DEFAULT_EXTRACTOR
+
+
+@dataclass(frozen=True)
+class FilmResult:
+    """What became of one film. ``retry``: a failure that is not the input's fault."""
+
+    name: str
+    status: str                 # "done", "skipped" or "failed"
+    frames: int = 0
+    frames_used: int = 0
+    reason: str = ""
+    seconds: float = 0.0
+    trajectory: str = ""        # path of trajectory.csv relative to OUT ("" when none)
+    retry: bool = False
+
+
+# ------------------------------------------------------------------ finding films
+def find_films(root: Path, *, exclude: Sequence[Path] = ()) -> list[Path]:
+    """Film folders (holding film.toml) under ``root``, sorted by path.
+
+    Hidden folders, folders in ``exclude`` and folders inside a film folder are not searched.
+    """
+    root = Path(root)
+    excluded = {Path(p).resolve() for p in exclude}
+    films = []
+    for dirpath, dirnames, filenames in os.walk(root):
+        here = Path(dirpath)
+        if "film.toml" in filenames:
+            films.append(here)
+            dirnames[:] = []
+            continue
+        dirnames[:] = sorted(d for d in dirnames
+                             if not d.startswith(".") and (here / d).resolve() not in excluded)
+    return sorted(films)
+
+
+def film_name(root: Path, film_dir: Path) -> str:
+    """The film's name: its path relative to ROOT (POSIX separators), or ROOT's own name."""
+    rel = Path(film_dir).resolve().relative_to(Path(root).resolve())
+    return rel.as_posix() if rel.parts else Path(root).resolve().name
+
+
+def fingerprint(film_dir: Path) -> dict:
+    """The inputs of one film: film.toml's SHA-256 and (name, size, mtime_ns) of every frame file."""
+    film_dir = Path(film_dir)
+    frames = []
+    with os.scandir(film_dir) as it:
+        for entry in it:
+            if entry.is_file() and Path(entry.name).suffix.lower() in FRAME_EXTENSIONS:
+                st = entry.stat()
+                frames.append([entry.name, st.st_size, st.st_mtime_ns])
+    frames.sort()
+    toml = (film_dir / "film.toml").read_bytes()
+    return {"film_toml_sha256": hashlib.sha256(toml).hexdigest(), "frames": frames}
+
+
+def _sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def _read_manifest(out_dir: Path) -> dict | None:
+    try:
+        data = json.loads((out_dir / MANIFEST).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def previous_result(job: FilmJob, out_root: Path) -> FilmResult | None:
+    """The film's result from an earlier run if its inputs and output are unchanged, else None."""
+    out_dir = Path(job.out_dir)
+    m = _read_manifest(out_dir)
+    if (m is None or m.get("inputs") != job.fingerprint or m.get("extractor") != job.extractor
+            or m.get("dropfilm") != __version__):
+        return None
+    frames, used = int(m.get("frames", 0)), int(m.get("frames_used", 0))
+    csv_path = out_dir / TRAJECTORY
+    if m.get("status") == "done":
+        if not csv_path.is_file() or _sha256_file(csv_path) != m.get("output_sha256"):
+            return None
+        return FilmResult(job.name, "skipped", frames, used,
+                          trajectory=csv_path.relative_to(out_root).as_posix())
+    if m.get("status") == "failed" and not m.get("retry", True):
+        reason = f"{m.get('reason', '')} (inputs unchanged since the last run; not retried)"
+        traj = csv_path.relative_to(out_root).as_posix() if csv_path.is_file() else ""
+        return FilmResult(job.name, "failed", frames, used, reason=reason, trajectory=traj)
+    return None
+
+
+# ------------------------------------------------------------------ the work (runs in a worker)
+def _resolve(spec: str):
+    module, _, attr = spec.partition(":")
+    return getattr(importlib.import_module(module), attr)
+
+
+def _one_line(exc: BaseException) -> str:
+    text = " ".join(str(exc).split())
+    return text if isinstance(exc, InputError) else f"{type(exc).__name__}: {text}"
+
+
+def _init_worker() -> None:
+    """One thread per worker process: N workers use N cores, not N x (all cores)."""
+    try:
+        import cv2
+        cv2.setNumThreads(1)
+    except ImportError:   # pragma: no cover - cv2 is a dependency
+        pass
+
+
+def extract_one(job: FilmJob, out_root: str) -> FilmResult:
+    """Extract one film (see the module doc for the order of writes). Never raises for bad input."""
+    t0 = time.perf_counter()
+    out_dir = Path(job.out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / MANIFEST).unlink(missing_ok=True)
+    for stale in out_dir.glob(f".{TRAJECTORY}.*.part"):   # left by a killed atomic write
+        stale.unlink(missing_ok=True)
+    csv_path = out_dir / TRAJECTORY
+    frames = used = 0
+    reason, retry = "", False
+    try:
+        summary = _resolve(job.extractor)(Path(job.film_dir), csv_path, progress=False)
+        frames, used = int(summary.n_frames), int(summary.n_usable)
+        if used == 0:
+            reason = "no usable frames (see trajectory.csv for each frame's reason)"
+    except InputError as exc:
+        reason = _one_line(exc)
+    except Exception as exc:  # noqa: BLE001 - one bad film must never stop the others
+        log.debug("film %s failed", job.name, exc_info=True)
+        reason, retry = _one_line(exc), True
+    if reason and frames == 0:
+        csv_path.unlink(missing_ok=True)   # nothing that looks like a result
+    status = "failed" if reason else "done"
+    have_csv = csv_path.is_file()
+    manifest = {"dropfilm": __version__, "film": job.name, "film_dir": job.film_dir,
+                "extractor": job.extractor, "inputs": job.fingerprint, "status": status,
+                "frames": frames, "frames_used": used, "reason": reason, "retry": retry,
+                "output_sha256": _sha256_file(csv_path) if have_csv else None,
+                "worker": {"host": socket.gethostname(), "pid": os.getpid()}}
+    atomic_write_text(out_dir / MANIFEST, json.dumps(manifest, indent=1) + "\n")
+    traj = csv_path.relative_to(Path(out_root)).as_posix() if have_csv else ""
+    return FilmResult(job.name, status, frames, used, reason, round(time.perf_counter() - t0, 3),
+                      traj, retry)
+
+
+# ------------------------------------------------------------------ executors
+def _run_local(jobs: list[FilmJob], out_root: Path, workers: int) -> Iterator[FilmResult]:
+    ctx = multiprocessing.get_context("spawn")
+    deaths = {j.name: 0 for j in jobs}
+    pending = list(jobs)
+    while pending:
+        retry_next: list[FilmJob] = []
+        with ProcessPoolExecutor(max_workers=min(workers, len(pending)), mp_context=ctx,
+                                 initializer=_init_worker) as pool:
+            futures = {pool.submit(extract_one, job, str(out_root)): job for job in pending}
+            for fut in as_completed(futures):
+                job = futures[fut]
+                try:
+                    yield fut.result()
+                except BrokenProcessPool:
+                    deaths[job.name] += 1
+                    if deaths[job.name] >= MAX_WORKER_DEATHS:
+                        yield FilmResult(job.name, "failed", reason="the worker process died "
+                                         f"{deaths[job.name]} times on this film", retry=True)
+                    else:
+                        retry_next.append(job)
+        pending = retry_next
+
+
+def _run_dask(jobs: list[FilmJob], out_root: Path, address: str, timeout_s: float) -> Iterator[FilmResult]:
+    try:
+        from distributed import Client, as_completed as dask_completed
+    except ImportError:   # pragma: no cover - a dependency
+        raise InputError("--scheduler needs the 'distributed' package") from None
+    try:
+        client = Client(address, timeout=f"{timeout_s}s")
+    except (OSError, TimeoutError, ValueError) as exc:
+        raise InputError(f"--scheduler {address}: cannot connect ({_one_line(exc)})") from None
+    with client:
+        futures = client.map(extract_one, jobs, out_root=str(out_root), pure=False,
+                             key=[f"dropfilm-extract-{j.name}-{os.getpid()}-{time.time_ns()}" for j in jobs])
+        names = {f.key: j for f, j in zip(futures, jobs)}
+        for fut in dask_completed(futures):
+            job = names[fut.key]
+            try:
+                yield fut.result()
+            except Exception as exc:  # noqa: BLE001 - a lost worker fails this film only
+                yield FilmResult(job.name, "failed", reason=_one_line(exc), retry=True)
+
+
+# ------------------------------------------------------------------ the command
+def _check_output(out: Path) -> None:
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / f".dropfilm-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise InputError(f"{out}: output folder is not writable ({exc.strerror or exc.__class__.__name__})") from None
+
+
+def batch_csv_text(results: Sequence[FilmResult]) -> str:
+    """OUT/batch.csv: one row per film, in name order (columns :data:`BATCH_COLUMNS`)."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(BATCH_COLUMNS)
+    for r in sorted(results, key=lambda r: r.name):
+        w.writerow([r.name, r.status, r.frames, r.frames_used, r.reason, f"{r.seconds:.3f}", r.trajectory])
+    return buf.getvalue()
+
+
+def plan_jobs(root: Path, out: Path, extractor: str = DEFAULT_EXTRACTOR) -> list[FilmJob]:
+    """The films under ``root`` as jobs (fingerprints taken now)."""
+    root = Path(root)
+    if not root.exists():
+        raise InputError(f"{root}: no such folder")
+    if not root.is_dir():
+        raise InputError(f"{root}: not a folder")
+    films = find_films(root, exclude=[out])
+    if not films:
+        raise InputError(f"{root}: no film folders (folders with a film.toml) found")
+    jobs = []
+    for film_dir in films:
+        name = film_name(root, film_dir)
+        jobs.append(FilmJob(name=name, film_dir=str(film_dir.resolve()), out_dir=str((out / name).resolve()),
+                            fingerprint=fingerprint(film_dir), extractor=extractor))
+    return jobs
+
+
+def batch_command(root: Path, out: Path, *, workers: int | None = None, scheduler: str | None = None,
+                  progress: bool = True, extractor: str = DEFAULT_EXTRACTOR,
+                  connect_timeout_s: float = 15.0) -> tuple[str, int]:
+    """Extract every film under ``root`` into ``out``; returns (summary text, number failed).
+
+    Parameters
+    ----------
+    root : folder searched for film folders (see the module doc).
+    out : output folder; ``out/<film>/trajectory.csv`` and ``out/batch.csv``.
+    workers : local worker processes (default: the CPU count); ignored with ``scheduler``.
+    scheduler : address of a Dask distributed scheduler, e.g. ``tcp://10.0.0.5:8786``.
+    progress : a progress bar over films on stderr (only on a terminal).
+    extractor : ``"module:function"`` with the signature of
+        :func:`dropfilm.extract.extract_film` (a hook for tests and other readers).
+    connect_timeout_s : how long to try to reach ``scheduler``, seconds.
+    """
+    root, out = Path(root), Path(out)
+    if workers is not None and workers < 1:
+        raise InputError(f"--workers must be at least 1, got {workers}")
+    jobs = plan_jobs(root, out, extractor)   # bad input is reported before anything is written
+    _check_output(out)
+    out_root = out.resolve()
+    results: list[FilmResult] = []
+    todo = []
+    for job in jobs:
+        prev = previous_result(job, out_root)
+        if prev is None:
+            todo.append(job)
+        else:
+            results.append(prev)
+    with ProgressBar(len(jobs), "batch", enabled=progress) as bar:
+        bar.update(len(results))
+        if todo:
+            runner = (_run_dask(todo, out_root, scheduler, connect_timeout_s) if scheduler
+                      else _run_local(todo, out_root, workers or os.cpu_count() or 1))
+            for res in runner:
+                results.append(res)
+                log.info("%s: %s %s", res.name, res.status, res.reason)
+                bar.update(label=f"batch {res.name}")
+    atomic_write_text(out / "batch.csv", batch_csv_text(results))
+    return summary_text(results, out / "batch.csv"), sum(r.status == "failed" for r in results)
+
+
+def summary_text(results: Sequence[FilmResult], batch_csv: Path) -> str:
+    """A few lines: counts by status, then one line per failed film."""
+    n = {s: sum(r.status == s for r in results) for s in ("done", "skipped", "failed")}
+    used = sum(r.frames_used for r in results if r.status != "failed")
+    lines = [f"batch: {len(results)} films: {n['done']} done, {n['skipped']} skipped (unchanged), "
+             f"{n['failed']} failed; {used} usable frames; list in {batch_csv}"]
+    lines += [f"  failed {r.name}: {r.reason}" for r in sorted(results, key=lambda r: r.name)
+              if r.status == "failed"]
+    return "\n".join(lines)
+
+
+def read_batch_csv(path: Path) -> list[dict]:
+    """Rows of a batch.csv as dicts of strings (for tests and reports)."""
+    with open(path, newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+__all__ = ["FilmJob", "FilmResult", "find_films", "film_name", "fingerprint", "plan_jobs",
+           "previous_result", "extract_one", "batch_command", "batch_csv_text", "summary_text",
+           "read_batch_csv", "BATCH_COLUMNS", "FRAME_EXTENSIONS"]
