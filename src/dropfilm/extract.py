@@ -1,0 +1,104 @@
+"""``dropfilm extract``: measure every frame of a film folder and write trajectory.csv.
+
+The frames are streamed (decoded one ahead in a background thread), each is
+measured by :class:`dropfilm.locate.track.FilmReader` into a
+:class:`~dropfilm.trajectory.FrameMeasurement`, and the film's measurements are
+reduced (:func:`dropfilm.reduce.reduce`: seed Eqs. 1-4 and the length gate) and
+written (:func:`dropfilm.trajectory.write_trajectory_csv`). A frame that cannot
+be decoded becomes a row with reason ``decode-error``; peak memory does not grow
+with the number of frames (two decoded frames at a time).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from dropfilm.config import load_config
+from dropfilm.errors import InputError
+from dropfilm.frames import MAX_PIXELS, iter_frames, list_frames, read_frame, to_gray
+from dropfilm.locate.track import FilmReader, draw_overlay
+from dropfilm.progress import ProgressBar
+from dropfilm.reduce import reduce
+from dropfilm.trajectory import FrameMeasurement, Trajectory, write_trajectory_csv
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class ExtractSummary:
+    """What ``extract_film`` did: frame counts, the reasons, and the reduced trajectory."""
+
+    film: Path
+    output: Path
+    n_frames: int
+    n_usable: int
+    trajectory: Trajectory
+    reasons: dict = field(default_factory=dict)
+
+    def text(self) -> str:
+        why = ", ".join(f"{k} {v}" for k, v in sorted(self.reasons.items()))
+        return (f"{self.film}: {self.n_frames} frames, {self.n_usable} usable"
+                + (f" (not usable: {why})" if why else "") + f" -> {self.output}")
+
+
+
+def measure_frames(film_dir: str | Path, cfg, *, template: np.ndarray | None = None,
+                   overlays: Path | None = None, progress: bool = False, max_pixels: int = MAX_PIXELS):
+    """Measure every frame on disk in frame order: a list of FrameMeasurement (one per file)."""
+    files = list_frames(film_dir)
+    reader = FilmReader(cfg, template=template)
+    out: list[FrameMeasurement] = []
+    if overlays is not None:
+        Path(overlays).mkdir(parents=True, exist_ok=True)
+    with ProgressBar(total=len(files), label=Path(film_dir).name, enabled=progress) as bar:
+        for fr in iter_frames(files, max_pixels=max_pixels, convert=to_gray):
+            if fr.image is None:
+                log.warning("%s: frame %d not decoded: %s", fr.path.name, fr.frame, fr.error)
+                out.append(FrameMeasurement(frame=fr.frame, file=fr.path.name, reason="decode-error"))
+            else:
+                res = reader.measure(fr.frame, fr.image, fr.path.name)
+                out.append(res.measurement)
+                if overlays is not None:
+                    cv2.imwrite(str(Path(overlays) / f"overlay_{fr.frame:05d}.png"), draw_overlay(fr.image, res))
+            bar.update()
+    return out
+
+
+def extract_film(film_dir: str | Path, out_csv: str | Path, *, overlays: str | Path | None = None,
+                 template: str | Path | None = None, progress: bool = False) -> ExtractSummary:
+    """Measure a film folder (film.toml + frames) and write trajectory.csv.
+
+    Parameters
+    ----------
+    film_dir : path
+        Folder with ``film.toml`` and one image per frame.
+    out_csv : path
+        trajectory.csv to write (contract columns, then the extras), atomically.
+    overlays : path, optional
+        Folder for QA images (one PNG per frame with the detections drawn).
+    template : path, optional
+        A roundel template image, cropped to the roundel's outer ring.
+    progress : bool
+        Show a progress bar on a terminal.
+    """
+    film_dir = Path(film_dir)
+    cfg = load_config(film_dir / "film.toml")
+    tmpl = None
+    if template is not None:
+        try:
+            tmpl = to_gray(read_frame(template))
+        except (ValueError, OSError) as exc:
+            raise InputError(f"{template}: cannot read the roundel template ({exc})") from None
+    ms = measure_frames(film_dir, cfg, template=tmpl, overlays=Path(overlays) if overlays else None,
+                        progress=progress)
+    traj = reduce(ms, cfg, name=film_dir.name)
+    write_trajectory_csv(out_csv, traj)
+    reasons = Counter(str(r) for r, u in zip(traj.reason, traj.usable) if not u)
+    return ExtractSummary(film=film_dir, output=Path(out_csv), n_frames=len(traj),
+                          n_usable=int(np.count_nonzero(traj.usable)), trajectory=traj, reasons=dict(reasons))

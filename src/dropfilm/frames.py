@@ -1,0 +1,243 @@
+"""A film folder's frames: listing in natural frame order, safe decoding, streaming.
+
+Frame number = the last integer in the file name (``frame_0012.png`` -> 12); the
+frames sort by it, and a missing number is a dropped frame (its time keeps its
+place downstream, Eq. 4). Images: png, jpg/jpeg, tif/tiff, bmp, 8- or 16-bit,
+grey or colour. The sidecars a film folder holds (``*.csv``, ``*.json``,
+``*.toml``, ``*.md``) are ignored silently; any other non-image file is skipped
+with one warning. A frame whose header announces more than ``max_pixels`` pixels
+is refused before decoding (a decompression bomb), and a file that cannot be
+decoded is reported as a :class:`Frame` with ``error`` set, never an exception.
+
+Images are returned as decoded (numpy ``uint8``/``uint16``/float, shape (H, W)
+or (H, W, C) in OpenCV's BGR order); :func:`to_gray` converts a region to float
+grey in [0, 1] so that the expensive conversion happens only where it is needed.
+"""
+
+from __future__ import annotations
+
+import logging
+import re
+import struct
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import cv2
+import numpy as np
+
+from dropfilm.errors import InputError
+
+log = logging.getLogger(__name__)
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+SIDECAR_SUFFIXES = (".csv", ".json", ".toml", ".md")
+MAX_PIXELS = 100_000_000  # 100 Mpx: ten times a large film scan, far below what would exhaust memory
+
+_LAST_INT = re.compile(r"(\d+)(?!.*\d)")
+
+
+@dataclass(frozen=True)
+class FrameFile:
+    """One image file of a film: its frame number and path."""
+
+    frame: int
+    path: Path
+
+
+@dataclass(frozen=True)
+class Frame:
+    """A decoded frame, or why it could not be decoded (``image`` None, ``error`` set)."""
+
+    frame: int
+    path: Path
+    image: np.ndarray | None
+    error: str = ""
+
+
+def frame_number(name: str) -> int | None:
+    """The last integer in a file name (its stem), or None when there is none."""
+    m = _LAST_INT.search(Path(name).stem)
+    return int(m.group(1)) if m else None
+
+
+def list_frames(folder: str | Path) -> list[FrameFile]:
+    """The image files of a film folder in frame-number order.
+
+    Raises
+    ------
+    InputError
+        The folder does not exist, holds no image file, or two files carry the
+        same frame number.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise InputError(f"{folder}: not a film folder (no such directory)")
+    found: dict[int, Path] = {}
+    skipped: list[str] = []
+    for p in sorted(folder.iterdir()):
+        if p.is_dir() or p.name.startswith("."):
+            continue
+        suffix = p.suffix.lower()
+        if suffix in SIDECAR_SUFFIXES:
+            continue
+        n = frame_number(p.name) if suffix in IMAGE_SUFFIXES else None
+        if n is None:
+            skipped.append(p.name)
+            continue
+        if n in found:
+            raise InputError(f"{folder}: files {found[n].name} and {p.name} are both frame {n}")
+        found[n] = p
+    if skipped:
+        log.warning("%s: skipped %d non-image file(s): %s", folder, len(skipped), ", ".join(skipped[:5]))
+    if not found:
+        raise InputError(f"{folder}: no frame images (png, jpg, tif, bmp with a frame number in the name)")
+    return [FrameFile(n, found[n]) for n in sorted(found)]
+
+
+def _png_size(head: bytes) -> tuple[int, int] | None:
+    if head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR":
+        w, h = struct.unpack(">II", head[16:24])
+        return w, h
+    return None
+
+
+def _bmp_size(head: bytes) -> tuple[int, int] | None:
+    if head[:2] == b"BM" and len(head) >= 26:
+        w, h = struct.unpack("<ii", head[18:26])
+        return abs(w), abs(h)
+    return None
+
+
+def _jpeg_size(path: Path) -> tuple[int, int] | None:
+    with open(path, "rb") as fh:
+        data = fh.read(1 << 20)  # the SOF marker sits in the first few kB of any real JPEG
+    if data[:2] != b"\xff\xd8":
+        return None
+    i = 2
+    while i + 9 < len(data):
+        if data[i] != 0xFF:
+            i += 1
+            continue
+        marker = data[i + 1]
+        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7 or marker == 0xFF:
+            i += 1 if marker == 0xFF else 2
+            continue
+        seg = struct.unpack(">H", data[i + 2:i + 4])[0]
+        if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
+            h, w = struct.unpack(">HH", data[i + 5:i + 9])
+            return w, h
+        i += 2 + seg
+    return None
+
+
+def image_size(path: str | Path) -> tuple[int, int] | None:
+    """(width, height) read from the file header without decoding, or None if unknown."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    with open(path, "rb") as fh:
+        head = fh.read(32)
+    if suffix == ".png":
+        return _png_size(head)
+    if suffix == ".bmp":
+        return _bmp_size(head)
+    if suffix in (".jpg", ".jpeg"):
+        return _jpeg_size(path)
+    if suffix in (".tif", ".tiff"):
+        import tifffile
+        try:
+            with tifffile.TiffFile(path) as tf:
+                shape = tf.pages[0].shape
+        except Exception:  # noqa: BLE001 - any header failure means "cannot tell"
+            return None
+        if len(shape) == 3 and shape[0] <= 4 < shape[2]:
+            shape = shape[1:]  # planar (C, H, W)
+        return int(shape[1]), int(shape[0])
+    return None
+
+
+def read_frame(path: str | Path, *, max_pixels: int = MAX_PIXELS) -> np.ndarray:
+    """Decode one frame file as stored (uint8/uint16, grey (H, W) or BGR (H, W, C)).
+
+    Raises
+    ------
+    ValueError
+        The file cannot be decoded, is truncated, or announces more than
+        ``max_pixels`` pixels (checked from the header before decoding).
+    """
+    path = Path(path)
+    try:
+        size = image_size(path)
+    except (OSError, struct.error) as exc:
+        raise ValueError(f"cannot read header ({exc.__class__.__name__})") from None
+    if size is None:
+        raise ValueError("not a readable image header")
+    if size[0] * size[1] > max_pixels:
+        raise ValueError(f"{size[0]}x{size[1]} pixels exceeds the limit of {max_pixels}")
+    suffix = path.suffix.lower()
+    if suffix in (".jpg", ".jpeg"):
+        with open(path, "rb") as fh:
+            fh.seek(-min(64, path.stat().st_size), 2)
+            if b"\xff\xd9" not in fh.read():  # EOI marker (some writers append a few bytes after it)
+                raise ValueError("truncated JPEG (no end-of-image marker)")
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None and suffix in (".tif", ".tiff"):
+        import tifffile
+        try:
+            img = tifffile.imread(path)
+        except Exception:  # noqa: BLE001 - decoding failure of any kind becomes a reason
+            img = None
+    if img is None:
+        raise ValueError("cannot decode image")
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    if img.ndim not in (2, 3) or img.shape[0] * img.shape[1] == 0:
+        raise ValueError(f"unexpected image shape {img.shape}")
+    return img
+
+
+def iter_frames(files: list[FrameFile], *, max_pixels: int = MAX_PIXELS, prefetch: bool = True,
+                convert=None) -> Iterator[Frame]:
+    """Decode the frames one by one (a generator: at most two decoded frames alive).
+
+    With ``prefetch`` the next file is decoded in a background thread while the
+    caller works on the current one (OpenCV releases the GIL while decoding).
+    ``convert`` (e.g. :func:`to_gray`) is applied to each image in that thread too.
+    """
+    def load(ff: FrameFile) -> Frame:
+        try:
+            img = read_frame(ff.path, max_pixels=max_pixels)
+            return Frame(ff.frame, ff.path, convert(img) if convert is not None else img)
+        except (ValueError, OSError) as exc:
+            return Frame(ff.frame, ff.path, None, str(exc))
+
+    if not prefetch:
+        for ff in files:
+            yield load(ff)
+        return
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="dropfilm-decode") as pool:
+        pending = pool.submit(load, files[0]) if files else None
+        for k in range(len(files)):
+            current = pending.result()
+            pending = pool.submit(load, files[k + 1]) if k + 1 < len(files) else None
+            yield current
+
+
+def full_scale(dtype: np.dtype) -> float:
+    """The value of white for an image dtype (1.0 for floats)."""
+    if np.issubdtype(dtype, np.integer):
+        return float(np.iinfo(dtype).max)
+    return 1.0
+
+
+def to_gray(img: np.ndarray) -> np.ndarray:
+    """float32 grey in [0, 1] (Rec. 601 luma for BGR/BGRA), shape (H, W)."""
+    scale = np.float32(1.0 / full_scale(img.dtype))
+    if img.ndim == 3:
+        img = img[..., :3].astype(np.float32)
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    else:
+        img = img.astype(np.float32)
+    img *= scale
+    return img

@@ -1,0 +1,211 @@
+"""Subpixel edges from 1-D profiles and robust fits of lines to edge points.
+
+An edge profile across a blurred, pixel-integrated step is modelled as
+
+    I(x) = a + c * Phi((x - x0) / s)                                   (erf step)
+
+with Phi the standard normal CDF, ``s`` the effective blur (sigma_e^2 =
+sigma_blur^2 + 1/12 for box pixels) and ``x0`` the edge (half contrast). The
+parameters are fitted by batched Gauss-Newton over many profiles at once; the
+standard error of x0 follows from the residual noise and the Jacobian, which for
+white noise attains the Cramer-Rao bound of the edge position (about
+1.88 sqrt(s) / SNR px with SNR = |c| / noise).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import erf
+
+_SQRT2 = np.sqrt(2.0)
+_INV_SQRT2PI = 1.0 / np.sqrt(2.0 * np.pi)
+
+
+@dataclass(frozen=True)
+class EdgeFit:
+    """Per-profile erf-step fits (arrays of shape (E,)).
+
+    x0: edge position in the profile's coordinate (px); sigma_x0: its standard
+    error; s: effective blur (px); contrast: c (signed, far side minus near side);
+    noise: residual rms; ok: the fit converged inside its window.
+    """
+
+    x0: np.ndarray
+    sigma_x0: np.ndarray
+    s: np.ndarray
+    contrast: np.ndarray
+    noise: np.ndarray
+    ok: np.ndarray
+
+
+def _solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Solve many small symmetric positive systems A x = b ((E, n, n), (E, n)) by elimination.
+
+    Vectorised over E (much faster than a batched LAPACK call for n = 4); a
+    singular system gives non-finite entries, which the callers reject.
+    """
+    A = A.copy()
+    x = b.copy()
+    n = A.shape[1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for k in range(n):
+            piv = A[:, k, k]
+            for i in range(k + 1, n):
+                f = A[:, i, k] / piv
+                A[:, i, k:] -= f[:, None] * A[:, k, k:]
+                x[:, i] -= f * x[:, k]
+        for k in range(n - 1, -1, -1):
+            x[:, k] = (x[:, k] - np.sum(A[:, k, k + 1:] * x[:, k + 1:], axis=1)) / A[:, k, k]
+    return x
+
+
+def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, iterations: int = 6,
+                  s_bounds: tuple[float, float] = (0.25, 6.0)) -> EdgeFit:
+    """Fit an erf step to each row of ``profiles`` (E, J) sampled at ``x`` (J,) or (E, J).
+
+    The initial edge is the centroid of the absolute finite-difference gradient,
+    the initial levels the profile's two ends. A fit is ``ok`` when it converged
+    with x0 inside the sampled span and the contrast at least 4x the residual noise.
+    """
+    P = np.asarray(profiles, float)
+    E, J = P.shape
+    X = np.broadcast_to(np.asarray(x, float), (E, J))
+    k = max(1, J // 6)
+    a = P[:, :k].mean(axis=1)
+    c = P[:, -k:].mean(axis=1) - a
+    g = np.abs(np.diff(P, axis=1))
+    xm = 0.5 * (X[:, 1:] + X[:, :-1])
+    x0 = np.sum(g * xm, axis=1) / np.maximum(np.sum(g, axis=1), 1e-12)
+    s = np.full(E, float(s0))
+    lo, hi = X[:, 0], X[:, -1]
+    for it in range(iterations + 1):
+        z = (X - x0[:, None]) / s[:, None]
+        phi = 0.5 * (1.0 + erf(z * (1.0 / _SQRT2)))
+        dens = _INV_SQRT2PI * np.exp(-0.5 * z * z)
+        r = P - (a[:, None] + c[:, None] * phi)
+        # Jacobian columns d model / d (a, c, x0, s)
+        j2 = dens * (-c / s)[:, None]
+        j3 = j2 * z
+        cols = (None, phi, j2, j3)
+        A = np.empty((E, 4, 4))
+        b = np.empty((E, 4))
+        A[:, 0, 0] = J
+        b[:, 0] = r.sum(axis=1)
+        for p_ in range(1, 4):
+            A[:, 0, p_] = A[:, p_, 0] = cols[p_].sum(axis=1)
+            b[:, p_] = np.sum(cols[p_] * r, axis=1)
+            for q_ in range(p_, 4):
+                A[:, p_, q_] = A[:, q_, p_] = np.sum(cols[p_] * cols[q_], axis=1)
+        A += 1e-12 * np.eye(4) * np.trace(A, axis1=1, axis2=2)[:, None, None]
+        if it == iterations:
+            break
+        step = _solve_spd(A, b)
+        step[:, 2] = np.clip(step[:, 2], -1.5, 1.5)
+        step[:, 3] = np.clip(step[:, 3], -0.5 * s, 0.5 * s)
+        a += step[:, 0]
+        c += step[:, 1]
+        x0 += step[:, 2]
+        s = np.clip(s + step[:, 3], *s_bounds)
+        if np.all(np.abs(step[:, 2]) < 2e-3):
+            iterations = it + 1
+    dof = max(J - 4, 1)
+    noise = np.sqrt(np.sum(r * r, axis=1) / dof)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        e2 = np.zeros((E, 4))
+        e2[:, 2] = 1.0
+        cov_x0 = _solve_spd(A, e2)[:, 2]
+        sig = np.sqrt(np.maximum(cov_x0, 0.0)) * noise
+    ok = (np.isfinite(x0) & (x0 > lo + 0.5) & (x0 < hi - 0.5) & np.isfinite(sig)
+          & (np.abs(c) > 4.0 * noise) & (s < s_bounds[1] * 0.999))
+    return EdgeFit(x0=x0, sigma_x0=sig, s=s, contrast=c, noise=noise, ok=ok)
+
+
+def column_profiles(img: np.ndarray, cols: np.ndarray, centre_rows: np.ndarray, half: int):
+    """Integer-pixel vertical profiles: img[v0-half .. v0+half, col] for each column.
+
+    Returns (profiles (E, 2*half+1), first_row (E,), inside (E,) bool: window fully in the image).
+    No interpolation, so the samples are the pixels themselves (no interpolation bias).
+    """
+    H, W = img.shape
+    v0 = np.rint(centre_rows).astype(int) - half
+    inside = (v0 >= 0) & (v0 + 2 * half < H) & (cols >= 0) & (cols < W)
+    v0c = np.clip(v0, 0, max(H - 2 * half - 1, 0))
+    cc = np.clip(cols, 0, W - 1)
+    rows = v0c[:, None] + np.arange(2 * half + 1)[None, :]
+    return img[rows, cc[:, None]], v0c, inside
+
+
+@dataclass(frozen=True)
+class LineFit:
+    """v = intercept + slope * u (fitted in the caller's coordinates), with covariance.
+
+    ``cov`` is the 2x2 covariance of (intercept, slope) about ``u_ref`` (the weighted
+    mean abscissa, where they are uncorrelated); ``inliers`` marks the points kept.
+    """
+
+    intercept: float
+    slope: float
+    u_ref: float
+    cov: np.ndarray
+    inliers: np.ndarray
+    rms_norm: float
+
+    def at(self, u):
+        return self.intercept + self.slope * (np.asarray(u, float) - self.u_ref)
+
+
+def robust_line(u: np.ndarray, v: np.ndarray, sigma: np.ndarray, *, huber: float = 2.0,
+                reject: float = 4.0, iterations: int = 10) -> LineFit | None:
+    """Weighted line fit v(u) with Huber weights (M-estimator) and hard rejection of gross outliers.
+
+    A RANSAC-like start (the median of pairwise slopes on a subsample, Theil-Sen)
+    keeps the M-estimator away from a wrong basin when many points are outliers.
+    Returns None with fewer than 5 points.
+    """
+    u = np.asarray(u, float)
+    v = np.asarray(v, float)
+    sig = np.maximum(np.asarray(sigma, float), 1e-4)
+    n = len(u)
+    if n < 5:
+        return None
+    idx = np.linspace(0, n - 1, min(n, 60)).astype(int)
+    du = u[idx][:, None] - u[idx][None, :]
+    dv = v[idx][:, None] - v[idx][None, :]
+    m = np.abs(du) > 1e-9
+    slope = float(np.median(dv[m] / du[m])) if np.any(m) else 0.0
+    inter = float(np.median(v - slope * u))
+    # robust scale of the normalised residuals
+    res = (v - inter - slope * u) / sig
+    scale = max(1.4826 * float(np.median(np.abs(res - np.median(res)))), 1.0)
+    keep = np.abs(res) < max(reject * scale, 6.0)
+    w = keep / sig**2
+    for _ in range(iterations):
+        if np.count_nonzero(w) < 3:
+            return None
+        uref = float(np.sum(w * u) / np.sum(w))
+        du = u - uref
+        S0, S1, S2 = np.sum(w), np.sum(w * du), np.sum(w * du * du)
+        if S2 <= 0:
+            return None
+        b_ = np.sum(w * du * v) / S2
+        a_ = (np.sum(w * v) - b_ * S1) / S0
+        res = (v - a_ - b_ * du) / sig
+        keep = np.abs(res) < reject
+        hw = np.where(np.abs(res) <= huber, 1.0, huber / np.maximum(np.abs(res), 1e-12))
+        w_new = keep * hw / sig**2
+        if np.allclose(w_new, w):
+            break
+        w = w_new
+    uref = float(np.sum(w * u) / np.sum(w))
+    du = u - uref
+    S0, S2 = float(np.sum(w)), float(np.sum(w * du * du))
+    b_ = float(np.sum(w * du * v) / S2)
+    a_ = float(np.sum(w * v) / S0)
+    res = (v - a_ - b_ * du) / sig
+    keep = np.abs(res) < reject
+    chi2 = float(np.sum(keep * res**2) / max(np.count_nonzero(keep) - 2, 1))
+    infl = max(chi2, 1.0)  # the fit's own scatter when it exceeds the edge errors (shading, texture)
+    cov = np.diag([infl / S0, infl / S2])
+    return LineFit(a_, b_, uref, cov, keep, float(np.sqrt(chi2)))

@@ -1,0 +1,281 @@
+"""The roundel: found by multi-scale template matching, refined to subpixel by a circle fit.
+
+Search (first frame, or recovery): the frame is reduced (INTER_AREA) and its
+gradient magnitude correlated (``cv2.matchTemplate``, TM_CCOEFF_NORMED) with the
+gradient magnitude of a concentric-ring template (:class:`RoundelModel`, or the
+user's template image) over a geometric series of scales. Working on gradients
+makes the match independent of the rings' colours and of the exposure.
+
+Refinement: every ring edge is a circle about one centre. Edge points are found
+along image rows (where the circle's normal is within 45 deg of u) and columns
+(elsewhere) by erf-step fits of the raw pixels (no interpolation), and the
+centre and each ring's radius come from a robust geometric least-squares fit of
+concentric circles. The apparent diameter is twice the outer ring radius.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from dropfilm.locate.edges import fit_erf_edges
+
+
+@dataclass(frozen=True)
+class RoundelModel:
+    """Ring edges as fractions of the outer radius (outer first)."""
+
+    ring_fractions: tuple[float, ...] = (1.0, 2.0 / 3.0, 1.0 / 3.0)
+
+
+@dataclass(frozen=True)
+class RoundelFit:
+    """A refined roundel: centre (u, v) px, outer diameter px, per-coordinate sigma px."""
+
+    u: float
+    v: float
+    diameter: float
+    sigma: float
+    sigma_diameter: float
+    quality: float
+    radii: tuple[float, ...]
+    n_points: int
+    blur: float
+    snr: float
+
+
+@dataclass(frozen=True)
+class RoundelFailure:
+    reason: str
+
+    def __bool__(self) -> bool:
+        return False
+
+
+def _edge_image(img: np.ndarray) -> np.ndarray:
+    gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3)
+    return cv2.magnitude(gx, gy)
+
+
+def ring_template(radius_px: float, model: RoundelModel) -> np.ndarray:
+    """Gradient-magnitude template of the model's rings (thin circles), float32, square."""
+    half = int(np.ceil(radius_px * 1.15)) + 2
+    yy, xx = np.mgrid[-half:half + 1, -half:half + 1].astype(np.float32)
+    r = np.hypot(xx, yy)
+    t = np.zeros_like(r)
+    for f in model.ring_fractions:
+        t += np.exp(-0.5 * ((r - f * radius_px) / 0.8) ** 2)
+    return t
+
+
+def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), radius_range=(8.0, 200.0),
+                   template: np.ndarray | None = None, mask_rows: tuple[int, int] | None = None):
+    """Find the roundel in a whole frame: returns (u, v, radius_px, score) or RoundelFailure.
+
+    ``template``: a user's grey roundel image (cropped to the outer ring; its
+    outer radius is taken as half its width).
+    """
+    H, W = gray.shape
+    f = int(np.clip(np.floor(radius_range[0] / 5.0), 1, 4))
+    small = cv2.resize(gray, (W // f, H // f), interpolation=cv2.INTER_AREA) if f > 1 else gray
+    edges = _edge_image(small)
+    user = None
+    if template is not None:
+        user = _edge_image(np.asarray(template, np.float32))
+        user_r = template.shape[1] / 2.0
+    best = (-2.0, 0.0, 0.0, 0.0)
+    r = radius_range[0]
+    while r <= radius_range[1]:
+        rs = r / f
+        if user is not None:
+            size = int(round(user.shape[1] * rs / user_r)) | 1
+            tmpl = cv2.resize(user, (size, size), interpolation=cv2.INTER_AREA)
+        else:
+            tmpl = ring_template(rs, model)
+        if tmpl.shape[0] < small.shape[0] and tmpl.shape[1] < small.shape[1]:
+            res = cv2.matchTemplate(edges, tmpl, cv2.TM_CCOEFF_NORMED)
+            # weight the shape score by the edge strength on the rings, so that faint
+            # texture (sky, clouds) that happens to correlate cannot win
+            strength = cv2.matchTemplate(edges, tmpl / tmpl.sum(), cv2.TM_CCORR)
+            score = res * np.sqrt(np.maximum(strength, 0.0))
+            _, mx, _, loc = cv2.minMaxLoc(score)
+            if res[loc[1], loc[0]] > 0.2 and mx > best[0]:
+                cu = (loc[0] + (tmpl.shape[1] - 1) / 2.0) * f + (f - 1) / 2.0
+                cv = (loc[1] + (tmpl.shape[0] - 1) / 2.0) * f + (f - 1) / 2.0
+                best = (mx, cu, cv, r)
+        r *= 1.08
+    if best[0] <= 0.0:
+        return RoundelFailure("no-roundel")
+    return best[1], best[2], best[3], best[0]
+
+
+def ring_fractions_from_profile(gray: np.ndarray, u: float, v: float, radius: float,
+                                max_rings: int = 4) -> tuple[tuple[float, ...], float]:
+    """The ring edges seen in the azimuthally averaged radial profile about (u, v).
+
+    Returns (fractions of the outer edge radius, outer edge radius px). Only edges
+    at least 5 px from the centre and a fifth as strong as the strongest are kept.
+    """
+    rr = np.arange(0.0, 1.3 * radius, 0.25, dtype=np.float32)
+    ang = np.linspace(0, 2 * np.pi, 128, endpoint=False, dtype=np.float32)
+    mx = (u + rr[None, :] * np.cos(ang)[:, None]).astype(np.float32)
+    my = (v + rr[None, :] * np.sin(ang)[:, None]).astype(np.float32)
+    prof = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).mean(axis=0)
+    d = np.abs(np.gradient(cv2.GaussianBlur(prof[None, :].astype(np.float64), (0, 0), 2.0)[0]))
+    peaks = [i for i in range(1, len(d) - 1) if d[i] >= d[i - 1] and d[i] > d[i + 1] and rr[i] >= 5.0]
+    if not peaks:
+        return (1.0,), radius
+    strongest = max(d[i] for i in peaks)
+    keep = sorted((i for i in peaks if d[i] >= strongest / 5.0), key=lambda i: -d[i])[:max_rings]
+    radii = sorted((float(rr[i]) for i in keep), reverse=True)
+    outer = radii[0]
+    return tuple(r / outer for r in radii), outer
+
+
+def _circle_points(img: np.ndarray, u: float, v: float, radius: float, half: int, step: int):
+    """Edge samples on one circle: row profiles where the normal is near u, column profiles elsewhere.
+
+    Returns (profiles (E, 2*half+1), fixed coordinate (E,), start (E,), along_u (E,) bool).
+    """
+    H, W = img.shape
+    k = np.arange(-int(radius / np.sqrt(2.0)), int(radius / np.sqrt(2.0)) + 1, step)
+    out = []
+    for along_u, (c_fix, c_var, size_fix) in ((True, (v, u, H)), (False, (u, v, W))):
+        fix = np.rint(c_fix).astype(int) + k
+        off = np.sqrt(np.maximum(radius**2 - (fix - c_fix) ** 2, 0.0))
+        for sgn in (-1.0, 1.0):
+            centre = c_var + sgn * off
+            start = np.rint(centre).astype(int) - half
+            lim = W if along_u else H
+            ok = (fix >= 0) & (fix < size_fix) & (start >= 0) & (start + 2 * half < lim)
+            fx, st = fix[ok], start[ok]
+            idx = st[:, None] + np.arange(2 * half + 1)[None, :]
+            prof = img[fx[:, None], idx] if along_u else img[idx, fx[:, None]]
+            if sgn < 0:
+                prof = prof[:, ::-1]  # always scan outward: inside -> outside
+            out.append((prof, fx.astype(float), st.astype(float), np.full(len(fx), along_u), np.full(len(fx), sgn)))
+    prof = np.concatenate([o[0] for o in out])
+    return (prof, np.concatenate([o[1] for o in out]), np.concatenate([o[2] for o in out]),
+            np.concatenate([o[3] for o in out]), np.concatenate([o[4] for o in out]))
+
+
+def refine_roundel(img: np.ndarray, u: float, v: float, radius: float, fractions: tuple[float, ...], *,
+                   half: int = 5, step: int = 1, origin: tuple[float, float] = (0.0, 0.0),
+                   iterations: int = 2):
+    """Subpixel centre and ring radii by a robust concentric-circle fit.
+
+    ``img``: float grey region; ``u, v`` the centre guess in region pixels;
+    ``origin`` is added to the returned centre (the region's offset in the frame).
+    Returns a :class:`RoundelFit` or a :class:`RoundelFailure` (``no-roundel``).
+    """
+    cu, cv_ = float(u), float(v)
+    radii = [f * radius for f in fractions]
+    for _ in range(iterations):
+        pts, sig, ring, snr, blur = [], [], [], [], []
+        for kr, rk in enumerate(radii):
+            if rk < 4.0:
+                continue
+            prof, fix, start, along_u, sgn = _circle_points(img, cu, cv_, rk, half, step)
+            if len(prof) < 8:
+                continue
+            x = np.arange(2 * half + 1, dtype=float)
+            fit = fit_erf_edges(prof, x)
+            pos = np.where(sgn < 0, start + 2 * half - fit.x0, start + fit.x0)
+            pu = np.where(along_u, pos, fix)
+            pv = np.where(along_u, fix, pos)
+            ok = fit.ok
+            pts.append(np.stack([pu[ok], pv[ok]], axis=1))
+            sig.append(fit.sigma_x0[ok])
+            ring.append(np.full(np.count_nonzero(ok), kr))
+            snr.append(np.abs(fit.contrast[ok]) / np.maximum(fit.noise[ok], 1e-6))
+            blur.append(fit.s[ok])
+        if not pts:
+            return RoundelFailure("no-roundel")
+        P = np.concatenate(pts)
+        S = np.concatenate(sig)
+        R = np.concatenate(ring)
+        if len(P) < 20:
+            return RoundelFailure("no-roundel")
+        res = _fit_concentric(P, S, R, cu, cv_, radii)
+        if res is None:
+            return RoundelFailure("no-roundel")
+        cu, cv_, radii, cov, inl, chi = res
+        n_expected = sum(5.66 * r / step for r in radii if r >= 4.0)
+    frac_in = float(np.count_nonzero(inl)) / max(n_expected, 1.0)
+    if frac_in < 0.5:
+        return RoundelFailure("no-roundel")
+    snr_all = float(np.median(np.concatenate(snr)))
+    blur_px = float(np.median(np.concatenate(blur)))
+    # a blurred disc's half-contrast contour lies sigma_e^2 / (2 R) inside its edge
+    radii = [r + blur_px**2 / (2.0 * r) for r in radii]
+    sigma = float(np.sqrt(0.5 * (cov[0, 0] + cov[1, 1])))
+    quality = float(np.clip(frac_in, 0, 1) * np.clip(snr_all / 10.0, 0, 1))
+    return RoundelFit(u=cu + origin[0], v=cv_ + origin[1], diameter=2.0 * radii[0],
+                      sigma=sigma, sigma_diameter=2.0 * float(np.sqrt(cov[2, 2])), quality=quality,
+                      radii=tuple(radii), n_points=int(np.count_nonzero(inl)),
+                      blur=blur_px, snr=snr_all)
+
+
+def _fit_concentric(P, S, ring, cu, cv_, radii, iterations: int = 8, huber: float = 2.0, reject: float = 5.0):
+    """Gauss-Newton fit of circles sharing one centre: params (cu, cv, r_0, ..., r_K)."""
+    K = len(radii)
+    theta = np.array([cu, cv_] + list(radii), float)
+    # a point measured along u has error S along u; its radial error is S |n_u|
+    w = np.ones(len(P))
+    for _ in range(iterations):
+        d = P - theta[:2]
+        dist = np.hypot(d[:, 0], d[:, 1])
+        n = d / np.maximum(dist, 1e-9)[:, None]
+        sr = np.maximum(S * np.maximum(np.abs(n[:, 0]), np.abs(n[:, 1])), 1e-4)
+        r = dist - theta[2 + ring]
+        z = r / sr
+        scale = max(1.4826 * float(np.median(np.abs(z))), 1.0)
+        keep = np.abs(z) < reject * scale
+        w = keep * np.where(np.abs(z) <= huber * scale, 1.0, huber * scale / np.maximum(np.abs(z), 1e-12)) / sr**2
+        Jm = np.zeros((len(P), 2 + K))
+        Jm[:, 0] = -n[:, 0]
+        Jm[:, 1] = -n[:, 1]
+        Jm[np.arange(len(P)), 2 + ring] = -1.0
+        present = np.zeros(2 + K, bool)
+        present[:2] = True
+        present[2 + np.unique(ring[keep])] = True
+        A = (Jm * w[:, None]).T @ Jm
+        A = A[np.ix_(present, present)]
+        g = (Jm * w[:, None]).T @ r
+        try:
+            step = np.linalg.solve(A, -g[present])
+        except np.linalg.LinAlgError:
+            return None
+        full = np.zeros(2 + K)
+        full[present] = step
+        theta += full
+        if np.max(np.abs(full[:2])) < 1e-5:
+            break
+    chi2 = float(np.sum(w * r**2) / max(np.count_nonzero(keep) - 2 - K, 1))
+    cov_p = np.linalg.inv(A) * max(chi2, 1.0)
+    cov = np.zeros((2 + K, 2 + K))
+    cov[np.ix_(present, present)] = cov_p
+    return theta[0], theta[1], list(theta[2:]), cov, keep, chi2
+
+
+def locate_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), radius_range=(10.0, 200.0),
+                   template: np.ndarray | None = None):
+    """Whole-frame search, then refinement with the ring edges seen about the found centre.
+
+    Returns (RoundelFit, fractions) or (RoundelFailure, None).
+    """
+    found = search_roundel(gray, model=model, radius_range=radius_range, template=template)
+    if not found:
+        return found, None
+    u, v, r, _ = found
+    first = refine_roundel(gray, u, v, r, model.ring_fractions)
+    if first:
+        u, v, r = first.u, first.v, first.diameter / 2.0
+    fractions, outer = ring_fractions_from_profile(gray, u, v, r)
+    fit = refine_roundel(gray, u, v, outer, fractions)
+    if not fit and first:
+        return first, model.ring_fractions
+    return fit, (fractions if fit else None)

@@ -1,0 +1,309 @@
+"""The store: its silhouette's two straight edges give the axis, its end caps the tail and nose.
+
+The store is a body of revolution: an elliptic tail, a cylinder, an elliptic nose.
+In the image its silhouette is a capsule whose two long edges are parallel lines.
+
+1. Long edges: in every column over the cylinder, erf-step fits of the raw pixels
+   across the predicted top and bottom edges give subpixel edge points; each edge is a
+   Huber/rejection line fit (robust to the pylon, a fin, scratches). Only columns where
+   the silhouette's width equals the cylinder's are used, so that the caps do not bend
+   the lines. The axis is the mid-line; its slope gives the axis angle.
+2. Caps: lines parallel to the axis at offsets n across it are sampled (bicubic) and the
+   silhouette's end located on each by an erf fit; the end positions s(n) are fitted by
+   the ellipse s(n) = s_c -+ a sqrt(1 - n^2 / b^2) (b the cylinder radius; - at the tail), and the
+   vertex s_c -+ a is the aftmost (tail) or foremost (nose) point. A blurred convex
+   outline's half-contrast contour lies sigma_e^2 kappa / 2 inside the true one
+   (kappa = a / b^2 at the vertex), which is added back.
+3. Apparent length: nose vertex minus tail vertex along the axis.
+
+Search (first frame, recovery): an outline template of the capsule at the expected
+size is correlated with the gradient magnitude of the reduced frame over a fan of
+angles about the flight direction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+
+from dropfilm.locate.edges import column_profiles, fit_erf_edges, robust_line
+
+
+@dataclass(frozen=True)
+class StorePose:
+    """The store in the image: tail point (u, v) px, axis image angle phi (tail to nose,
+    degrees from +u toward +v), apparent length and radius px, cap semi-axes px."""
+
+    tail_u: float
+    tail_v: float
+    phi_deg: float
+    length: float
+    radius: float
+    tail_a: float
+    nose_a: float
+
+    @property
+    def e(self) -> np.ndarray:
+        p = np.radians(self.phi_deg)
+        return np.array([np.cos(p), np.sin(p)])
+
+    def point(self, s: float, n: float = 0.0) -> np.ndarray:
+        e = self.e
+        return np.array([self.tail_u, self.tail_v]) + s * e + n * np.array([-e[1], e[0]])
+
+
+@dataclass(frozen=True)
+class StoreFit:
+    pose: StorePose
+    sigma_tail: float        # px, per coordinate
+    sigma_phi_deg: float
+    sigma_length: float
+    quality: float
+    blur: float
+    snr: float
+    n_edge_points: int
+
+
+@dataclass(frozen=True)
+class StoreFailure:
+    reason: str
+
+    def __bool__(self) -> bool:
+        return False
+
+
+def _silhouette_edges(gray, cols, centre_rows, side: float, search: int, out: int = 6, inn: int = 3):
+    """Subpixel silhouette edge rows in the given columns, scanning from the sky inward.
+
+    The edge is first placed at the strongest gradient of the right sign within
+    +-``search`` px, then fitted (erf step) on a window reaching ``out`` px into the sky
+    and only ``inn`` px into the body: a metal body of revolution darkens steeply at its
+    limb, and a window deep inside would bend the step model.
+    ``side`` -1: the sky is above (smaller v), +1: below.
+    """
+    prof, first, inside = column_profiles(gray, cols, centre_rows, search)
+    if side > 0:
+        prof = prof[:, ::-1]                        # scan from the sky side
+    d = np.diff(prof, axis=1)
+    sky = np.median(prof[:, :3], axis=1)
+    body_darker = np.median(prof[:, -3:], axis=1) < sky
+    score = np.where(body_darker[:, None], -d, d)
+    k = np.argmax(score, axis=1)                     # edge between samples k and k+1
+    lo = np.clip(k + 1 - out, 0, prof.shape[1] - out - inn)
+    idx = lo[:, None] + np.arange(out + inn)[None, :]
+    win = np.take_along_axis(prof, idx, axis=1)
+    fit = fit_erf_edges(win, np.arange(out + inn, dtype=float))
+    pos_scan = lo + fit.x0                           # along the scan from the sky
+    rows = np.where(side > 0, first + 2 * search - pos_scan, first + pos_scan)
+    return rows, fit, fit.ok & inside
+
+
+def _edges_of_store(gray, pose: StorePose, half: int, s_lo: float, s_hi: float, step: int):
+    """Top/bottom edge points over the columns of s in [s_lo, s_hi] (axis nearly horizontal)."""
+    e = pose.e
+    t0 = np.array([pose.tail_u, pose.tail_v])
+    ua = t0[0] + s_lo * e[0]
+    ub = t0[0] + s_hi * e[0]
+    cols = np.arange(int(np.ceil(min(ua, ub))), int(np.floor(max(ua, ub))) + 1, step)
+    slope = e[1] / e[0]
+    v_axis = t0[1] + (cols - t0[0]) * slope
+    off = pose.radius * np.sqrt(1 + slope * slope)
+    out = []
+    for side in (-1.0, 1.0):
+        rows, fit, ok = _silhouette_edges(gray, cols, v_axis + side * off, side, half)
+        out.append((cols.astype(float), rows, fit, ok))
+    return out
+
+
+def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half: int = 5, step: int = 1):
+    """Refine a store pose (predicted or found) in a grey frame region: StoreFit or StoreFailure."""
+    H, W = gray.shape
+    if abs(pose.e[0]) < 0.7:
+        return StoreFailure("store-too-steep")
+    ends = [pose.point(0.0), pose.point(pose.length)]
+    for p in ends:
+        if not (2 <= p[0] <= W - 3 and 2 <= p[1] <= H - 3):
+            return StoreFailure("store-out-of-frame")
+    L = pose.length
+    (u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b) = _edges_of_store(gray, pose, half, 0.04 * L, 0.96 * L, step)
+    both = ok_t & ok_b & (np.sign(f_t.contrast) == np.sign(f_b.contrast))
+    if np.count_nonzero(both) < 20:
+        return StoreFailure("no-store")
+    width = v_b - v_t
+    wm = float(np.median(width[both]))
+    # the cylinder: columns whose width is the cylinder's (caps are narrower)
+    tol = max(0.35, 4.0 * float(np.median(np.hypot(f_t.sigma_x0[both], f_b.sigma_x0[both]))))
+    cyl = both & (np.abs(width - wm) < tol)
+    if np.count_nonzero(cyl) < 15:
+        return StoreFailure("no-store")
+    lt = robust_line(u_t[cyl], v_t[cyl], f_t.sigma_x0[cyl])
+    lb = robust_line(u_b[cyl], v_b[cyl], f_b.sigma_x0[cyl])
+    if lt is None or lb is None:
+        return StoreFailure("no-store")
+    wt, wb = 1.0 / lt.cov[1, 1], 1.0 / lb.cov[1, 1]
+    m = (lt.slope * wt + lb.slope * wb) / (wt + wb)
+    var_m = 1.0 / (wt + wb)
+    uref = 0.5 * (lt.u_ref + lb.u_ref)
+    c_mid = 0.5 * (lt.at(uref) + lb.at(uref))
+    radius = 0.5 * abs(lb.at(uref) - lt.at(uref)) / np.sqrt(1 + m * m)
+    phi = np.degrees(np.arctan(m)) + (180.0 if flying_left else 0.0)
+    # the axis through (uref, c_mid); put the new origin at the foot of the old tail point
+    e = np.array([np.cos(np.radians(phi)), np.sin(np.radians(phi))])
+    a0 = np.array([uref, c_mid])
+    t_old = np.array([pose.tail_u, pose.tail_v])
+    t_foot = a0 + np.dot(t_old - a0, e) * e
+    axis_pose = replace(pose, tail_u=float(t_foot[0]), tail_v=float(t_foot[1]), phi_deg=float(phi),
+                        radius=float(radius))
+    blur = float(np.median(np.concatenate([f_t.s[cyl], f_b.s[cyl]])))
+    tail = _cap_vertex(gray, axis_pose, 0.0, pose.tail_a, -1.0, half, blur)
+    nose = _cap_vertex(gray, axis_pose, pose.length, pose.nose_a, +1.0, half, blur)
+    if tail is None or nose is None:
+        return StoreFailure("no-store")
+    s_tail, sig_st, a_t = tail
+    s_nose, sig_sn, a_n = nose
+    tail_pt = axis_pose.point(s_tail)
+    new = StorePose(tail_u=float(tail_pt[0]), tail_v=float(tail_pt[1]), phi_deg=float(phi),
+                    length=float(s_nose - s_tail), radius=float(radius), tail_a=float(a_t), nose_a=float(a_n))
+    # errors: the tail's along-axis error, and across the axis the mid-line's error at the tail
+    du = tail_pt[0] - uref
+    var_across = 0.25 * (lt.cov[0, 0] + lb.cov[0, 0]) + du * du * var_m
+    sigma_tail = float(np.sqrt(0.5 * (sig_st**2 + var_across)))
+    snr = float(np.median(np.abs(np.concatenate([f_t.contrast[cyl], f_b.contrast[cyl]]))
+                          / np.maximum(np.concatenate([f_t.noise[cyl], f_b.noise[cyl]]), 1e-6)))
+    n_pts = int(np.count_nonzero(lt.inliers) + np.count_nonzero(lb.inliers))
+    expected = 2.0 * max(abs(e[0]) * (L - a_t - a_n), 1.0) / step
+    quality = float(np.clip(n_pts / expected, 0, 1) * np.clip(snr / 10.0, 0, 1))
+    return StoreFit(pose=new, sigma_tail=sigma_tail,
+                    sigma_phi_deg=float(np.degrees(np.sqrt(var_m) / (1 + m * m))),
+                    sigma_length=float(np.hypot(sig_st, sig_sn)), quality=quality, blur=blur, snr=snr,
+                    n_edge_points=n_pts)
+
+
+def _cap_vertex(gray, pose: StorePose, s_end: float, a_guess: float, direction: float, half: int, blur: float):
+    """The cap's vertex along the axis (s, px from the pose's tail) by an ellipse fit of its outline.
+
+    ``direction`` -1 for the tail (the outline is at s < s_end), +1 for the nose.
+    Returns (s_vertex, sigma_s, semi-axis a) or None.
+    """
+    b = pose.radius
+    n = np.arange(-np.floor(0.8 * b), np.floor(0.8 * b) + 1)
+    g = np.sqrt(np.clip(1 - (n / b) ** 2, 0, 1))
+    a_guess = float(np.clip(a_guess, 0.5, 4 * b)) if np.isfinite(a_guess) else b
+    # where each line should meet the outline: s_end for the vertex, moving in by a (1 - g)
+    s_pred = s_end - direction * a_guess * (1 - g)
+    ds = np.arange(-half - 2, half + 3, dtype=float)
+    S = s_pred[:, None] + ds[None, :]                       # (lines, samples), scanning in +s
+    e = pose.e
+    nv = np.array([-e[1], e[0]])
+    mu = pose.tail_u + S * e[0] + n[:, None] * nv[0]
+    mv = pose.tail_v + S * e[1] + n[:, None] * nv[1]
+    prof = cv2.remap(gray, mu.astype(np.float32), mv.astype(np.float32), cv2.INTER_CUBIC,
+                     borderMode=cv2.BORDER_REPLICATE)
+    fit = fit_erf_edges(prof.astype(float), ds)
+    ok = fit.ok
+    if np.count_nonzero(ok) < 5:
+        return None
+    s_obs = s_pred + fit.x0
+    sig = np.maximum(fit.sigma_x0, 1e-3)
+    # s(n) = s_c + direction * a * g(n): linear in (s_c, a); the vertex is s_c + direction * a
+    A = np.stack([np.ones_like(g), direction * g], axis=1)
+    w = ok / sig**2
+    corr = np.zeros_like(g)
+    for _ in range(3):
+        for _ in range(4):
+            Aw = A * w[:, None]
+            try:
+                cov = np.linalg.inv(Aw.T @ A)
+            except np.linalg.LinAlgError:
+                return None
+            p = cov @ (Aw.T @ (s_obs + corr))
+            r = (s_obs + corr - A @ p) / sig
+            scale = max(1.4826 * float(np.median(np.abs(r[ok]))), 1.0)
+            w = ok * (np.abs(r) < 4.0 * scale) * np.where(np.abs(r) < 2 * scale, 1.0, 2 * scale / np.abs(r)) / sig**2
+        s_c, a = float(p[0]), float(p[1])
+        if not (0.2 < a < 6 * b):
+            return None
+        # the blurred outline lies sigma^2 kappa / 2 inside, along its normal; along s that is
+        # sigma^2 kappa / (2 cos beta), with the ellipse's curvature kappa and normal angle beta
+        t = np.arcsin(np.clip(n / b, -1, 1))
+        kappa = a * b / (a**2 * np.sin(t) ** 2 + b**2 * np.cos(t) ** 2) ** 1.5
+        cosb = np.abs(b * np.cos(t)) / np.sqrt(a**2 * np.sin(t) ** 2 + b**2 * np.cos(t) ** 2)
+        corr = direction * blur**2 * kappa / (2.0 * np.maximum(cosb, 0.3))
+    chi2 = float(np.sum(w * (s_obs + corr - A @ p) ** 2) / max(np.count_nonzero(w) - 2, 1))
+    var_v = (cov[0, 0] + cov[1, 1] + 2 * direction * cov[0, 1]) * max(chi2, 1.0)
+    s_vertex = s_c + direction * a
+    return s_vertex, float(np.sqrt(max(var_v, 0.0))), a
+
+
+def capsule_outline(length: float, radius: float, phi_deg: float, cap_a: float) -> np.ndarray:
+    """A thin-line outline of a capsule (elliptic caps of semi-axis cap_a), float32, centred."""
+    half = int(np.ceil(0.5 * length + radius)) + 3
+    t = np.zeros((2 * half + 1, 2 * half + 1), np.float32)
+    s = np.linspace(0, length, max(int(length * 2), 8))
+    hw = np.full_like(s, radius)
+    st = s < cap_a
+    hw[st] = radius * np.sqrt(np.clip(1 - ((cap_a - s[st]) / cap_a) ** 2, 0, 1))
+    sn = s > length - cap_a
+    hw[sn] = radius * np.sqrt(np.clip(1 - ((s[sn] - (length - cap_a)) / cap_a) ** 2, 0, 1))
+    p = np.radians(phi_deg)
+    e = np.array([np.cos(p), np.sin(p)])
+    nv = np.array([-e[1], e[0]])
+    for sgn in (-1, 1):
+        pts = (half + (s - length / 2)[:, None] * e + (sgn * hw)[:, None] * nv)
+        cv2.polylines(t, [np.round(pts * 16).astype(np.int32)], False, 1.0, 1, cv2.LINE_AA, shift=4)
+    return cv2.GaussianBlur(t, (0, 0), 0.7)
+
+
+def search_store(gray: np.ndarray, *, length_px: float, radius_px: float, flying_left: bool,
+                 max_theta_deg: float = 35.0, exclude_above=None, factor: int = 4):
+    """Whole-frame search for the store at a known apparent size: a StorePose or StoreFailure."""
+    H, W = gray.shape
+    small = cv2.resize(gray, (W // factor, H // factor), interpolation=cv2.INTER_AREA)
+    gx = cv2.Sobel(small, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(small, cv2.CV_32F, 0, 1, ksize=3)
+    edges = cv2.magnitude(gx, gy)
+    if exclude_above is not None:
+        # above the fuselage reference edge there is only aircraft
+        v_mid, slope = exclude_above
+        vv = (v_mid + slope * (np.arange(W // factor) * factor - W / 2.0)) / factor
+        rows = np.arange(H // factor)[:, None]
+        edges = edges * (rows > vv[None, :] + 1)
+    base = 180.0 if flying_left else 0.0
+    best = (0.0, None)
+    for d in np.arange(-max_theta_deg, max_theta_deg + 1e-9, 2.0):
+        phi = base + d
+        tmpl = capsule_outline(length_px / factor, radius_px / factor, phi, 1.5 * radius_px / factor)
+        if tmpl.shape[0] >= edges.shape[0] or tmpl.shape[1] >= edges.shape[1]:
+            continue
+        res = cv2.matchTemplate(edges, tmpl, cv2.TM_CCOEFF_NORMED)
+        strength = cv2.matchTemplate(edges, tmpl / tmpl.sum(), cv2.TM_CCORR)
+        score = res * np.sqrt(np.maximum(strength, 0.0))
+        _, mx, _, loc = cv2.minMaxLoc(score)
+        if mx > best[0]:
+            c = np.array([loc[0] + (tmpl.shape[1] - 1) / 2.0, loc[1] + (tmpl.shape[0] - 1) / 2.0]) * factor
+            c += (factor - 1) / 2.0
+            best = (mx, (c, phi))
+    if best[1] is None:
+        return StoreFailure("no-store")
+    c, phi = best[1]
+    e = np.array([np.cos(np.radians(phi)), np.sin(np.radians(phi))])
+    tail = c - 0.5 * length_px * e
+    return StorePose(tail_u=float(tail[0]), tail_v=float(tail[1]), phi_deg=float(phi), length=float(length_px),
+                     radius=float(radius_px), tail_a=1.5 * radius_px, nose_a=1.5 * radius_px)
+
+
+def locate_store(gray: np.ndarray, guess: StorePose, *, flying_left: bool, rounds: int = 3):
+    """Refine from a rough pose (search result) until it settles: StoreFit or StoreFailure."""
+    pose = guess
+    fit: StoreFit | StoreFailure = StoreFailure("no-store")
+    for k in range(rounds):
+        fit = measure_store(gray, pose, flying_left=flying_left, half=8 if k == 0 else 5)
+        if not fit:
+            return fit
+        moved = np.hypot(fit.pose.tail_u - pose.tail_u, fit.pose.tail_v - pose.tail_v)
+        pose = fit.pose
+        if moved < 0.05 and k > 0:
+            break
+    return fit

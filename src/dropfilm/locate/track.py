@@ -1,0 +1,208 @@
+"""Frame-to-frame tracking: each frame's search predicted from the last, recovery when it fails.
+
+The roundel and the fuselage edge are fixed on the parent aircraft, so the
+roundel's shift between frames is the view's jitter; it is applied to the
+predictions of the fuselage edge and of the store (whose own motion is
+extrapolated at constant velocity from the last two measured frames). Only
+regions of interest around the predictions are examined; the whole frame is
+searched at the first frame and whenever a prediction fails (recovery).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+
+from dropfilm.config import FilmConfig
+from dropfilm.locate import axis as axis_mod
+from dropfilm.locate import roundel as roundel_mod
+from dropfilm.locate import store as store_mod
+from dropfilm.trajectory import FrameMeasurement
+
+log = logging.getLogger(__name__)
+
+
+def _wrap_deg(a: float) -> float:
+    return (a + 180.0) % 360.0 - 180.0
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """One frame's measurement plus the detections (for overlays)."""
+
+    measurement: FrameMeasurement
+    roundel: roundel_mod.RoundelFit | None
+    edge: axis_mod.EdgeLine | None
+    store: store_mod.StoreFit | None
+
+
+class FilmReader:
+    """Measures the frames of one film in order, carrying the tracking state.
+
+    Parameters
+    ----------
+    cfg : FilmConfig
+        The film's configuration (flight direction, store size, roundel size).
+    template : ndarray, optional
+        A grey roundel template (cropped to the outer ring).
+    """
+
+    def __init__(self, cfg: FilmConfig, *, template: np.ndarray | None = None):
+        self.cfg = cfg
+        self.flying_left = cfg.film.flight_direction == "left"
+        self.template = template
+        self.fractions: tuple[float, ...] | None = None
+        self.roundel: roundel_mod.RoundelFit | None = None
+        self.edge: axis_mod.EdgeLine | None = None
+        self.history: list[tuple[int, store_mod.StorePose]] = []
+        self.store_size: tuple[float, float] | None = None    # (length, radius) px at the reference zoom
+        self.roundel_ref: float | None = None                # roundel diameter px when store_size was taken
+
+    # ------------------------------------------------------------------ roundel
+    def _roundel(self, gray: np.ndarray):
+        r = self.roundel
+        if r is not None:
+            R = r.diameter / 2.0
+            m = int(R * 1.3 + 20)
+            u0, v0 = int(max(r.u - m, 0)), int(max(r.v - m, 0))
+            roi = gray[v0:int(r.v + m) + 1, u0:int(r.u + m) + 1]
+            found = roundel_mod.search_roundel(roi, radius_range=(0.9 * R, 1.1 * R), template=self.template)
+            if found:
+                fit = roundel_mod.refine_roundel(roi, found[0], found[1], R, self.fractions, origin=(u0, v0))
+                if fit and abs(fit.diameter / r.diameter - 1) < 0.1:
+                    return fit
+        fit, fractions = roundel_mod.locate_roundel(gray, template=self.template)
+        if fit:
+            self.fractions = fractions
+        return fit
+
+    # ------------------------------------------------------------------ aircraft edge
+    def _edge(self, gray: np.ndarray, shift: np.ndarray, exclude):
+        e = self.edge
+        if e is not None:
+            v_pred = e.v_mid + shift[1] - e.slope * shift[0]
+            fit = axis_mod.refine_reference_edge(gray, v_pred, e.slope, sign=e.sign)
+            if fit and abs(fit.v_mid - v_pred) < 4.0:
+                return fit
+        return axis_mod.locate_reference_edge(gray, exclude=exclude)
+
+    # ------------------------------------------------------------------ store
+    def _expected_store_size(self, roundel_diam: float | None, width: int):
+        s = self.cfg.store
+        d_over_l = np.sqrt(4.0 * s.reference_area_m2 / np.pi) / s.length_m
+        if self.store_size is not None:
+            L, b = self.store_size
+            k = roundel_diam / self.roundel_ref if (roundel_diam and self.roundel_ref) else 1.0
+            return [(L * k, b * k)]
+        D_m = self.cfg.film.roundel_diameter_m
+        if D_m and roundel_diam:
+            L = s.length_m * roundel_diam / D_m
+            return [(L, 0.5 * d_over_l * L)]
+        sizes, L = [], width / 12.0
+        while L < width / 1.5:
+            sizes.append((L, 0.5 * d_over_l * L))
+            L *= 1.12
+        return sizes
+
+    def _predict_store(self, frame: int, shift: np.ndarray) -> store_mod.StorePose | None:
+        if not self.history:
+            return None
+        f1, p1 = self.history[-1]
+        pose = replace(p1, tail_u=p1.tail_u + shift[0], tail_v=p1.tail_v + shift[1])
+        if len(self.history) >= 2:
+            f0, p0 = self.history[-2]
+            k = (frame - f1) / max(f1 - f0, 1)
+            if k <= 3:
+                pose = replace(pose, tail_u=pose.tail_u + k * (p1.tail_u - p0.tail_u),
+                               tail_v=pose.tail_v + k * (p1.tail_v - p0.tail_v),
+                               phi_deg=p1.phi_deg + k * _wrap_deg(p1.phi_deg - p0.phi_deg))
+        return pose
+
+    def _store(self, gray, frame, shift, roundel_diam, exclude_above):
+        pred = self._predict_store(frame, shift)
+        if pred is not None:
+            fit = store_mod.measure_store(gray, pred, flying_left=self.flying_left)
+            if fit:
+                fit2 = store_mod.measure_store(gray, fit.pose, flying_left=self.flying_left)
+                fit = fit2 if fit2 else fit
+            if fit and np.hypot(fit.pose.tail_u - pred.tail_u, fit.pose.tail_v - pred.tail_v) < 6.0:
+                return fit
+            if not fit and fit.reason == "store-out-of-frame":
+                return fit
+        best = None
+        for L, b in self._expected_store_size(roundel_diam, gray.shape[1]):
+            found = store_mod.search_store(gray, length_px=L, radius_px=b, flying_left=self.flying_left,
+                                           exclude_above=exclude_above)
+            if not found:
+                continue
+            fit = store_mod.locate_store(gray, found, flying_left=self.flying_left)
+            if fit and (best is None or fit.quality > best.quality):
+                best = fit
+        if best is None:
+            return store_mod.StoreFailure("no-store")
+        return best
+
+    # ------------------------------------------------------------------ one frame
+    def measure(self, frame: int, gray: np.ndarray, file: str = "") -> FrameResult:
+        """Measure one grey float frame (H, W) in [0, 1]."""
+        prev = self.roundel
+        rfit = self._roundel(gray)
+        if not rfit:
+            return FrameResult(FrameMeasurement(frame=frame, file=file, reason="no-roundel"), None, None, None)
+        shift = np.array([rfit.u - prev.u, rfit.v - prev.v]) if prev is not None else np.zeros(2)
+        self.roundel = rfit
+        efit = self._edge(gray, shift, (rfit.u, rfit.v, rfit.diameter / 2.0))
+        if not efit:
+            self.edge = None
+            return FrameResult(FrameMeasurement(frame=frame, file=file, reason="no-aircraft-edge",
+                                                roundel_u_px=rfit.u, roundel_v_px=rfit.v,
+                                                roundel_diam_px=rfit.diameter), rfit, None, None)
+        self.edge = efit
+        sfit = self._store(gray, frame, shift, rfit.diameter, (efit.v_mid, efit.slope))
+        psi = efit.angle_deg + (180.0 if self.flying_left else 0.0)
+        base = dict(frame=frame, file=file, roundel_u_px=rfit.u, roundel_v_px=rfit.v,
+                    roundel_diam_px=rfit.diameter, aircraft_axis_deg=psi, sigma_roundel_px=rfit.sigma)
+        if not sfit:
+            return FrameResult(FrameMeasurement(reason=sfit.reason, **base), rfit, efit, None)
+        p = sfit.pose
+        if self.store_size is None:
+            self.store_size = (p.length, p.radius)
+            self.roundel_ref = rfit.diameter
+        self.history = (self.history + [(frame, p)])[-2:]
+        sgn = -1.0 if self.flying_left else 1.0
+        theta = sgn * _wrap_deg(p.phi_deg - psi)
+        m = FrameMeasurement(tail_u_px=p.tail_u, tail_v_px=p.tail_v, axis_deg=theta, length_px=p.length,
+                             sigma_tail_px=sfit.sigma_tail,
+                             sigma_axis_deg=float(np.hypot(sfit.sigma_phi_deg, efit.sigma_angle_deg)),
+                             sigma_length_px=sfit.sigma_length,
+                             quality=float(min(rfit.quality, efit.quality, sfit.quality)), **base)
+        return FrameResult(m, rfit, efit, sfit)
+
+
+def draw_overlay(image_gray: np.ndarray, result: FrameResult) -> np.ndarray:
+    """A BGR 8-bit QA image: roundel (green), fuselage edge (blue), store axis and ends (red)."""
+    img = cv2.cvtColor(np.clip(image_gray * 255.0, 0, 255).astype(np.uint8), cv2.COLOR_GRAY2BGR)
+    sh = 4
+    k = float(1 << sh)
+    if result.roundel is not None:
+        r = result.roundel
+        for rad in r.radii:
+            cv2.circle(img, (int(r.u * k), int(r.v * k)), int(rad * k), (0, 255, 0), 1, cv2.LINE_AA, sh)
+    if result.edge is not None:
+        e = result.edge
+        u0, u1 = e.u_span
+        cv2.line(img, (int(u0 * k), int(e.v_at(u0) * k)), (int(u1 * k), int(e.v_at(u1) * k)),
+                 (255, 128, 0), 1, cv2.LINE_AA, sh)
+    if result.store is not None:
+        p = result.store.pose
+        t, n = p.point(0.0), p.point(p.length)
+        cv2.line(img, (int(t[0] * k), int(t[1] * k)), (int(n[0] * k), int(n[1] * k)), (0, 0, 255), 1, cv2.LINE_AA, sh)
+        for q in (t, n):
+            cv2.circle(img, (int(q[0] * k), int(q[1] * k)), int(3 * k), (0, 0, 255), 1, cv2.LINE_AA, sh)
+    reason = result.measurement.reason
+    if reason:
+        cv2.putText(img, reason, (10, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.8, (0, 0, 255), 2, cv2.LINE_AA)
+    return img
