@@ -103,7 +103,9 @@ def draw(sc: Scene) -> np.ndarray:
     u1 = int(min(corners[:, 0].max() + b + 4, W))
     v0 = int(max(corners[:, 1].min() - b - 3, 0))
     v1 = int(min(corners[:, 1].max() + b + 4, H))
-    c = _supersample(inside, u0, v0, u1, v1)
+    if u1 <= u0 or v1 <= v0:     # the store is outside the picture
+        u0 = u1 = v0 = v1 = 0
+    c = _supersample(inside, u0, v0, u1, v1) if u1 > u0 else np.zeros((0, 0))
     Vb, Ub = np.mgrid[v0:v1, u0:u1].astype(np.float64)
     n = ((Ub - tu) * nrm[0] + (Vb - tv) * nrm[1]) / b
     limb = sc.shading * np.sqrt(np.clip(1 - n**2, 0, 1)) + (1 - sc.shading)

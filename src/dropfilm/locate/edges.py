@@ -46,22 +46,47 @@ def _solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
     Vectorised over E (much faster than a batched LAPACK call for n = 4); a
     singular system gives non-finite entries, which the callers reject.
     """
-    A = A.copy()
-    x = b.copy()
     n = A.shape[1]
+    M = [[A[:, i, j].copy() for j in range(n)] for i in range(n)]
+    x = [b[:, i].copy() for i in range(n)]
     with np.errstate(invalid="ignore", divide="ignore"):
         for k in range(n):
-            piv = A[:, k, k]
+            inv = 1.0 / M[k][k]
             for i in range(k + 1, n):
-                f = A[:, i, k] / piv
-                A[:, i, k:] -= f[:, None] * A[:, k, k:]
-                x[:, i] -= f * x[:, k]
+                f = M[i][k] * inv
+                for j in range(k + 1, n):
+                    M[i][j] -= f * M[k][j]
+                x[i] -= f * x[k]
         for k in range(n - 1, -1, -1):
-            x[:, k] = (x[:, k] - np.sum(A[:, k, k + 1:] * x[:, k + 1:], axis=1)) / A[:, k, k]
+            acc = x[k]
+            for j in range(k + 1, n):
+                acc = acc - M[k][j] * x[j]
+            x[k] = acc / M[k][k]
+    return np.stack(x, axis=1)
+
+
+def _solve_lists(A: list, b: list) -> list:
+    """Gaussian elimination of n x n systems given as nested lists of (E,) arrays."""
+    n = len(b)
+    M = [[A[i][j].copy() for j in range(n)] for i in range(n)]
+    x = [b[i].copy() for i in range(n)]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for k in range(n):
+            inv = 1.0 / M[k][k]
+            for i in range(k + 1, n):
+                f = M[i][k] * inv
+                for j in range(k + 1, n):
+                    M[i][j] -= f * M[k][j]
+                x[i] -= f * x[k]
+        for k in range(n - 1, -1, -1):
+            acc = x[k]
+            for j in range(k + 1, n):
+                acc = acc - M[k][j] * x[j]
+            x[k] = acc / M[k][k]
     return x
 
 
-def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, iterations: int = 6,
+def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, iterations: int = 4,
                   s_bounds: tuple[float, float] = (0.25, 6.0)) -> EdgeFit:
     """Fit an erf step to each row of ``profiles`` (E, J) sampled at ``x`` (J,) or (E, J).
 
@@ -69,53 +94,51 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
     the initial levels the profile's two ends. A fit is ``ok`` when it converged
     with x0 inside the sampled span and the contrast at least 4x the residual noise.
     """
-    P = np.asarray(profiles, float)
-    E, J = P.shape
-    X = np.broadcast_to(np.asarray(x, float), (E, J))
+    # layout (J, E): the sums over a profile's samples run over contiguous rows (fast)
+    P = np.ascontiguousarray(np.asarray(profiles, float).T)
+    J, E = P.shape
+    X = np.ascontiguousarray(np.broadcast_to(np.asarray(x, float).T if np.ndim(x) == 2 else
+                                             np.asarray(x, float)[:, None], (J, E)))
     k = max(1, J // 6)
-    a = P[:, :k].mean(axis=1)
-    c = P[:, -k:].mean(axis=1) - a
-    g = np.abs(np.diff(P, axis=1))
-    xm = 0.5 * (X[:, 1:] + X[:, :-1])
-    x0 = np.sum(g * xm, axis=1) / np.maximum(np.sum(g, axis=1), 1e-12)
+    a = P[:k].mean(axis=0)
+    c = P[-k:].mean(axis=0) - a
+    g = np.abs(np.diff(P, axis=0))
+    xm = 0.5 * (X[1:] + X[:-1])
+    x0 = np.sum(g * xm, axis=0) / np.maximum(np.sum(g, axis=0), 1e-12)
     s = np.full(E, float(s0))
-    lo, hi = X[:, 0], X[:, -1]
+    lo, hi = X[0], X[-1]
     for it in range(iterations + 1):
-        z = (X - x0[:, None]) / s[:, None]
+        z = (X - x0) / s
         phi = 0.5 * (1.0 + erf(z * (1.0 / _SQRT2)))
         dens = _INV_SQRT2PI * np.exp(-0.5 * z * z)
-        r = P - (a[:, None] + c[:, None] * phi)
+        r = P - (a + c * phi)
         # Jacobian columns d model / d (a, c, x0, s)
-        j2 = dens * (-c / s)[:, None]
+        j2 = dens * (-c / s)
         j3 = j2 * z
         cols = (None, phi, j2, j3)
-        A = np.empty((E, 4, 4))
-        b = np.empty((E, 4))
-        A[:, 0, 0] = J
-        b[:, 0] = r.sum(axis=1)
+        A = [[None] * 4 for _ in range(4)]
+        bb = [r.sum(axis=0)]
+        A[0][0] = np.full(E, float(J))
         for p_ in range(1, 4):
-            A[:, 0, p_] = A[:, p_, 0] = cols[p_].sum(axis=1)
-            b[:, p_] = np.sum(cols[p_] * r, axis=1)
+            A[0][p_] = A[p_][0] = cols[p_].sum(axis=0)
+            bb.append(np.einsum("je,je->e", cols[p_], r))
             for q_ in range(p_, 4):
-                A[:, p_, q_] = A[:, q_, p_] = np.sum(cols[p_] * cols[q_], axis=1)
-        A += 1e-12 * np.eye(4) * np.trace(A, axis1=1, axis2=2)[:, None, None]
+                A[p_][q_] = A[q_][p_] = np.einsum("je,je->e", cols[p_], cols[q_])
         if it == iterations:
             break
-        step = _solve_spd(A, b)
-        step[:, 2] = np.clip(step[:, 2], -1.5, 1.5)
-        step[:, 3] = np.clip(step[:, 3], -0.5 * s, 0.5 * s)
-        a += step[:, 0]
-        c += step[:, 1]
-        x0 += step[:, 2]
-        s = np.clip(s + step[:, 3], *s_bounds)
-        if np.all(np.abs(step[:, 2]) < 2e-3):
+        step = _solve_lists(A, bb)
+        dx = np.clip(step[2], -1.5, 1.5)
+        a = a + step[0]
+        c = c + step[1]
+        x0 = x0 + dx
+        s = np.clip(s + np.clip(step[3], -0.5 * s, 0.5 * s), *s_bounds)
+        if np.max(np.abs(dx)) < 1e-3:
             iterations = it + 1
     dof = max(J - 4, 1)
-    noise = np.sqrt(np.sum(r * r, axis=1) / dof)
+    noise = np.sqrt(np.einsum("je,je->e", r, r) / dof)
     with np.errstate(invalid="ignore", divide="ignore"):
-        e2 = np.zeros((E, 4))
-        e2[:, 2] = 1.0
-        cov_x0 = _solve_spd(A, e2)[:, 2]
+        zero = np.zeros(E)
+        cov_x0 = _solve_lists(A, [zero, zero, np.ones(E), zero])[2]
         sig = np.sqrt(np.maximum(cov_x0, 0.0)) * noise
     ok = (np.isfinite(x0) & (x0 > lo + 0.5) & (x0 < hi - 0.5) & np.isfinite(sig)
           & (np.abs(c) > 4.0 * noise) & (s < s_bounds[1] * 0.999))

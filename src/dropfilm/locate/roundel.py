@@ -72,30 +72,38 @@ def ring_template(radius_px: float, model: RoundelModel) -> np.ndarray:
 
 
 def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), radius_range=(8.0, 200.0),
-                   template: np.ndarray | None = None, mask_rows: tuple[int, int] | None = None):
+                   template: np.ndarray | None = None, step: float = 1.1):
     """Find the roundel in a whole frame: returns (u, v, radius_px, score) or RoundelFailure.
 
     ``template``: a user's grey roundel image (cropped to the outer ring; its
     outer radius is taken as half its width).
     """
     H, W = gray.shape
-    f = int(np.clip(np.floor(radius_range[0] / 5.0), 1, 4))
-    small = cv2.resize(gray, (W // f, H // f), interpolation=cv2.INTER_AREA) if f > 1 else gray
-    edges = _edge_image(small)
+    pyramid: dict[int, np.ndarray] = {}
+
+    def edges_at(f: int) -> np.ndarray:
+        # each scale is searched on a reduction where the roundel is 6-12 px in radius
+        if f not in pyramid:
+            small = cv2.resize(gray, (W // f, H // f), interpolation=cv2.INTER_AREA) if f > 1 else gray
+            pyramid[f] = _edge_image(small)
+        return pyramid[f]
+
     user = None
     if template is not None:
         user = _edge_image(np.asarray(template, np.float32))
         user_r = template.shape[1] / 2.0
     best = (-2.0, 0.0, 0.0, 0.0)
     r = radius_range[0]
-    while r <= radius_range[1]:
+    while r <= radius_range[1] * 1.0001:
+        f = int(2 ** np.clip(np.floor(np.log2(max(r / 6.0, 1.0))), 0, 4))
+        edges = edges_at(f)
         rs = r / f
         if user is not None:
             size = int(round(user.shape[1] * rs / user_r)) | 1
             tmpl = cv2.resize(user, (size, size), interpolation=cv2.INTER_AREA)
         else:
             tmpl = ring_template(rs, model)
-        if tmpl.shape[0] < small.shape[0] and tmpl.shape[1] < small.shape[1]:
+        if tmpl.shape[0] < edges.shape[0] and tmpl.shape[1] < edges.shape[1]:
             res = cv2.matchTemplate(edges, tmpl, cv2.TM_CCOEFF_NORMED)
             # weight the shape score by the edge strength on the rings, so that faint
             # texture (sky, clouds) that happens to correlate cannot win
@@ -106,7 +114,7 @@ def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), ra
                 cu = (loc[0] + (tmpl.shape[1] - 1) / 2.0) * f + (f - 1) / 2.0
                 cv = (loc[1] + (tmpl.shape[0] - 1) / 2.0) * f + (f - 1) / 2.0
                 best = (mx, cu, cv, r)
-        r *= 1.08
+        r *= step
     if best[0] <= 0.0:
         return RoundelFailure("no-roundel")
     return best[1], best[2], best[3], best[0]
@@ -164,7 +172,7 @@ def _circle_points(img: np.ndarray, u: float, v: float, radius: float, half: int
 
 def refine_roundel(img: np.ndarray, u: float, v: float, radius: float, fractions: tuple[float, ...], *,
                    half: int = 5, step: int = 1, origin: tuple[float, float] = (0.0, 0.0),
-                   iterations: int = 2):
+                   iterations: int = 3):
     """Subpixel centre and ring radii by a robust concentric-circle fit.
 
     ``img``: float grey region; ``u, v`` the centre guess in region pixels;
@@ -173,42 +181,41 @@ def refine_roundel(img: np.ndarray, u: float, v: float, radius: float, fractions
     """
     cu, cv_ = float(u), float(v)
     radii = [f * radius for f in fractions]
-    for _ in range(iterations):
-        pts, sig, ring, snr, blur = [], [], [], [], []
+    x = np.arange(2 * half + 1, dtype=float)
+    for it in range(iterations):
+        parts = []
         for kr, rk in enumerate(radii):
-            if rk < 4.0:
-                continue
-            prof, fix, start, along_u, sgn = _circle_points(img, cu, cv_, rk, half, step)
-            if len(prof) < 8:
-                continue
-            x = np.arange(2 * half + 1, dtype=float)
-            fit = fit_erf_edges(prof, x)
-            pos = np.where(sgn < 0, start + 2 * half - fit.x0, start + fit.x0)
-            pu = np.where(along_u, pos, fix)
-            pv = np.where(along_u, fix, pos)
-            ok = fit.ok
-            pts.append(np.stack([pu[ok], pv[ok]], axis=1))
-            sig.append(fit.sigma_x0[ok])
-            ring.append(np.full(np.count_nonzero(ok), kr))
-            snr.append(np.abs(fit.contrast[ok]) / np.maximum(fit.noise[ok], 1e-6))
-            blur.append(fit.s[ok])
-        if not pts:
+            if rk >= 4.0:
+                parts.append((kr,) + _circle_points(img, cu, cv_, rk, half, step))
+        if not parts or sum(len(p[1]) for p in parts) < 20:
             return RoundelFailure("no-roundel")
-        P = np.concatenate(pts)
-        S = np.concatenate(sig)
-        R = np.concatenate(ring)
+        prof = np.concatenate([p[1] for p in parts])
+        fix = np.concatenate([p[2] for p in parts])
+        start = np.concatenate([p[3] for p in parts])
+        along_u = np.concatenate([p[4] for p in parts])
+        sgn = np.concatenate([p[5] for p in parts])
+        ring_all = np.concatenate([np.full(len(p[1]), p[0]) for p in parts])
+        fit = fit_erf_edges(prof, x)               # all rings' edges in one batched fit
+        pos = np.where(sgn < 0, start + 2 * half - fit.x0, start + fit.x0)
+        ok = fit.ok
+        P = np.stack([np.where(along_u, pos, fix)[ok], np.where(along_u, fix, pos)[ok]], axis=1)
         if len(P) < 20:
             return RoundelFailure("no-roundel")
-        res = _fit_concentric(P, S, R, cu, cv_, radii)
+        res = _fit_concentric(P, fit.sigma_x0[ok], ring_all[ok], cu, cv_, radii)
         if res is None:
             return RoundelFailure("no-roundel")
+        moved = np.hypot(res[0] - cu, res[1] - cv_)
         cu, cv_, radii, cov, inl, chi = res
-        n_expected = sum(5.66 * r / step for r in radii if r >= 4.0)
+        if moved < 0.3:
+            break
+    snr = np.abs(fit.contrast[ok]) / np.maximum(fit.noise[ok], 1e-6)
+    blur = fit.s[ok]
+    n_expected = sum(5.66 * r / step for r in radii if r >= 4.0)
     frac_in = float(np.count_nonzero(inl)) / max(n_expected, 1.0)
     if frac_in < 0.5:
         return RoundelFailure("no-roundel")
-    snr_all = float(np.median(np.concatenate(snr)))
-    blur_px = float(np.median(np.concatenate(blur)))
+    snr_all = float(np.median(snr))
+    blur_px = float(np.median(blur))
     # a blurred disc's half-contrast contour lies sigma_e^2 / (2 R) inside its edge
     radii = [r + blur_px**2 / (2.0 * r) for r in radii]
     sigma = float(np.sqrt(0.5 * (cov[0, 0] + cov[1, 1])))

@@ -60,24 +60,37 @@ class FilmReader:
         self.history: list[tuple[int, store_mod.StorePose]] = []
         self.store_size: tuple[float, float] | None = None    # (length, radius) px at the reference zoom
         self.roundel_ref: float | None = None                # roundel diameter px when store_size was taken
+        self.roundel_patch = None
+        self._hann = None
 
     # ------------------------------------------------------------------ roundel
     def _roundel(self, gray: np.ndarray):
         r = self.roundel
-        if r is not None:
-            R = r.diameter / 2.0
-            m = int(R * 1.3 + 20)
-            u0, v0 = int(max(r.u - m, 0)), int(max(r.v - m, 0))
-            roi = gray[v0:int(r.v + m) + 1, u0:int(r.u + m) + 1]
-            found = roundel_mod.search_roundel(roi, radius_range=(0.9 * R, 1.1 * R), template=self.template)
-            if found:
-                fit = roundel_mod.refine_roundel(roi, found[0], found[1], R, self.fractions, origin=(u0, v0))
-                if fit and abs(fit.diameter / r.diameter - 1) < 0.1:
+        if r is not None and self.roundel_patch is not None:
+            # the view's jitter from phase correlation of the roundel's neighbourhood, then the fit
+            (u0, v0, u1, v1), prev = self.roundel_patch
+            cur = gray[v0:v1, u0:u1]
+            if cur.shape == prev.shape:
+                (du, dv), _ = cv2.phaseCorrelate(prev, cur, self._hann)
+                fit = roundel_mod.refine_roundel(gray, r.u + du, r.v + dv, r.diameter / 2.0, self.fractions)
+                if fit and abs(fit.diameter / r.diameter - 1) < 0.1 and np.hypot(fit.u - r.u - du, fit.v - r.v - dv) < 2:
                     return fit
         fit, fractions = roundel_mod.locate_roundel(gray, template=self.template)
         if fit:
             self.fractions = fractions
         return fit
+
+    def _keep_roundel_patch(self, gray: np.ndarray, fit) -> None:
+        H, W = gray.shape
+        m = int(np.ceil(fit.diameter * 0.75 + 16))
+        u0, v0 = int(round(fit.u)) - m, int(round(fit.v)) - m
+        if u0 < 0 or v0 < 0 or u0 + 2 * m >= W or v0 + 2 * m >= H:
+            self.roundel_patch = None
+            return
+        box = (u0, v0, u0 + 2 * m, v0 + 2 * m)
+        self.roundel_patch = (box, gray[v0:v0 + 2 * m, u0:u0 + 2 * m].copy())
+        if self._hann is None or self._hann.shape != (2 * m, 2 * m):
+            self._hann = cv2.createHanningWindow((2 * m, 2 * m), cv2.CV_32F)
 
     # ------------------------------------------------------------------ aircraft edge
     def _edge(self, gray: np.ndarray, shift: np.ndarray, exclude):
@@ -125,7 +138,8 @@ class FilmReader:
         pred = self._predict_store(frame, shift)
         if pred is not None:
             fit = store_mod.measure_store(gray, pred, flying_left=self.flying_left)
-            if fit:
+            if fit and (np.hypot(fit.pose.tail_u - pred.tail_u, fit.pose.tail_v - pred.tail_v) > 1.0
+                        or abs(fit.pose.phi_deg - pred.phi_deg) > 0.3):
                 fit2 = store_mod.measure_store(gray, fit.pose, flying_left=self.flying_left)
                 fit = fit2 if fit2 else fit
             if fit and np.hypot(fit.pose.tail_u - pred.tail_u, fit.pose.tail_v - pred.tail_v) < 6.0:
@@ -154,6 +168,7 @@ class FilmReader:
             return FrameResult(FrameMeasurement(frame=frame, file=file, reason="no-roundel"), None, None, None)
         shift = np.array([rfit.u - prev.u, rfit.v - prev.v]) if prev is not None else np.zeros(2)
         self.roundel = rfit
+        self._keep_roundel_patch(gray, rfit)
         efit = self._edge(gray, shift, (rfit.u, rfit.v, rfit.diameter / 2.0))
         if not efit:
             self.edge = None
