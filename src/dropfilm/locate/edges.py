@@ -38,6 +38,7 @@ class EdgeFit:
     contrast: np.ndarray
     noise: np.ndarray
     ok: np.ndarray
+    ramp: np.ndarray | None = None
 
 
 def _solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -87,12 +88,18 @@ def _solve_lists(A: list, b: list) -> list:
 
 
 def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, iterations: int = 4,
-                  s_bounds: tuple[float, float] = (0.25, 6.0)) -> EdgeFit:
+                  s_bounds: tuple[float, float] = (0.25, 6.0), ramp=False) -> EdgeFit:
     """Fit an erf step to each row of ``profiles`` (E, J) sampled at ``x`` (J,) or (E, J).
 
     The initial edge is the centroid of the absolute finite-difference gradient,
     the initial levels the profile's two ends. A fit is ``ok`` when it converged
     with x0 inside the sampled span and the contrast at least 4x the residual noise.
+
+    ``ramp``: the far side (x > x0) is a linear ramp, not a flat level:
+    I = a + c Phi(z) + d ((x - x0) Phi(z) + s phi(z)), the exact blur of a step onto a
+    slope. A shaded body's limb darkens or brightens toward its silhouette; a flat
+    model would pull the edge toward the shading. ``ramp`` may also be an array (E,)
+    of known slopes d (e.g. the median along an edge), which keeps 4 free parameters.
     """
     # layout (J, E): the sums over a profile's samples run over contiguous rows (fast)
     P = np.ascontiguousarray(np.asarray(profiles, float).T)
@@ -107,22 +114,33 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
     x0 = np.sum(g * xm, axis=0) / np.maximum(np.sum(g, axis=0), 1e-12)
     s = np.full(E, float(s0))
     lo, hi = X[0], X[-1]
+    fixed_d = not isinstance(ramp, bool)
+    free_d = ramp is True
+    npar = 5 if free_d else 4
+    d = np.asarray(ramp, float) * np.ones(E) if fixed_d else np.zeros(E)
     for it in range(iterations + 1):
         z = (X - x0) / s
         phi = 0.5 * (1.0 + erf(z * (1.0 / _SQRT2)))
         dens = _INV_SQRT2PI * np.exp(-0.5 * z * z)
-        r = P - (a + c * phi)
-        # Jacobian columns d model / d (a, c, x0, s)
-        j2 = dens * (-c / s)
-        j3 = j2 * z
-        cols = (None, phi, j2, j3)
-        A = [[None] * 4 for _ in range(4)]
+        if free_d or fixed_d:
+            rampc = (X - x0) * phi + s * dens
+            r = P - (a + c * phi + d * rampc)
+            j2 = dens * (-c / s) - d * phi            # d/dx0
+            j3 = dens * (-c / s) * z + d * dens       # d/ds
+            cols = (None, phi, j2, j3, rampc) if free_d else (None, phi, j2, j3)
+        else:
+            r = P - (a + c * phi)
+            # Jacobian columns d model / d (a, c, x0, s)
+            j2 = dens * (-c / s)
+            j3 = j2 * z
+            cols = (None, phi, j2, j3)
+        A = [[None] * npar for _ in range(npar)]
         bb = [r.sum(axis=0)]
         A[0][0] = np.full(E, float(J))
-        for p_ in range(1, 4):
+        for p_ in range(1, npar):
             A[0][p_] = A[p_][0] = cols[p_].sum(axis=0)
             bb.append(np.einsum("je,je->e", cols[p_], r))
-            for q_ in range(p_, 4):
+            for q_ in range(p_, npar):
                 A[p_][q_] = A[q_][p_] = np.einsum("je,je->e", cols[p_], cols[q_])
         if it == iterations:
             break
@@ -132,17 +150,21 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
         c = c + step[1]
         x0 = x0 + dx
         s = np.clip(s + np.clip(step[3], -0.5 * s, 0.5 * s), *s_bounds)
+        if free_d:
+            d = d + step[4]
         if np.max(np.abs(dx)) < 1e-3:
             iterations = it + 1
-    dof = max(J - 4, 1)
+    dof = max(J - npar, 1)
     noise = np.sqrt(np.einsum("je,je->e", r, r) / dof)
     with np.errstate(invalid="ignore", divide="ignore"):
         zero = np.zeros(E)
-        cov_x0 = _solve_lists(A, [zero, zero, np.ones(E), zero])[2]
+        unit = [zero] * npar
+        unit[2] = np.ones(E)
+        cov_x0 = _solve_lists(A, unit)[2]
         sig = np.sqrt(np.maximum(cov_x0, 0.0)) * noise
     ok = (np.isfinite(x0) & (x0 > lo + 0.5) & (x0 < hi - 0.5) & np.isfinite(sig)
           & (np.abs(c) > 4.0 * noise) & (s < s_bounds[1] * 0.999))
-    return EdgeFit(x0=x0, sigma_x0=sig, s=s, contrast=c, noise=noise, ok=ok)
+    return EdgeFit(x0=x0, sigma_x0=sig, s=s, contrast=c, noise=noise, ok=ok, ramp=d)
 
 
 def column_profiles(img: np.ndarray, cols: np.ndarray, centre_rows: np.ndarray, half: int):

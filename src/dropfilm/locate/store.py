@@ -74,13 +74,14 @@ class StoreFailure:
         return False
 
 
-def _silhouette_edges(gray, cols, centre_rows, side: float, search: int, out: int = 6, inn: int = 3):
+def _silhouette_edges(gray, cols, centre_rows, side: float, search: int, out: int = 6, inn: int = 4):
     """Subpixel silhouette edge rows in the given columns, scanning from the sky inward.
 
     The edge is first placed at the strongest gradient of the right sign within
     +-``search`` px, then fitted (erf step) on a window reaching ``out`` px into the sky
-    and only ``inn`` px into the body: a metal body of revolution darkens steeply at its
-    limb, and a window deep inside would bend the step model.
+    and only ``inn`` px into the body, with a linear ramp on the body side: a metal body
+    of revolution darkens (or brightens) steeply toward its limb, and a flat step model
+    would pull the edge toward the shading.
     ``side`` -1: the sky is above (smaller v), +1: below.
     """
     prof, first, inside = column_profiles(gray, cols, centre_rows, search)
@@ -94,7 +95,12 @@ def _silhouette_edges(gray, cols, centre_rows, side: float, search: int, out: in
     lo = np.clip(k + 1 - out, 0, prof.shape[1] - out - inn)
     idx = lo[:, None] + np.arange(out + inn)[None, :]
     win = np.take_along_axis(prof, idx, axis=1)
-    fit = fit_erf_edges(win, np.arange(out + inn, dtype=float))
+    x = np.arange(out + inn, dtype=float)
+    fit = fit_erf_edges(win, x, ramp=True)
+    if np.count_nonzero(fit.ok) >= 10:
+        # the shading is the same all along the cylinder: refit with the edge's median slope,
+        # which restores the precision of a 4-parameter fit
+        fit = fit_erf_edges(win, x, ramp=float(np.median(fit.ramp[fit.ok])))
     pos_scan = lo + fit.x0                           # along the scan from the sky
     rows = np.where(side > 0, first + 2 * search - pos_scan, first + pos_scan)
     return rows, fit, fit.ok & inside
@@ -188,7 +194,7 @@ def _cap_vertex(gray, pose: StorePose, s_end: float, a_guess: float, direction: 
     Returns (s_vertex, sigma_s, semi-axis a) or None.
     """
     b = pose.radius
-    n = np.arange(-np.floor(0.8 * b), np.floor(0.8 * b) + 1)
+    n = np.arange(-np.floor(0.7 * b), np.floor(0.7 * b) + 1)
     g = np.sqrt(np.clip(1 - (n / b) ** 2, 0, 1))
     a_guess = float(np.clip(a_guess, 0.5, 4 * b)) if np.isfinite(a_guess) else b
     # where each line should meet the outline: s_end for the vertex, moving in by a (1 - g)
