@@ -1,0 +1,269 @@
+"""``dropfilm run``: the whole job on one or several films of one store.
+
+Stages, each reading the record the one before wrote:
+
+1. extract every film (:func:`dropfilm.extract.extract_film`) to
+   ``OUT/trajectory.csv`` (one film) or ``OUT/<film>/trajectory.csv`` (several),
+   with the QA overlays beside it (``overlays/``) and a copy of the film's
+   ``film.toml`` (so that OUT is self-contained and ``dropfilm report OUT`` needs
+   nothing else);
+2. identify, all films pooled (output-error, :mod:`dropfilm.identify`):
+   ``OUT/identification.json``, ``OUT/per_frame.csv`` (alpha, alpha-dot, C_L,
+   C_D, C_M per frame) and ``OUT/resim.csv`` (measured and re-simulated x, z,
+   theta at each usable frame);
+3. diagnose (when :mod:`dropfilm.diagnose` is installed and ``diagnose``):
+   ``OUT/diagnosis.json`` and ``OUT/diagnosis_residuals.csv``;
+4. report: the figures ``OUT/plots/*.png`` and ``OUT/report.html``
+   (:func:`dropfilm.report.write_report`); ``OUT/run.json`` lists what was made.
+
+Bad input (a missing folder, no frames, a missing or malformed film.toml, an
+output folder that cannot be written) is found before anything is written and
+raises :class:`~dropfilm.errors.InputError`. Every file is written atomically.
+"""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import io
+import json
+import logging
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+from dropfilm import __version__
+from dropfilm.config import load_config
+from dropfilm.errors import InputError
+from dropfilm.trajectory import atomic_write_text
+
+log = logging.getLogger(__name__)
+
+CHANNELS = ("x_m", "z_m", "theta_deg")
+RESIM_COLUMNS = ("film", "frame", "t_s") + tuple(f"{c}_{k}" for c in CHANNELS for k in ("measured", "simulated"))
+
+
+@dataclass(frozen=True)
+class FilmOutput:
+    """Where one film's outputs are, relative to OUT, and what its extraction found."""
+
+    name: str
+    source: str
+    dir: str              # "" (OUT itself) or "<name>"
+    frames: int = 0
+    frames_used: int = 0
+
+    @property
+    def trajectory(self) -> str:
+        return f"{self.dir}/trajectory.csv" if self.dir else "trajectory.csv"
+
+    @property
+    def config(self) -> str:
+        return f"{self.dir}/film.toml" if self.dir else "film.toml"
+
+    @property
+    def overlays(self) -> str:
+        return f"{self.dir}/overlays" if self.dir else "overlays"
+
+
+# ------------------------------------------------------------------ checks before any write
+def check_film(film: Path) -> None:
+    """Raise :class:`InputError` unless ``film`` is a folder with a valid film.toml and frames."""
+    from dropfilm.frames import list_frames
+    film = Path(film)
+    if not film.exists():
+        raise InputError(f"{film}: no such film folder")
+    if not film.is_dir():
+        raise InputError(f"{film}: not a folder (a film is a folder with film.toml and frame images)")
+    load_config(film / "film.toml")
+    if not list_frames(film):
+        raise InputError(f"{film}: no frame images (png, jpg, tif, bmp) in the folder")
+
+
+def check_output(out: Path) -> bool:
+    """Make sure ``out`` can be written; returns True when this call created it."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise InputError(f"{out}: output exists and is not a folder")
+    created = not out.exists()
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / f".dropfilm-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise InputError(f"{out}: output folder is not writable ({exc.strerror or type(exc).__name__})") from None
+    return created
+
+
+def film_names(films: Sequence[Path]) -> list[str]:
+    """Output names: each folder's name, made unique with -2, -3 ... in order."""
+    seen: dict[str, int] = {}
+    names = []
+    for f in films:
+        base = Path(f).resolve().name or "film"
+        seen[base] = seen.get(base, 0) + 1
+        names.append(base if seen[base] == 1 else f"{base}-{seen[base]}")
+    return names
+
+
+# ------------------------------------------------------------------ records written here
+def resim_csv_text(ident) -> str:
+    """resim.csv: per film and usable frame, the measured and re-simulated x, z, theta."""
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(RESIM_COLUMNS)
+    for r in ident.resim:
+        for i in range(len(r.frame)):
+            row = [r.name, int(r.frame[i]), repr(float(r.t_s[i]))]
+            for c in CHANNELS:
+                for v in (r.measured[c][i], r.simulated[c][i]):
+                    v = float(v)
+                    row.append(repr(v) if math.isfinite(v) else "")
+            w.writerow(row)
+    return buf.getvalue()
+
+
+def _write_run_json(out: Path, films: Sequence[FilmOutput], extra: dict) -> None:
+    data = {"dropfilm": __version__,
+            "films": [{"name": f.name, "source": f.source, "dir": f.dir, "trajectory": f.trajectory,
+                       "config": f.config, "overlays": f.overlays, "frames": f.frames,
+                       "frames_used": f.frames_used} for f in films],
+            **extra}
+    atomic_write_text(out / "run.json", json.dumps(data, indent=1) + "\n")
+
+
+def have_module(name: str) -> bool:
+    """True when ``dropfilm.<name>`` can be imported (a stage being built may be absent)."""
+    return importlib.util.find_spec(f"dropfilm.{name}") is not None
+
+
+# ------------------------------------------------------------------ stages
+def extract_stage(films: Sequence[Path], out: Path, *, progress: bool) -> list[FilmOutput]:
+    """Extract each film into OUT (layout in the module doc); film.toml copied beside each CSV."""
+    from dropfilm.extract import extract_film
+    names = film_names(films)
+    single = len(films) == 1
+    outputs = []
+    for film, name in zip(films, names):
+        fo = FilmOutput(name=name, source=str(Path(film).resolve()), dir="" if single else name)
+        atomic_write_text(out / fo.config, (Path(film) / "film.toml").read_text(encoding="utf-8"))
+        summary = extract_film(Path(film), out / fo.trajectory, overlays=out / fo.overlays, progress=progress)
+        log.info("%s: %s", name, summary.text())
+        outputs.append(FilmOutput(name, fo.source, fo.dir, int(summary.n_frames), int(summary.n_usable)))
+    return outputs
+
+
+def identify_stage(out: Path, films: Sequence[FilmOutput], method: str = "output-error"):
+    """Pooled fit of the films' trajectories (``method`` of :data:`dropfilm.identify.METHODS`);
+    writes identification.json, per_frame.csv and resim.csv. Returns (drops, Identification)."""
+    from dropfilm.identify import identify, load_drops
+    drops = load_drops([out / f.trajectory for f in films])
+    ident = identify(drops, method=method)
+    atomic_write_text(out / "identification.json", ident.to_json())
+    atomic_write_text(out / "per_frame.csv", ident.per_frame_csv())
+    atomic_write_text(out / "resim.csv", resim_csv_text(ident))
+    return drops, ident
+
+
+def diagnosis_residuals_csv_text(diag, drops) -> str:
+    """diagnosis_residuals.csv: per film and usable frame, measured - re-simulated per channel,
+    with the baseline model (``<channel>_before``) and the final one (``<channel>_after``)."""
+    from dropfilm.diagnose import residuals_of
+    before = residuals_of(diag.baseline_fit, drops)
+    after = residuals_of(diag.final_fit, drops)
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(("film", "frame", "t_s") + tuple(f"{c}_{k}" for c in CHANNELS for k in ("before", "after")))
+    for r, b, a in zip(diag.baseline_fit.resim, before, after):
+        for i in range(len(b["frame"])):
+            row = [r.name, int(b["frame"][i]), repr(float(b["t_s"][i]))]
+            for c in CHANNELS:
+                for v in (b[c][i], a[c][i]):
+                    row.append(repr(float(v)) if math.isfinite(v) else "")
+            w.writerow(row)
+    return buf.getvalue()
+
+
+def diagnose_stage(out: Path, drops, baseline=None):
+    """The diagnosis (:func:`dropfilm.diagnose.diagnose`): diagnosis.json and its residuals."""
+    from dropfilm.diagnose import diagnose
+    diag = diagnose(drops, baseline=baseline)
+    atomic_write_text(out / "diagnosis.json", diag.to_json())
+    if diag.baseline_fit is not None and diag.final_fit is not None:
+        atomic_write_text(out / "diagnosis_residuals.csv", diagnosis_residuals_csv_text(diag, drops))
+    return diag
+
+
+def run_command(films: Sequence[Path], out: Path, progress: bool = True, diagnose: bool = True,
+                method: str = "output-error") -> str:
+    """Extract, identify (pooled), diagnose and report; returns the one-screen summary.
+
+    Parameters
+    ----------
+    films : film folders (film.toml + frames), all of one store.
+    out : output folder (created); layout in the module doc and contract.md.
+    progress : progress bars on stderr (terminal only).
+    diagnose : run the diagnosis stage (when the module is installed).
+    method : identification method, "output-error" (default) or "equation-error" (the seed's).
+    """
+    films = [Path(f) for f in films]
+    if method not in ("output-error", "equation-error"):
+        raise InputError(f"run: unknown method {method!r} (expected output-error or equation-error)")
+    if not films:
+        raise InputError("run: give at least one FILM folder")
+    for film in films:
+        check_film(film)
+    out = Path(out)
+    check_output(out)
+    outputs = extract_stage(films, out, progress=progress)
+    drops, ident = identify_stage(out, outputs, method=method)
+    diag = None
+    if diagnose and have_module("diagnose"):
+        diag = diagnose_stage(out, drops, baseline=ident)
+    elif diagnose:
+        log.warning("the diagnosis stage (dropfilm.diagnose) is not installed: skipped")
+    _write_run_json(out, outputs, {"diagnosis": diag is not None})
+    from dropfilm.report import write_report
+    write_report(out)
+    return summary_text(out, outputs, ident.to_dict(),
+                        json.loads(diag.to_json()) if diag is not None else None)
+
+
+# ------------------------------------------------------------------ the summary
+def _fmt(v, digits: int = 4) -> str:
+    return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{digits}g}"
+
+
+def summary_text(out: Path, films: Sequence[FilmOutput], ident: dict, diag: dict | None) -> str:
+    """One screen: frames used per film, the coefficients with standard errors, the
+    re-simulation deviation, what the diagnosis found and where the files are."""
+    lines = [f"dropfilm run: {len(films)} film(s) -> {out}"]
+    for f in films:
+        lines.append(f"  {f.name}: {f.frames_used} of {f.frames} frames usable")
+    lines.append(f"identification ({ident.get('method', '?')}, {ident.get('frames_used', '?')} frames pooled);"
+                 " alpha in deg, alpha-dot in rad/s:")
+    coeffs, se = ident.get("coefficients", {}), ident.get("std_errors", {})
+    cells = [f"{k:>4s} = {_fmt(v):>11s} +- {_fmt(se.get(k), 2):<9s}" for k, v in coeffs.items()]
+    for i in range(0, len(cells), 3):
+        lines.append("  " + "  ".join(cells[i:i + 3]))
+    rms = ident.get("trajectory_rms", {})
+    lines.append(f"re-simulation rms deviation: x {_fmt(rms.get('x_m'), 3)} m, z {_fmt(rms.get('z_m'), 3)} m, "
+                 f"theta {_fmt(rms.get('theta_deg'), 3)} deg")
+    for r in ident.get("resim", []):
+        pct = r.get("percent_of_travel", {})
+        parts = [f"{c.split('_')[0]} {_fmt((pct.get(c) or {}).get('max'), 2)} %" for c in CHANNELS]
+        lines.append(f"  {r.get('film')}: max deviation / travel: " + ", ".join(parts))
+    if diag is None:
+        lines.append("diagnosis: not run")
+    else:
+        sel = diag.get("selected") or []
+        lines.append(f"diagnosis: selected {', '.join(sel) if sel else 'nothing (the seed model suffices)'}")
+        for m in (diag.get("mismatches") or [])[:3]:
+            lines.append(f"  mismatch {m.get('channel')} frames {m.get('frames')}: {m.get('text')}")
+        for c in (diag.get("confounded") or [])[:3]:
+            lines.append(f"  cannot separate {' / '.join(c.get('ids', []))}: {c.get('text')}")
+    lines.append(f"report: {out / 'report.html'}")
+    return "\n".join(lines)

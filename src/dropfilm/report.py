@@ -1,0 +1,369 @@
+"""``dropfilm report OUT``: the figures and one self-contained report.html from a run's files.
+
+Reads only the records in OUT (``run.json``, each film's ``film.toml`` copy and
+``trajectory.csv``, ``identification.json``, ``per_frame.csv``, ``resim.csv``,
+``diagnosis.json``, ``diagnosis_residuals.csv``, the overlay images) and never
+refits anything: the C_L and C_M curves are the identified polynomials
+(Eqs. 9, 11) evaluated, the re-simulation is the one identification wrote.
+Writes ``OUT/plots/*.png`` and ``OUT/report.html`` (the PNGs embedded as base64,
+so the page is one file). Every text that comes from a file name, a film.toml or
+a record is escaped with :func:`html.escape`.
+
+A small script in the page sets ``document.title`` to ``figures-loaded:K/N``
+(K of the N images decoded) once the page has loaded, so that a headless browser
+can check that every figure shows.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import json
+import logging
+import math
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from dropfilm import __version__
+from dropfilm.aero import COEFF_NAMES, PolynomialAero
+from dropfilm.config import FilmConfig, load_config
+from dropfilm.errors import InputError
+from dropfilm.trajectory import Trajectory, atomic_write_text, read_trajectory_csv
+
+log = logging.getLogger(__name__)
+
+CHANNELS = ("x_m", "z_m", "theta_deg")
+OVERLAY_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+
+@dataclass(frozen=True)
+class FilmRecords:
+    """One film's files in OUT, read."""
+
+    name: str
+    source: str
+    trajectory: Trajectory
+    cfg: FilmConfig | None
+    overlays: tuple = ()
+
+
+@dataclass(frozen=True)
+class RunRecords:
+    """Everything the report shows, as read from OUT."""
+
+    out: Path
+    films: tuple
+    identification: dict | None = None
+    per_frame: dict = field(default_factory=dict)    # film -> column -> array
+    resim: dict = field(default_factory=dict)        # film -> column -> array
+    diagnosis: dict | None = None
+    diag_residuals: dict = field(default_factory=dict)
+
+
+# ------------------------------------------------------------------ reading OUT
+def _read_json(path: Path) -> dict | None:
+    if not path.is_file():
+        return None
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{path}: not valid JSON ({type(exc).__name__})") from None
+    if not isinstance(data, dict):
+        raise InputError(f"{path}: expected a JSON object")
+    return data
+
+
+def _read_table(path: Path, key: str = "film") -> dict:
+    """A CSV grouped by its ``key`` column: {key value: {column: array}} (numbers as float)."""
+    if not path.is_file():
+        return {}
+    with open(path, newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    groups: dict = {}
+    for r in rows:
+        groups.setdefault(r.get(key, ""), []).append(r)
+    out = {}
+    for k, rs in groups.items():
+        cols = {}
+        for c in rs[0]:
+            if c == key:
+                continue
+            vals = [r[c] for r in rs]
+            try:
+                cols[c] = np.array([float(v) if v != "" else math.nan for v in vals])
+            except ValueError:
+                cols[c] = np.array(vals, dtype=object)
+        out[k] = cols
+    return out
+
+
+def _film_entries(out: Path) -> list[dict]:
+    run = _read_json(out / "run.json")
+    if run and run.get("films"):
+        return run["films"]
+    if (out / "trajectory.csv").is_file():
+        return [{"name": out.resolve().name, "source": "", "trajectory": "trajectory.csv",
+                 "config": "film.toml", "overlays": "overlays"}]
+    entries = []
+    for p in sorted(out.glob("*/trajectory.csv")):
+        d = p.parent.name
+        entries.append({"name": d, "source": "", "trajectory": f"{d}/trajectory.csv",
+                        "config": f"{d}/film.toml", "overlays": f"{d}/overlays"})
+    return entries
+
+
+def read_run(out: Path) -> RunRecords:
+    """Read a run's OUT folder; :class:`InputError` when it holds no run."""
+    out = Path(out)
+    if not out.is_dir():
+        raise InputError(f"{out}: no such output folder")
+    entries = _film_entries(out)
+    if not entries:
+        raise InputError(f"{out}: no trajectory.csv or run.json here (not the output of dropfilm run)")
+    films = []
+    for e in entries:
+        traj = read_trajectory_csv(out / e["trajectory"])
+        cfg_path = out / e.get("config", "film.toml")
+        cfg = load_config(cfg_path) if cfg_path.is_file() else None
+        ov_dir = out / e.get("overlays", "overlays")
+        overlays = tuple(sorted(p for p in ov_dir.iterdir() if p.suffix.lower() in OVERLAY_SUFFIXES)) \
+            if ov_dir.is_dir() else ()
+        films.append(FilmRecords(e["name"], e.get("source", ""), traj, cfg, overlays))
+    return RunRecords(out=out, films=tuple(films), identification=_read_json(out / "identification.json"),
+                      per_frame=_read_table(out / "per_frame.csv"), resim=_read_table(out / "resim.csv"),
+                      diagnosis=_read_json(out / "diagnosis.json"),
+                      diag_residuals=_read_table(out / "diagnosis_residuals.csv"))
+
+
+# ------------------------------------------------------------------ figures
+def _model(ident: dict) -> PolynomialAero | None:
+    c = ident.get("coefficients") or {}
+    if any(c.get(k) is None for k in COEFF_NAMES):
+        return None
+    return PolynomialAero.from_dict({k: float(c[k]) for k in COEFF_NAMES})
+
+
+def make_figures(run: RunRecords) -> list[tuple[str, str, Path]]:
+    """Draw every figure the records allow into OUT/plots; returns (key, caption, path) each."""
+    from dropfilm import plots
+    pdir = run.out / "plots"
+    made: list[tuple[str, str, Path]] = []
+
+    def save(key, caption, fig):
+        made.append((key, caption, plots.save_png(fig, pdir / f"{key}.png")))
+
+    cfgs = {f.name: f.cfg for f in run.films}
+    if run.resim:
+        drops = []
+        for name, cols in run.resim.items():
+            cfg = cfgs.get(name) or next((c for c in cfgs.values() if c is not None), None)
+            U = cfg.flight.airspeed_m_s if cfg is not None else 0.0
+            drops.append({"name": name, "t_s": cols["t_s"], "airspeed_m_s": U,
+                          "measured": {c: cols[f"{c}_measured"] for c in CHANNELS},
+                          "simulated": {c: cols[f"{c}_simulated"] for c in CHANNELS}})
+        save("trajectory", "Measured trajectory (points) and its re-simulation with the identified model "
+             "(lines), with the residuals below.", plots.trajectory_figure(drops))
+    model = _model(run.identification) if run.identification else None
+    if model is not None:
+        a = np.concatenate([c["alpha_deg"] for c in run.per_frame.values()]) if run.per_frame else np.array([])
+        ad = np.concatenate([c["alpha_dot_rad_s"] for c in run.per_frame.values()]) if run.per_frame \
+            else np.array([])
+        save("cl_alpha", "C_L against alpha for several alpha-dot (Eq. 9 as identified; cf. seed Fig. 7), "
+             "with the points the drops visited.", plots.coefficient_figure(model, "CL", a, ad))
+        save("cm_alpha", "C_M against alpha for several alpha-dot (Eq. 11 as identified; cf. seed Fig. 8).",
+             plots.coefficient_figure(model, "CM", a, ad))
+        fin = ad[np.isfinite(ad)]
+        span = (min(-6.0, float(fin.min())) if fin.size else -6.0, max(6.0, float(fin.max())) if fin.size else 6.0)
+        save("clmax", "C_Lmax and the alpha where it occurs against alpha-dot (cf. seed Fig. 9).",
+             plots.clmax_figure(model, span))
+    for f in run.films:
+        if f.overlays:
+            key = "contact_sheet" if len(run.films) == 1 else f"contact_sheet_{_slug(f.name)}"
+            save(key, f"Overlays of {f.name}: the detections drawn on the frames.",
+                 plots.contact_sheet(f.overlays, title=f"Detections: {f.name}"))
+    if run.diag_residuals:
+        series = []
+        for name, cols in run.diag_residuals.items():
+            series.append({"name": name, "t_s": cols["t_s"],
+                           "before": {c: cols[f"{c}_before"] for c in CHANNELS if f"{c}_before" in cols},
+                           "after": {c: cols[f"{c}_after"] for c in CHANNELS if f"{c}_after" in cols}})
+        save("diagnosis_residuals", "Residuals of the re-simulation before and after the physics the "
+             "diagnosis selected.", plots.residuals_figure(series))
+    return made
+
+
+def _slug(name: str) -> str:
+    return "".join(ch if ch.isalnum() or ch in "-_" else "_" for ch in name)
+
+
+# ------------------------------------------------------------------ HTML
+def _e(v) -> str:
+    return html.escape(str(v), quote=True)
+
+
+def _num(v, digits: int = 4) -> str:
+    if v is None:
+        return "n/a"
+    try:
+        v = float(v)
+    except (TypeError, ValueError):
+        return _e(v)
+    return "n/a" if not math.isfinite(v) else f"{v:.{digits}g}"
+
+
+def _table(header, rows, cls: str = "") -> str:
+    head = "".join(f"<th>{_e(h)}</th>" for h in header)
+    body = "\n".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
+    return f'<table class="{cls}"><thead><tr>{head}</tr></thead><tbody>\n{body}\n</tbody></table>'
+
+
+def _film_section(f: FilmRecords) -> str:
+    t = f.trajectory
+    reasons = Counter(str(r) for r, u in zip(t.reason, t.usable) if not u)
+    parts = [f"<h3>{_e(f.name)}</h3>",
+             f"<p>Source: <code>{_e(f.source or 'n/a')}</code>. {len(t)} frames on disk, "
+             f"{int(t.usable.sum())} usable"
+             + (", rejected: " + ", ".join(f"{_e(k)} &times; {n}" for k, n in sorted(reasons.items()))
+                if reasons else "") + ".</p>"]
+    if f.cfg is not None:
+        s, fl, fm = f.cfg.store, f.cfg.flight, f.cfg.film
+        rows = [("store length l", f"{s.length_m:g} m"), ("mass m", f"{s.mass_kg:g} kg"),
+                ("c.g. from tail d", f"{s.cg_from_tail_m:g} m"), ("I_yy", f"{s.pitch_inertia_kg_m2:g} kg m^2"),
+                ("reference area S", f"{s.reference_area_m2:g} m^2"), ("K_yy = sqrt(I/m)/l", f"{s.k_yy:.4g}"),
+                ("mu = m/(rho S l)", f"{f.cfg.mu():.4g}"), ("airspeed U", f"{fl.airspeed_m_s:g} m/s"),
+                ("air density rho", f"{fl.air_density_kg_m3:g} kg/m^3"),
+                ("frame rate N", f"{fm.frame_rate_hz:g} frames/s"), ("release frame", f"{fm.release_frame}"),
+                ("flight direction", fm.flight_direction),
+                ("length gate", f"+-{fm.length_tolerance_mm:g} mm on the print")]
+        parts.append(_table(("quantity", "value"), [(_e(a), _e(b)) for a, b in rows], "kv"))
+    return "\n".join(parts)
+
+
+def _identification_section(ident: dict | None) -> str:
+    if not ident:
+        return "<p>No identification.json in this folder.</p>"
+    c, se = ident.get("coefficients", {}), ident.get("std_errors", {})
+    rows = [(_e(k), _num(c.get(k), 6), _num(se.get(k), 3),
+             _num(abs(se[k] / c[k]) * 100 if c.get(k) and se.get(k) is not None else None, 3))
+            for k in COEFF_NAMES]
+    rms = ident.get("trajectory_rms", {})
+    txt = (f"<p>Method: {_e(ident.get('method', '?'))}; films: {_e(', '.join(map(str, ident.get('films', []))))}; "
+           f"{_e(ident.get('frames_used', '?'))} frames used. alpha in degrees, alpha-dot in rad/s (Eqs. 9, 11).</p>")
+    t = _table(("coefficient", "value", "standard error", "relative (%)"), rows, "coef")
+    rs = [(_e(r.get("film")), _e(r.get("frames_reached")),
+           *[_num((r.get("rms") or {}).get(ch), 3) for ch in CHANNELS],
+           *[_num(((r.get("percent_of_travel") or {}).get(ch) or {}).get("max"), 3) for ch in CHANNELS])
+          for r in ident.get("resim", [])]
+    rs.append(("all (rms)", "", *[_num(rms.get(ch), 3) for ch in CHANNELS], "", "", ""))
+    t2 = _table(("film", "frames reached", "rms x (m)", "rms z (m)", "rms theta (deg)",
+                 "max x / travel (%)", "max z / travel (%)", "max theta / travel (%)"), rs)
+    return txt + t + "<h3>Re-simulation against the measurements</h3>" + t2
+
+
+def _diagnosis_section(diag: dict | None) -> str:
+    if not diag:
+        return "<p>No diagnosis in this run.</p>"
+    base, final = diag.get("baseline") or {}, diag.get("final") or {}
+
+    def rms_text(d):
+        r = d.get("rms") or {}
+        return (f"x {_num(r.get('x_m'), 3)} m, z {_num(r.get('z_m'), 3)} m, theta {_num(r.get('theta_deg'), 3)} deg; "
+                f"AICc {_num(d.get('aicc'), 6)}")
+    parts = [f"<p>Baseline (the seed's model): {rms_text(base)}.<br>Final: {rms_text(final)}.</p>"]
+    sel = diag.get("selected") or []
+    parts.append(f"<p>Selected: <b>{_e(', '.join(sel)) if sel else 'nothing'}</b>.</p>")
+    mm = diag.get("mismatches") or []
+    if mm:
+        parts.append("<h3>Where the re-simulation misses</h3>")
+        parts.append(_table(("channel", "frames", "what"), [(_e(m.get("channel")), _e(m.get("frames")),
+                                                              _e(m.get("text"))) for m in mm]))
+    cands = diag.get("candidates") or []
+    if cands:
+        rows = [(_e(c.get("id")), _e(c.get("name")), _e(c.get("explanation")),
+                 _e(", ".join(f"{k} = {_num(v)}" for k, v in (c.get("parameters") or {}).items())),
+                 _num(c.get("delta_aicc"), 4), "yes" if c.get("significant") else "no") for c in cands]
+        parts.append("<h3>Candidate physics</h3>")
+        parts.append(_table(("id", "effect", "explanation", "parameters", "delta AICc", "significant"), rows))
+    conf = diag.get("confounded") or []
+    if conf:
+        parts.append("<h3>What the data cannot tell apart</h3><ul>" + "".join(
+            f"<li><b>{_e(' / '.join(map(str, c.get('ids', []))))}</b>: {_e(c.get('text'))}</li>" for c in conf)
+            + "</ul>")
+    return "\n".join(parts)
+
+
+def _per_frame_section(f: FilmRecords, per_frame: dict) -> str:
+    t = f.trajectory
+    pf = per_frame.get(f.name) or (next(iter(per_frame.values())) if len(per_frame) == 1 else {})
+    lookup = {}
+    if pf:
+        for i, fr in enumerate(pf["frame"]):
+            lookup[int(fr)] = {k: pf[k][i] for k in ("alpha_deg", "alpha_dot_rad_s", "CL", "CM") if k in pf}
+    rows = []
+    for i in range(len(t)):
+        p = lookup.get(int(t.frame[i]), {})
+        cls = "" if t.usable[i] else ' class="rej"'
+        rows.append((f"<span{cls}>{int(t.frame[i])}</span>", _e(t.file[i]), _num(t.t_s[i], 4),
+                     "yes" if t.usable[i] else "no", _e(t.reason[i]), _num(t.x_m[i], 5), _num(t.z_m[i], 4),
+                     _num(t.theta_deg[i], 4), _num(p.get("alpha_deg"), 4), _num(p.get("alpha_dot_rad_s"), 3),
+                     _num(p.get("CL"), 3), _num(p.get("CM"), 3)))
+    return (f"<details><summary>{_e(f.name)}: {len(t)} frames</summary>"
+            + _table(("frame", "file", "t (s)", "usable", "reason", "x (m)", "z (m)", "theta (deg)",
+                      "alpha (deg)", "alpha-dot (rad/s)", "C_L", "C_M"), rows, "frames") + "</details>")
+
+
+_CSS = """
+body{font-family:system-ui,sans-serif;margin:2em auto;max-width:1200px;color:#222;padding:0 1em}
+table{border-collapse:collapse;margin:.6em 0;font-size:.9em}th,td{border:1px solid #ccc;padding:.2em .5em}
+th{background:#f2f2f2}table.frames td{font-family:monospace}.rej{color:#b00}
+figure{margin:1.2em 0}figure img{max-width:100%;border:1px solid #ddd}figcaption{font-size:.9em;color:#444}
+"""
+
+_SCRIPT = """
+window.addEventListener('load', function () {
+  var imgs = Array.prototype.slice.call(document.images);
+  var ok = imgs.filter(function (i) { return i.complete && i.naturalWidth > 0; }).length;
+  document.title = 'figures-loaded:' + ok + '/' + imgs.length;
+});
+"""
+
+
+def render_html(run: RunRecords, figures: list[tuple[str, str, Path]]) -> str:
+    """The report page (figures embedded as base64 PNG)."""
+    names = ", ".join(f.name for f in run.films)
+    figs = []
+    for key, caption, path in figures:
+        data = base64.b64encode(Path(path).read_bytes()).decode("ascii")
+        figs.append(f'<figure id="fig-{_e(key)}"><img alt="{_e(caption)}" src="data:image/png;base64,{data}">'
+                    f"<figcaption>{_e(caption)}</figcaption></figure>")
+    body = [f"<h1>dropfilm report: {_e(names)}</h1>",
+            f"<p>dropfilm {_e(__version__)}; folder <code>{_e(run.out.resolve())}</code>.</p>",
+            "<h2>Films, store and flight</h2>", *[_film_section(f) for f in run.films],
+            "<h2>Identified coefficients</h2>", _identification_section(run.identification),
+            "<h2>Figures</h2>", *figs,
+            "<h2>Diagnosis</h2>", _diagnosis_section(run.diagnosis),
+            "<h2>Per-frame measurements</h2>",
+            "<p>Rejected frames are red, with their reason.</p>",
+            *[_per_frame_section(f, run.per_frame) for f in run.films]]
+    return ("<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">"
+            f"<title>dropfilm report: {_e(names)}</title><style>{_CSS}</style>"
+            f"<script>{_SCRIPT}</script></head>\n<body>\n" + "\n".join(body) + "\n</body></html>\n")
+
+
+def write_report(out: Path) -> tuple[Path, list]:
+    """(Re)write OUT/plots/*.png and OUT/report.html from OUT's records; returns (html path, figures)."""
+    run = read_run(Path(out))
+    figures = make_figures(run)
+    path = Path(out) / "report.html"
+    atomic_write_text(path, render_html(run, figures))
+    return path, figures
+
+
+def report_command(out: Path) -> str:
+    """``dropfilm report OUT``: rewrite the figures and report.html; returns one line."""
+    path, figures = write_report(Path(out))
+    return f"wrote {path} with {len(figures)} figures"
