@@ -34,6 +34,7 @@ class EdgeLine:
     n_points: int
     u_span: tuple[float, float]
     quality: float
+    blur: float = 1.0
 
     @property
     def angle_deg(self) -> float:
@@ -113,7 +114,7 @@ def refine_reference_edge(gray: np.ndarray, v_mid: float, slope: float, *, half:
     return EdgeLine(u_mid=u_mid, v_mid=float(line.at(u_mid)), slope=line.slope,
                     sigma_angle_deg=float(np.degrees(sig_slope / (1 + line.slope**2))), sign=float(sgn),
                     n_points=int(np.count_nonzero(line.inliers)), u_span=(float(uk.min()), float(uk.max())),
-                    quality=float(np.clip(q, 0, 1)))
+                    quality=float(np.clip(q, 0, 1)), blur=float(np.median(fit.s[ok])))
 
 
 def locate_reference_edge(gray: np.ndarray, *, exclude=None, max_roll_deg: float = 6.0):

@@ -88,7 +88,7 @@ def _solve_lists(A: list, b: list) -> list:
 
 
 def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, iterations: int = 4,
-                  s_bounds: tuple[float, float] = (0.25, 6.0), ramp=False) -> EdgeFit:
+                  s_bounds: tuple[float, float] = (0.25, 6.0), ramp=False, fix_s: bool = False) -> EdgeFit:
     """Fit an erf step to each row of ``profiles`` (E, J) sampled at ``x`` (J,) or (E, J).
 
     The initial edge is the centroid of the absolute finite-difference gradient,
@@ -100,6 +100,8 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
     slope. A shaded body's limb darkens or brightens toward its silhouette; a flat
     model would pull the edge toward the shading. ``ramp`` may also be an array (E,)
     of known slopes d (e.g. the median along an edge), which keeps 4 free parameters.
+    ``fix_s``: the blur is known (``s0``, scalar or (E,)), not fitted: at low contrast
+    this removes the parameter most correlated with the levels.
     """
     # layout (J, E): the sums over a profile's samples run over contiguous rows (fast)
     P = np.ascontiguousarray(np.asarray(profiles, float).T)
@@ -112,12 +114,13 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
     g = np.abs(np.diff(P, axis=0))
     xm = 0.5 * (X[1:] + X[:-1])
     x0 = np.sum(g * xm, axis=0) / np.maximum(np.sum(g, axis=0), 1e-12)
-    s = np.full(E, float(s0))
+    s = np.asarray(s0, float) * np.ones(E)
     lo, hi = X[0], X[-1]
     fixed_d = not isinstance(ramp, bool)
     free_d = ramp is True
-    npar = 5 if free_d else 4
     d = np.asarray(ramp, float) * np.ones(E) if fixed_d else np.zeros(E)
+    names = ["a", "c", "x0"] + ([] if fix_s else ["s"]) + (["d"] if free_d else [])
+    npar = len(names)
     for it in range(iterations + 1):
         z = (X - x0) / s
         phi = 0.5 * (1.0 + erf(z * (1.0 / _SQRT2)))
@@ -125,15 +128,13 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
         if free_d or fixed_d:
             rampc = (X - x0) * phi + s * dens
             r = P - (a + c * phi + d * rampc)
-            j2 = dens * (-c / s) - d * phi            # d/dx0
-            j3 = dens * (-c / s) * z + d * dens       # d/ds
-            cols = (None, phi, j2, j3, rampc) if free_d else (None, phi, j2, j3)
+            jac = {"c": phi, "x0": dens * (-c / s) - d * phi, "s": dens * (-c / s) * z + d * dens, "d": rampc}
         else:
             r = P - (a + c * phi)
-            # Jacobian columns d model / d (a, c, x0, s)
             j2 = dens * (-c / s)
-            j3 = j2 * z
-            cols = (None, phi, j2, j3)
+            jac = {"c": phi, "x0": j2, "s": j2 * z}
+        # normal equations of the Jacobian columns d model / d (a, c, x0[, s][, d])
+        cols = [None] + [jac[nm] for nm in names[1:]]
         A = [[None] * npar for _ in range(npar)]
         bb = [r.sum(axis=0)]
         A[0][0] = np.full(E, float(J))
@@ -144,14 +145,15 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
                 A[p_][q_] = A[q_][p_] = np.einsum("je,je->e", cols[p_], cols[q_])
         if it == iterations:
             break
-        step = _solve_lists(A, bb)
-        dx = np.clip(step[2], -1.5, 1.5)
-        a = a + step[0]
-        c = c + step[1]
+        step = dict(zip(names, _solve_lists(A, bb)))
+        dx = np.clip(step["x0"], -1.5, 1.5)
+        a = a + step["a"]
+        c = c + step["c"]
         x0 = x0 + dx
-        s = np.clip(s + np.clip(step[3], -0.5 * s, 0.5 * s), *s_bounds)
+        if not fix_s:
+            s = np.clip(s + np.clip(step["s"], -0.5 * s, 0.5 * s), *s_bounds)
         if free_d:
-            d = d + step[4]
+            d = d + step["d"]
         if np.max(np.abs(dx)) < 1e-3:
             iterations = it + 1
     dof = max(J - npar, 1)
@@ -161,7 +163,11 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
         unit = [zero] * npar
         unit[2] = np.ones(E)
         cov_x0 = _solve_lists(A, unit)[2]
-        sig = np.sqrt(np.maximum(cov_x0, 0.0)) * noise
+        # one noise level for the batch (the median residual rms): a per-profile estimate
+        # from ~10 samples is itself so noisy that weighting by it would favour the lucky fits
+        good = np.isfinite(noise) & (noise > 0)
+        pooled = float(np.median(noise[good])) if np.any(good) else 0.0
+        sig = np.sqrt(np.maximum(cov_x0, 0.0)) * np.maximum(pooled, 1e-12)
     ok = (np.isfinite(x0) & (x0 > lo + 0.5) & (x0 < hi - 0.5) & np.isfinite(sig)
           & (np.abs(c) > 4.0 * noise) & (s < s_bounds[1] * 0.999))
     return EdgeFit(x0=x0, sigma_x0=sig, s=s, contrast=c, noise=noise, ok=ok, ramp=d)
@@ -202,7 +208,7 @@ class LineFit:
 
 
 def robust_line(u: np.ndarray, v: np.ndarray, sigma: np.ndarray, *, huber: float = 2.0,
-                reject: float = 4.0, iterations: int = 10) -> LineFit | None:
+                reject: float = 4.0, iterations: int = 6) -> LineFit | None:
     """Weighted line fit v(u) with Huber weights (M-estimator) and hard rejection of gross outliers.
 
     A RANSAC-like start (the median of pairwise slopes on a subsample, Theil-Sen)
@@ -240,9 +246,10 @@ def robust_line(u: np.ndarray, v: np.ndarray, sigma: np.ndarray, *, huber: float
         keep = np.abs(res) < reject
         hw = np.where(np.abs(res) <= huber, 1.0, huber / np.maximum(np.abs(res), 1e-12))
         w_new = keep * hw / sig**2
-        if np.allclose(w_new, w):
-            break
+        converged = np.max(np.abs(w_new - w)) <= 1e-6 * np.max(w_new)
         w = w_new
+        if converged:
+            break
     uref = float(np.sum(w * u) / np.sum(w))
     du = u - uref
     S0, S2 = float(np.sum(w)), float(np.sum(w * du * du))

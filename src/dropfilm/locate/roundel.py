@@ -127,7 +127,7 @@ def ring_fractions_from_profile(gray: np.ndarray, u: float, v: float, radius: fl
     Returns (fractions of the outer edge radius, outer edge radius px). Only edges
     at least 5 px from the centre and a fifth as strong as the strongest are kept.
     """
-    rr = np.arange(0.0, 1.3 * radius, 0.25, dtype=np.float32)
+    rr = np.arange(0.0, 1.7 * radius, 0.25, dtype=np.float32)   # the search may have matched an inner ring
     ang = np.linspace(0, 2 * np.pi, 128, endpoint=False, dtype=np.float32)
     mx = (u + rr[None, :] * np.cos(ang)[:, None]).astype(np.float32)
     my = (v + rr[None, :] * np.sin(ang)[:, None]).astype(np.float32)
@@ -137,7 +137,11 @@ def ring_fractions_from_profile(gray: np.ndarray, u: float, v: float, radius: fl
     if not peaks:
         return (1.0,), radius
     strongest = max(d[i] for i in peaks)
-    keep = sorted((i for i in peaks if d[i] >= strongest / 5.0), key=lambda i: -d[i])[:max_rings]
+    keep: list[int] = []
+    for i in sorted((i for i in peaks if d[i] >= strongest / 5.0), key=lambda i: -d[i]):
+        # one edge per ring boundary: a noisy profile has twin peaks on a blurred edge
+        if all(abs(rr[i] - rr[j]) >= max(5.0, 0.12 * radius) for j in keep) and len(keep) < max_rings:
+            keep.append(i)
     radii = sorted((float(rr[i]) for i in keep), reverse=True)
     outer = radii[0]
     return tuple(r / outer for r in radii), outer
@@ -171,16 +175,22 @@ def _circle_points(img: np.ndarray, u: float, v: float, radius: float, half: int
 
 
 def refine_roundel(img: np.ndarray, u: float, v: float, radius: float, fractions: tuple[float, ...], *,
-                   half: int = 5, step: int = 1, origin: tuple[float, float] = (0.0, 0.0),
-                   iterations: int = 3):
+                   half: int = 5, step: int | None = None, origin: tuple[float, float] = (0.0, 0.0),
+                   iterations: int = 3, combine_rings: bool = False):
     """Subpixel centre and ring radii by a robust concentric-circle fit.
 
     ``img``: float grey region; ``u, v`` the centre guess in region pixels;
-    ``origin`` is added to the returned centre (the region's offset in the frame).
+    ``origin`` is added to the returned centre (the region's offset in the frame);
+    ``step``: every step-th row/column of each ring (default from the radius).
+    ``combine_rings``: ``fractions`` are the ring ratios measured in an earlier frame, and
+    the outer diameter is estimated from every ring (r_k / f_k, weighted by precision):
+    the zoom ratio then rests on the sharpest ring, not only on the outer one.
     Returns a :class:`RoundelFit` or a :class:`RoundelFailure` (``no-roundel``).
     """
     cu, cv_ = float(u), float(v)
     radii = [f * radius for f in fractions]
+    if step is None:   # every row/column up to R = 25 px, then about 140 points on the outer ring
+        step = max(1, int(round(radius / 25.0)))
     x = np.arange(2 * half + 1, dtype=float)
     for it in range(iterations):
         parts = []
@@ -220,8 +230,17 @@ def refine_roundel(img: np.ndarray, u: float, v: float, radius: float, fractions
     radii = [r + blur_px**2 / (2.0 * r) for r in radii]
     sigma = float(np.sqrt(0.5 * (cov[0, 0] + cov[1, 1])))
     quality = float(np.clip(frac_in, 0, 1) * np.clip(snr_all / 10.0, 0, 1))
-    return RoundelFit(u=cu + origin[0], v=cv_ + origin[1], diameter=2.0 * radii[0],
-                      sigma=sigma, sigma_diameter=2.0 * float(np.sqrt(cov[2, 2])), quality=quality,
+    diameter, sigma_d = 2.0 * radii[0], 2.0 * float(np.sqrt(cov[2, 2]))
+    if combine_rings:
+        var = np.array([cov[2 + k, 2 + k] for k in range(len(radii))]) / np.square(fractions)
+        est = np.array(radii) / np.array(fractions)
+        good = np.isfinite(var) & (var > 0)
+        if np.any(good):
+            w = 1.0 / var[good]
+            diameter = 2.0 * float(np.sum(w * est[good]) / np.sum(w))
+            sigma_d = 2.0 / float(np.sqrt(np.sum(w)))
+    return RoundelFit(u=cu + origin[0], v=cv_ + origin[1], diameter=diameter,
+                      sigma=sigma, sigma_diameter=sigma_d, quality=quality,
                       radii=tuple(radii), n_points=int(np.count_nonzero(inl)),
                       blur=blur_px, snr=snr_all)
 

@@ -28,7 +28,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
-from dropfilm.locate.edges import column_profiles, fit_erf_edges, robust_line
+from dropfilm.locate.edges import EdgeFit, column_profiles, fit_erf_edges, robust_line
 
 
 @dataclass(frozen=True)
@@ -74,19 +74,19 @@ class StoreFailure:
         return False
 
 
-def _silhouette_edges(gray, cols, centre_rows, side: float, search: int, out: int = 6, inn: int = 4):
+def _silhouette_edges(gray, cols, centre_rows, sides, search: int, out: int = 6, inn: int = 4):
     """Subpixel silhouette edge rows in the given columns, scanning from the sky inward.
 
     The edge is first placed at the strongest gradient of the right sign within
     +-``search`` px, then fitted (erf step) on a window reaching ``out`` px into the sky
     and only ``inn`` px into the body, with a linear ramp on the body side: a metal body
     of revolution darkens (or brightens) steeply toward its limb, and a flat step model
-    would pull the edge toward the shading.
-    ``side`` -1: the sky is above (smaller v), +1: below.
+    would pull the edge toward the shading. ``sides`` (E,): -1 where the sky is above
+    (smaller v), +1 where it is below. All edges are fitted in one batch.
     """
     prof, first, inside = column_profiles(gray, cols, centre_rows, search)
-    if side > 0:
-        prof = prof[:, ::-1]                        # scan from the sky side
+    below = sides > 0
+    prof[below] = prof[below, ::-1]                  # scan from the sky side
     d = np.diff(prof, axis=1)
     sky = np.median(prof[:, :3], axis=1)
     body_darker = np.median(prof[:, -3:], axis=1) < sky
@@ -97,16 +97,25 @@ def _silhouette_edges(gray, cols, centre_rows, side: float, search: int, out: in
     win = np.take_along_axis(prof, idx, axis=1)
     x = np.arange(out + inn, dtype=float)
     fit = fit_erf_edges(win, x, ramp=True)
-    if np.count_nonzero(fit.ok) >= 10:
-        # the shading is the same all along the cylinder: refit with the edge's median slope,
-        # which restores the precision of a 4-parameter fit
-        fit = fit_erf_edges(win, x, ramp=float(np.median(fit.ramp[fit.ok])))
+    ramp = np.zeros(len(cols))
+    for sd in (-1.0, 1.0):
+        m = (sides == sd) & fit.ok
+        if np.count_nonzero(m) >= 10:
+            ramp[sides == sd] = np.median(fit.ramp[m])
+    # the shading is the same all along the cylinder: refit with each edge's median slope,
+    # which restores the precision of a 4-parameter fit
+    fit = fit_erf_edges(win, x, ramp=ramp)
     pos_scan = lo + fit.x0                           # along the scan from the sky
-    rows = np.where(side > 0, first + 2 * search - pos_scan, first + pos_scan)
+    rows = np.where(below, first + 2 * search - pos_scan, first + pos_scan)
     return rows, fit, fit.ok & inside
 
 
-def _edges_of_store(gray, pose: StorePose, half: int, s_lo: float, s_hi: float, step: int):
+def _take(fit: EdgeFit, m) -> EdgeFit:
+    return EdgeFit(**{k: (getattr(fit, k)[m] if getattr(fit, k) is not None else None)
+                      for k in ("x0", "sigma_x0", "s", "contrast", "noise", "ok", "ramp")})
+
+
+def _edges_of_store(gray, pose: StorePose, half: int, s_lo: float, s_hi: float, step: int, blur: float = 1.0):
     """Top/bottom edge points over the columns of s in [s_lo, s_hi] (axis nearly horizontal)."""
     e = pose.e
     t0 = np.array([pose.tail_u, pose.tail_v])
@@ -116,15 +125,26 @@ def _edges_of_store(gray, pose: StorePose, half: int, s_lo: float, s_hi: float, 
     slope = e[1] / e[0]
     v_axis = t0[1] + (cols - t0[0]) * slope
     off = pose.radius * np.sqrt(1 + slope * slope)
-    out = []
-    for side in (-1.0, 1.0):
-        rows, fit, ok = _silhouette_edges(gray, cols, v_axis + side * off, side, half)
-        out.append((cols.astype(float), rows, fit, ok))
-    return out
+    n = len(cols)
+    sides = np.concatenate([np.full(n, -1.0), np.full(n, 1.0)])
+    rows, fit, ok = _silhouette_edges(gray, np.concatenate([cols, cols]),
+                                      np.concatenate([v_axis - off, v_axis + off]), sides, max(half, int(np.ceil(3 * blur)) + 2),
+                                      out=max(6, int(np.ceil(3 * blur))), inn=max(4, int(np.ceil(2 * blur))))
+    top, bot = slice(0, n), slice(n, 2 * n)
+    return [(cols.astype(float), rows[top], _take(fit, top), ok[top]),
+            (cols.astype(float), rows[bot], _take(fit, bot), ok[bot])]
 
 
-def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half: int = 5, step: int = 1):
-    """Refine a store pose (predicted or found) in a grey frame region: StoreFit or StoreFailure."""
+def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half: int = 5, step: int | None = None,
+                  fixed_caps: bool = False, blur: float = 1.0):
+    """Refine a store pose (predicted or found) in a grey frame region: StoreFit or StoreFailure.
+
+    ``fixed_caps``: the pose's cap semi-axes are known (a rigid body seen in earlier frames);
+    only the vertices are fitted. ``blur``: the effective blur seen so far (px), which
+    sets the fit windows (about 3 blur on the sky side). ``step``: every step-th column
+    (default: about 200 columns along the store, which is where the axis error stops
+    mattering against the 0.02 deg target and the cost stays below the frame's decode).
+    """
     H, W = gray.shape
     if abs(pose.e[0]) < 0.7:
         return StoreFailure("store-too-steep")
@@ -133,7 +153,9 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
         if not (2 <= p[0] <= W - 3 and 2 <= p[1] <= H - 3):
             return StoreFailure("store-out-of-frame")
     L = pose.length
-    (u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b) = _edges_of_store(gray, pose, half, 0.04 * L, 0.96 * L, step)
+    if step is None:
+        step = max(1, int(round(L * abs(pose.e[0]) / 200.0)))
+    (u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b) = _edges_of_store(gray, pose, half, 0.04 * L, 0.96 * L, step, blur)
     both = ok_t & ok_b & (np.sign(f_t.contrast) == np.sign(f_b.contrast))
     if np.count_nonzero(both) < 20:
         return StoreFailure("no-store")
@@ -163,8 +185,9 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
     axis_pose = replace(pose, tail_u=float(t_foot[0]), tail_v=float(t_foot[1]), phi_deg=float(phi),
                         radius=float(radius))
     blur = float(np.median(np.concatenate([f_t.s[cyl], f_b.s[cyl]])))
-    tail = _cap_vertex(gray, axis_pose, 0.0, pose.tail_a, -1.0, half, blur)
-    nose = _cap_vertex(gray, axis_pose, pose.length, pose.nose_a, +1.0, half, blur)
+    half_cap = max(half, int(np.ceil(3 * blur)))
+    tail = _cap_vertex(gray, axis_pose, 0.0, pose.tail_a, -1.0, half_cap, blur, fixed_caps)
+    nose = _cap_vertex(gray, axis_pose, pose.length, pose.nose_a, +1.0, half_cap, blur, fixed_caps)
     if tail is None or nose is None:
         return StoreFailure("no-store")
     s_tail, sig_st, a_t = tail
@@ -187,10 +210,12 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
                     n_edge_points=n_pts)
 
 
-def _cap_vertex(gray, pose: StorePose, s_end: float, a_guess: float, direction: float, half: int, blur: float):
+def _cap_vertex(gray, pose: StorePose, s_end: float, a_guess: float, direction: float, half: int, blur: float,
+                fixed_a: bool = False):
     """The cap's vertex along the axis (s, px from the pose's tail) by an ellipse fit of its outline.
 
     ``direction`` -1 for the tail (the outline is at s < s_end), +1 for the nose.
+    ``fixed_a``: take ``a_guess`` as the cap's known semi-axis and fit the vertex only.
     Returns (s_vertex, sigma_s, semi-axis a) or None.
     """
     b = pose.radius
@@ -207,28 +232,37 @@ def _cap_vertex(gray, pose: StorePose, s_end: float, a_guess: float, direction: 
     mv = pose.tail_v + S * e[1] + n[:, None] * nv[1]
     prof = cv2.remap(gray, mu.astype(np.float32), mv.astype(np.float32), cv2.INTER_CUBIC,
                      borderMode=cv2.BORDER_REPLICATE)
-    fit = fit_erf_edges(prof.astype(float), ds)
+    # the blur is known from the cylinder's edges: fit position and levels only
+    fit = fit_erf_edges(prof.astype(float), ds, s0=blur, fix_s=True)
     ok = fit.ok
     if np.count_nonzero(ok) < 5:
         return None
     s_obs = s_pred + fit.x0
     sig = np.maximum(fit.sigma_x0, 1e-3)
-    # s(n) = s_c + direction * a * g(n): linear in (s_c, a); the vertex is s_c + direction * a
-    A = np.stack([np.ones_like(g), direction * g], axis=1)
+    # s(n) = s_v + direction * a * (g(n) - 1), s_v the vertex: linear in (s_v, a); with the
+    # cap's semi-axis known (``fixed_a``, from earlier frames) every line measures s_v directly
+    a = a_guess
+    A = np.stack([np.ones_like(g), direction * (g - 1.0)], axis=1)
+    if fixed_a:
+        A = A[:, :1]
     w = ok / sig**2
     corr = np.zeros_like(g)
-    for _ in range(3):
-        for _ in range(4):
+    for _ in range(2):
+        known = 0.0 if not fixed_a else direction * a * (g - 1.0)
+        y = s_obs + corr - known
+        for _ in range(3):
             Aw = A * w[:, None]
             try:
                 cov = np.linalg.inv(Aw.T @ A)
             except np.linalg.LinAlgError:
                 return None
-            p = cov @ (Aw.T @ (s_obs + corr))
-            r = (s_obs + corr - A @ p) / sig
+            p = cov @ (Aw.T @ y)
+            r = (y - A @ p) / sig
             scale = max(1.4826 * float(np.median(np.abs(r[ok]))), 1.0)
             w = ok * (np.abs(r) < 4.0 * scale) * np.where(np.abs(r) < 2 * scale, 1.0, 2 * scale / np.abs(r)) / sig**2
-        s_c, a = float(p[0]), float(p[1])
+        s_v = float(p[0])
+        if not fixed_a:
+            a = float(p[1])
         if not (0.2 < a < 6 * b):
             return None
         # the blurred outline lies sigma^2 kappa / 2 inside, along its normal; along s that is
@@ -237,10 +271,9 @@ def _cap_vertex(gray, pose: StorePose, s_end: float, a_guess: float, direction: 
         kappa = a * b / (a**2 * np.sin(t) ** 2 + b**2 * np.cos(t) ** 2) ** 1.5
         cosb = np.abs(b * np.cos(t)) / np.sqrt(a**2 * np.sin(t) ** 2 + b**2 * np.cos(t) ** 2)
         corr = direction * blur**2 * kappa / (2.0 * np.maximum(cosb, 0.3))
-    chi2 = float(np.sum(w * (s_obs + corr - A @ p) ** 2) / max(np.count_nonzero(w) - 2, 1))
-    var_v = (cov[0, 0] + cov[1, 1] + 2 * direction * cov[0, 1]) * max(chi2, 1.0)
-    s_vertex = s_c + direction * a
-    return s_vertex, float(np.sqrt(max(var_v, 0.0))), a
+    chi2 = float(np.sum(w * (y - A @ p) ** 2) / max(np.count_nonzero(w) - A.shape[1], 1))
+    var_v = cov[0, 0] * max(chi2, 1.0)
+    return s_v, float(np.sqrt(max(var_v, 0.0))), a
 
 
 def capsule_outline(length: float, radius: float, phi_deg: float, cap_a: float) -> np.ndarray:
@@ -305,7 +338,8 @@ def locate_store(gray: np.ndarray, guess: StorePose, *, flying_left: bool, round
     pose = guess
     fit: StoreFit | StoreFailure = StoreFailure("no-store")
     for k in range(rounds):
-        fit = measure_store(gray, pose, flying_left=flying_left, half=8 if k == 0 else 5)
+        fit = measure_store(gray, pose, flying_left=flying_left, half=8 if k == 0 else 5,
+                            blur=fit.blur if fit else 1.0)
         if not fit:
             return fit
         moved = np.hypot(fit.pose.tail_u - pose.tail_u, fit.pose.tail_v - pose.tail_v)

@@ -57,7 +57,7 @@ class FilmReader:
         self.fractions: tuple[float, ...] | None = None
         self.roundel: roundel_mod.RoundelFit | None = None
         self.edge: axis_mod.EdgeLine | None = None
-        self.history: list[tuple[int, store_mod.StorePose]] = []
+        self.history: list[tuple[int, store_mod.StorePose, tuple[float, float]]] = []
         self.store_size: tuple[float, float] | None = None    # (length, radius) px at the reference zoom
         self.roundel_ref: float | None = None                # roundel diameter px when store_size was taken
         self.roundel_patch = None
@@ -72,12 +72,18 @@ class FilmReader:
             cur = gray[v0:v1, u0:u1]
             if cur.shape == prev.shape:
                 (du, dv), _ = cv2.phaseCorrelate(prev, cur, self._hann)
-                fit = roundel_mod.refine_roundel(gray, r.u + du, r.v + dv, r.diameter / 2.0, self.fractions)
+                half = int(np.clip(np.ceil(3 * r.blur), 5, 10))     # the fit window spans +-3 blur
+                fit = roundel_mod.refine_roundel(gray, r.u + du, r.v + dv, r.diameter / 2.0, self.fractions,
+                                                 half=half, combine_rings=True)
                 if fit and abs(fit.diameter / r.diameter - 1) < 0.1 and np.hypot(fit.u - r.u - du, fit.v - r.v - dv) < 2:
                     return fit
         fit, fractions = roundel_mod.locate_roundel(gray, template=self.template)
         if fit:
-            self.fractions = fractions
+            # refit with a window matched to the blur, then keep the measured ring ratios
+            half = int(np.clip(np.ceil(3 * fit.blur), 5, 10))
+            fit2 = roundel_mod.refine_roundel(gray, fit.u, fit.v, fit.diameter / 2.0, fractions, half=half)
+            fit = fit2 if fit2 else fit
+            self.fractions = tuple(r / fit.radii[0] for r in fit.radii)
         return fit
 
     def _keep_roundel_patch(self, gray: np.ndarray, fit) -> None:
@@ -97,7 +103,8 @@ class FilmReader:
         e = self.edge
         if e is not None:
             v_pred = e.v_mid + shift[1] - e.slope * shift[0]
-            fit = axis_mod.refine_reference_edge(gray, v_pred, e.slope, sign=e.sign)
+            fit = axis_mod.refine_reference_edge(gray, v_pred, e.slope, sign=e.sign,
+                                                 half=int(np.clip(np.ceil(3 * e.blur), 6, 10)))
             if fit and abs(fit.v_mid - v_pred) < 4.0:
                 return fit
         return axis_mod.locate_reference_edge(gray, exclude=exclude)
@@ -120,22 +127,30 @@ class FilmReader:
             L *= 1.12
         return sizes
 
-    def _predict_store(self, frame: int, shift: np.ndarray) -> store_mod.StorePose | None:
+    def _predict_store(self, frame: int, roundel_uv: np.ndarray) -> store_mod.StorePose | None:
+        """Extrapolate the store relative to the roundel (which removes the view's jitter):
+        constant acceleration from the last three measured frames, else constant velocity."""
         if not self.history:
             return None
-        f1, p1 = self.history[-1]
-        pose = replace(p1, tail_u=p1.tail_u + shift[0], tail_v=p1.tail_v + shift[1])
-        if len(self.history) >= 2:
-            f0, p0 = self.history[-2]
-            k = (frame - f1) / max(f1 - f0, 1)
-            if k <= 3:
-                pose = replace(pose, tail_u=pose.tail_u + k * (p1.tail_u - p0.tail_u),
-                               tail_v=pose.tail_v + k * (p1.tail_v - p0.tail_v),
-                               phi_deg=p1.phi_deg + k * _wrap_deg(p1.phi_deg - p0.phi_deg))
-        return pose
+        fr = np.array([h[0] for h in self.history], float)
+        rel = np.array([[p.tail_u - r[0], p.tail_v - r[1], p.phi_deg] for _, p, r in self.history])
+        last = self.history[-1][1]
+        if frame - fr[-1] > 4:
+            fr, rel = fr[-1:], rel[-1:]
+        deg = min(len(fr) - 1, 2)
+        if deg == 0:
+            q = rel[-1]
+        else:
+            t = fr - fr[-1]
+            V = np.vander(t[-(deg + 1):], deg + 1)
+            coef = np.linalg.solve(V, rel[-(deg + 1):])
+            q = np.vander(np.array([frame - fr[-1]]), deg + 1) @ coef
+            q = q[0]
+        return replace(last, tail_u=float(q[0] + roundel_uv[0]), tail_v=float(q[1] + roundel_uv[1]),
+                       phi_deg=float(q[2]))
 
-    def _store(self, gray, frame, shift, roundel_diam, exclude_above):
-        pred = self._predict_store(frame, shift)
+    def _store(self, gray, frame, roundel_uv, roundel_diam, exclude_above):
+        pred = self._predict_store(frame, roundel_uv)
         if pred is not None:
             fit = store_mod.measure_store(gray, pred, flying_left=self.flying_left)
             if fit and (np.hypot(fit.pose.tail_u - pred.tail_u, fit.pose.tail_v - pred.tail_v) > 1.0
@@ -146,6 +161,8 @@ class FilmReader:
                 return fit
             if not fit and fit.reason == "store-out-of-frame":
                 return fit
+            log.debug("frame %d: store prediction failed (%s); searching the whole frame", frame,
+                      fit.reason if not fit else "moved")
         best = None
         for L, b in self._expected_store_size(roundel_diam, gray.shape[1]):
             found = store_mod.search_store(gray, length_px=L, radius_px=b, flying_left=self.flying_left,
@@ -176,7 +193,7 @@ class FilmReader:
                                                 roundel_u_px=rfit.u, roundel_v_px=rfit.v,
                                                 roundel_diam_px=rfit.diameter), rfit, None, None)
         self.edge = efit
-        sfit = self._store(gray, frame, shift, rfit.diameter, (efit.v_mid, efit.slope))
+        sfit = self._store(gray, frame, np.array([rfit.u, rfit.v]), rfit.diameter, (efit.v_mid, efit.slope))
         psi = efit.angle_deg + (180.0 if self.flying_left else 0.0)
         base = dict(frame=frame, file=file, roundel_u_px=rfit.u, roundel_v_px=rfit.v,
                     roundel_diam_px=rfit.diameter, aircraft_axis_deg=psi, sigma_roundel_px=rfit.sigma)
@@ -186,7 +203,7 @@ class FilmReader:
         if self.store_size is None:
             self.store_size = (p.length, p.radius)
             self.roundel_ref = rfit.diameter
-        self.history = (self.history + [(frame, p)])[-2:]
+        self.history = (self.history + [(frame, p, (rfit.u, rfit.v))])[-3:]
         sgn = -1.0 if self.flying_left else 1.0
         theta = sgn * _wrap_deg(p.phi_deg - psi)
         m = FrameMeasurement(tail_u_px=p.tail_u, tail_v_px=p.tail_v, axis_deg=theta, length_px=p.length,

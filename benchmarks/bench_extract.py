@@ -1,0 +1,201 @@
+"""Frame-reader benchmark: speed against a plain decode loop, peak memory, accuracy against truth.
+
+Run: .venv/bin/python benchmarks/bench_extract.py [--frames 40] [--quick]
+
+Films (1600 x 1200 PNG) are rendered by ``synth.render_film`` when the renderer
+is installed, else drawn by the test scene of tests/test_locate_scene.py (rings,
+fuselage edge, limb-shaded store; supersampled, blurred, grained). Prints:
+1. speed: a plain cv2.imread loop over the same files (the baseline, same run)
+   and extract_film, median of 3 runs each, and their ratio (target <= 1.25);
+2. peak traced memory for films of N/4 and N frames (must not grow);
+3. accuracy (RMS vs truth) for mild and heavy degradation, both flight
+   directions, with the Cramer-Rao reference for each figure and the ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+
+from dropfilm.extract import extract_film  # noqa: E402
+
+W, H = 1600, 1200
+PX_PER_M = 120.0            # store 3 m -> 360 px, roundel 0.6 m -> 72 px
+TOML = """[store]
+length_m = 3.0
+mass_kg = 199.5
+cg_from_tail_m = 1.815
+pitch_inertia_kg_m2 = 55.58
+reference_area_m2 = 0.0707
+[flight]
+airspeed_m_s = 110.0
+air_density_kg_m3 = 1.112
+[film]
+frame_rate_hz = 64.0
+release_frame = 1
+flight_direction = "{d}"
+roundel_diameter_m = 0.6
+"""
+
+
+def draw_film(out: Path, n: int, *, left=False, blur=1.0, grain=0.02, zoom=0.05, roll=1.5, seed=0):
+    """A drawn 1600 x 1200 film (falling, pitching store; jitter; zoom drift) and its truth."""
+    from test_locate_scene import Scene, draw, to_uint
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "film.toml").write_text(TOML.format(d="left" if left else "right"))
+    rng = np.random.default_rng(seed)
+    k = PX_PER_M
+    truth = []
+    for i in range(n):
+        t = i / 64.0
+        z = 1.0 + zoom * i / max(n - 1, 1)
+        j = rng.normal(0.0, 1.0, 2)
+        c = np.array([W / 2.0, H / 2.0])
+
+        def P(u, v):
+            return tuple(c + z * (np.array([u, v]) - c) + j)
+
+        tail = (560.3 + 8.0 * t * k, 420.4 + 0.5 * 9.81 * t * t * k)
+        theta = 2.0 + 6.0 * t                           # nose-down, deg
+        roundel = (1020.37, 230.61)
+        phi = roll + theta
+        if left:
+            tail = (W - tail[0], tail[1])
+            roundel = (W - roundel[0], roundel[1])
+            phi = 180.0 + roll - theta
+        tu, tv = P(*tail)
+        ru, rv = P(*roundel)
+        fv = P(W / 2.0, 330.3)[1]
+        sc = Scene(width=W, height=H, roll_deg=roll, flying_left=left, fuselage_v=fv, roundel_uv=(ru, rv),
+                   roundel_r=0.3 * k * z, tail_uv=(tu, tv), store_deg=phi, length=3.0 * k * z,
+                   radius=0.15 * k * z, tail_a=0.33 * k * z, nose_a=0.55 * k * z, blur=blur, grain=grain,
+                   seed=seed * 1000 + i)
+        cv2.imwrite(str(out / f"frame_{i + 1:04d}.png"), to_uint(draw(sc), 8))
+        truth.append((ru, rv, tu, tv, sc.axis_deg, sc.length, 2 * sc.roundel_r))
+    return np.array(truth)
+
+
+def synth_film(out: Path, n: int, scenario: str, seed=0):
+    import synth
+    synth.render_film(scenario, out, seed=seed, overrides={"camera": {"width_px": W, "height_px": H}, "frames": n})
+    tab = np.genfromtxt(out / "truth.csv", delimiter=",", names=True, dtype=None, encoding="utf-8")
+    return np.stack([tab["roundel_u_px"], tab["roundel_v_px"], tab["tail_u_px"], tab["tail_v_px"],
+                     tab["axis_deg"], tab["length_px"], tab["roundel_diam_px"]], axis=1)
+
+
+def have_synth() -> bool:
+    try:
+        import synth
+        return hasattr(synth, "render_film")
+    except ImportError:
+        return False
+
+
+def bench_speed(film: Path, repeats: int = 3):
+    files = sorted(film.glob("frame_*.png"))
+    dec, ext = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            for f in files:
+                cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+            dec.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            extract_film(film, Path(tmp) / "t.csv")
+            ext.append(time.perf_counter() - t0)
+    return statistics.median(dec), statistics.median(ext), len(files)
+
+
+def peak_memory(film: Path, n: int) -> float:
+    with tempfile.TemporaryDirectory() as tmp:
+        sub = Path(tmp) / "film"
+        sub.mkdir()
+        (sub / "film.toml").write_text((film / "film.toml").read_text())
+        for f in sorted(film.glob("frame_*.png"))[:n]:
+            (sub / f.name).symlink_to(f)
+        tracemalloc.start()
+        extract_film(sub, Path(tmp) / "t.csv")
+        _, peak = tracemalloc.get_traced_memory()
+        tracemalloc.stop()
+    return peak / 1e6
+
+
+def accuracy(film: Path, truth: np.ndarray, blur: float, grain: float, contrast: float):
+    with tempfile.TemporaryDirectory() as tmp:
+        s = extract_film(film, Path(tmp) / "t.csv")
+    t = s.trajectory
+    ok = t.usable
+    rc = np.sqrt(np.mean((t.roundel_u_px[ok] - truth[ok, 0]) ** 2 + (t.roundel_v_px[ok] - truth[ok, 1]) ** 2))
+    tl = np.sqrt(np.mean((t.tail_u_px[ok] - truth[ok, 2]) ** 2 + (t.tail_v_px[ok] - truth[ok, 3]) ** 2))
+    ax = np.sqrt(np.mean((t.axis_deg[ok] - truth[ok, 4]) ** 2))
+    ln = np.sqrt(np.mean((t.length_px[ok] - truth[ok, 5]) ** 2))
+    # Cramer-Rao references (white noise, Gaussian blur): edge sigma per row/line
+    se = np.sqrt(blur**2 + 1 / 12)
+    snr = contrast / max(grain, 1e-6)
+    edge = 1.88 * np.sqrt(se) / snr
+    R = np.median(truth[:, 6]) / 2
+    cr_centre = np.sqrt(2) * 1.06 * np.sqrt(se / R) / snr               # 2-D (both coordinates)
+    Lpx = np.median(truth[:, 5])
+    n_cols = 0.6 * Lpx                                                    # cylinder columns per edge
+    cr_axis = np.degrees(edge * np.sqrt(12.0 / n_cols**3) / np.sqrt(2.0))
+    n_lines = 2 * 0.8 * 0.05 * Lpx                                        # cap lines (|n| < 0.8 b)
+    cr_tail = np.hypot(edge / np.sqrt(n_lines), edge / np.sqrt(2 * n_cols))
+    cr_len = np.sqrt(2.0) * edge / np.sqrt(n_lines)
+    return dict(n=len(t), usable=int(ok.sum()), rc=rc, tl=tl, ax=ax, ln=ln,
+                cr=(cr_centre, cr_tail, cr_axis, cr_len))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=40)
+    ap.add_argument("--quick", action="store_true", help="fewer frames for the accuracy films")
+    args = ap.parse_args()
+    use_synth = have_synth()
+    print(f"films: {'synth.render_film' if use_synth else 'drawn test scene'}, {W}x{H} PNG")
+    with tempfile.TemporaryDirectory() as tmp:
+        film = Path(tmp) / "speed"
+        if use_synth:
+            synth_film(film, args.frames, "clean-a")
+        else:
+            draw_film(film, args.frames)
+        dec, ext, n = bench_speed(film)
+        print("\n1. speed (median of 3)")
+        print(f"   decode loop (cv2.imread)  {dec:7.2f} s  {1e3 * dec / n:6.1f} ms/frame")
+        print(f"   extract_film              {ext:7.2f} s  {1e3 * ext / n:6.1f} ms/frame")
+        print(f"   ratio extract / decode    {ext / dec:7.2f}   (target <= 1.25)")
+        m1, m2 = peak_memory(film, max(n // 4, 2)), peak_memory(film, n)
+        print("\n2. peak traced memory")
+        print(f"   {max(n // 4, 2):3d} frames: {m1:7.1f} MB   {n:3d} frames: {m2:7.1f} MB   ratio {m2 / m1:.2f}")
+
+        nf = 8 if args.quick else 16
+        print(f"\n3. accuracy, {nf} frames each (RMS vs truth; CR = Cramer-Rao reference; ratio = RMS/CR)")
+        print("   case              usable  centre px (CR,ratio)     tail px (CR,ratio)      "
+              "axis deg (CR,ratio)        length px (CR,ratio)")
+        cases = [("mild right", False, 1.0, 0.02), ("mild left", True, 1.0, 0.02),
+                 ("heavy right", False, 2.0, 0.05), ("heavy left", True, 2.0, 0.05)]
+        for name, left, blur, grain in cases:
+            f = Path(tmp) / name.replace(" ", "_")
+            truth = draw_film(f, nf, left=left, blur=blur, grain=grain, seed=7)
+            a = accuracy(f, truth, blur, grain, contrast=0.40)
+            cr = a["cr"]
+            print(f"   {name:16s} {a['usable']:3d}/{a['n']:<3d} "
+                  f"{a['rc']:.4f} ({cr[0]:.4f},{a['rc'] / cr[0]:4.1f})  "
+                  f"{a['tl']:.4f} ({cr[1]:.4f},{a['tl'] / cr[1]:4.1f})  "
+                  f"{a['ax']:.5f} ({cr[2]:.5f},{a['ax'] / cr[2]:4.1f})  "
+                  f"{a['ln']:.4f} ({cr[3]:.4f},{a['ln'] / cr[3]:4.1f})")
+        print("   targets: mild 0.05 px centre, 0.1 px tail, 0.02 deg axis, 0.2 px length; heavy 3x")
+
+
+if __name__ == "__main__":
+    main()
