@@ -127,9 +127,10 @@ def alpha_dot_levels(alpha_dot: np.ndarray, n: int = 5) -> np.ndarray:
 def _alpha_grid(alpha_deg: np.ndarray) -> np.ndarray:
     a = np.asarray(alpha_deg, float)
     a = a[np.isfinite(a)]
-    lo, hi = (float(a.min()), float(a.max())) if a.size else (0.0, 30.0)
-    lo, hi = min(lo - 5.0, -5.0), max(hi + 5.0, 30.0)
-    return np.linspace(lo, hi, 241)
+    if not a.size:
+        return np.linspace(-5.0, 30.0, 241)
+    # the visited range and 5 deg either side: a polynomial fit says little beyond its data
+    return np.linspace(float(a.min()) - 5.0, float(a.max()) + 5.0, 241)
 
 
 def coefficient_figure(model: PolynomialAero, kind: str, alpha_deg, alpha_dot, *,
@@ -155,6 +156,7 @@ def coefficient_figure(model: PolynomialAero, kind: str, alpha_deg, alpha_dot, *
         ax.plot(grid, f(grid, lev), color=cmap(norm(lev)), lw=1.6, label=f"alpha-dot = {lev:+.1f} rad/s")
     ok = np.isfinite(a) & np.isfinite(ad)
     if ok.any():
+        ax.axvspan(float(a[ok].min()), float(a[ok].max()), color="0.92", zorder=0, label="alpha visited")
         sc = ax.scatter(a[ok], f(a[ok], ad[ok]), c=ad[ok], cmap=cmap, norm=norm, s=14,
                         edgecolors="k", linewidths=0.4, zorder=3, label="visited (alpha, alpha-dot)")
         fig.colorbar(sc, ax=ax, label="alpha-dot (rad/s)")
