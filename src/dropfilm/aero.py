@@ -64,16 +64,17 @@ class PolynomialAero:
         """C_L at (alpha, alpha-dot); broadcasts a batch axis of the coefficients."""
         a = np.asarray(alpha_deg, float)
         q = np.asarray(alpha_dot, float)
-        c = np.moveaxis(np.asarray(self.cl), -1, 0)
-        return c[0] + c[1] * a + c[2] * q + c[3] * a**3 + c[4] * q**3 + c[5] * a**2 * q
+        c = np.asarray(self.cl).T          # (6,) or (6, P): the coefficient index first
+        a2, q2 = a * a, q * q              # (products, not **: this runs inside the integrator)
+        return c[0] + a * (c[1] + c[3] * a2) + q * (c[2] + c[4] * q2 + c[5] * a2)
 
     def cm_of(self, alpha_deg, alpha_dot):
         """C_M at (alpha, alpha-dot)."""
         a = np.asarray(alpha_deg, float)
         q = np.asarray(alpha_dot, float)
-        c = np.moveaxis(np.asarray(self.cm), -1, 0)
-        return (c[0] + c[1] * a + c[2] * q + c[3] * a**3 + c[4] * q**3
-                + c[5] * a**2 * q + c[6] * a * q**2)
+        c = np.asarray(self.cm).T
+        a2, q2 = a * a, q * q
+        return c[0] + a * (c[1] + c[3] * a2 + c[6] * q2) + q * (c[2] + c[4] * q2 + c[5] * a2)
 
     def __call__(self, s):
         """Coefficient term for :mod:`dropfilm.dynamics`: returns (C_L, C_D, C_M)."""

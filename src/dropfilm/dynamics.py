@@ -140,16 +140,23 @@ class _Rhs:
             cl = self.coefficients(t, x, z, u, w, theta, q, ad)[0]
             return ad - base + k * cl
 
+        # Newton's first step with a difference slope, then secant steps (one
+        # evaluation of the terms each); f is nearly linear, so 3-4 evaluations do.
         ad = base.copy()
         h = 1e-6
+        f0 = f(ad)
+        slope = (f(ad + h) - f0) / h
         for _ in range(8):
-            f0 = f(ad)
-            slope = (f(ad + h) - f0) / h
             slope = np.where(np.abs(slope) < 1e-3, 1.0, slope)
             step = f0 / slope
-            ad = ad - step
-            if np.all(np.abs(step) < 1e-12):
-                break
+            ad_new = ad - step
+            if np.all(np.abs(step) < 1e-11):      # rad/s: C_L changes by ~1e-11
+                return ad_new
+            f_new = f(ad_new)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                secant = (f_new - f0) / (ad_new - ad)
+            slope = np.where(np.isfinite(secant) & (ad_new != ad), secant, slope)
+            ad, f0 = ad_new, f_new
         return ad
 
     def derived(self, t, y):
@@ -217,15 +224,18 @@ def simulate(store: Store, flight: Flight, terms: Sequence[CoefficientTerm], ini
     else:
         Y = np.repeat(Y0[:, :, None], t_eval.size, axis=2)
     P, T = Y.shape[1], Y.shape[2]
-    tt = np.broadcast_to(t_eval, (P, T)).ravel()
-    flat = Y.reshape(6, -1)
+    # Evaluate the derived quantities with arrays of shape (T, P): every batch
+    # parameter of shape (P,) (coefficients, x0, effect parameters) broadcasts
+    # along the last axis exactly as it does inside the integration.
+    tt = np.broadcast_to(t_eval[:, None], (T, P))
+    YT = np.transpose(Y, (0, 2, 1))                                  # (6, T, P)
     with np.errstate(invalid="ignore"):
-        _, _, _, ad, cl, cd, cm = rhs.derived(tt, flat)
-    gamma = np.arctan2(flat[3], flat[2])
-    alpha = np.degrees(gamma - flat[4])
-    out = dict(x_m=flat[0], z_m=flat[1], u_m_s=flat[2], w_m_s=flat[3],
-               theta_deg=np.degrees(flat[4]), q_rad_s=flat[5], alpha_deg=alpha,
+        _, _, _, ad, cl, cd, cm = rhs.derived(tt, YT)
+    gamma = np.arctan2(YT[3], YT[2])
+    alpha = np.degrees(gamma - YT[4])
+    out = dict(x_m=YT[0], z_m=YT[1], u_m_s=YT[2], w_m_s=YT[3],
+               theta_deg=np.degrees(YT[4]), q_rad_s=YT[5], alpha_deg=alpha,
                alpha_dot=ad, CL=cl, CD=cd, CM=cm)
     shape = (T,) if single else (P, T)
-    out = {k: np.asarray(v, float).reshape(shape).copy() for k, v in out.items()}
+    out = {k: np.asarray(np.broadcast_to(v, (T, P)), float).T.reshape(shape).copy() for k, v in out.items()}
     return SimResult(t_s=t_eval.copy(), **out)

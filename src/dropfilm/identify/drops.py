@@ -1,0 +1,137 @@
+"""One drop's usable data and its configuration, as the identification sees it."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from dropfilm.config import FilmConfig, load_config
+from dropfilm.errors import InputError
+from dropfilm.trajectory import Trajectory, read_trajectory_csv
+
+# A drop needs enough frames for a smoothing polynomial with residual degrees of
+# freedom (degree >= 2, 3 dof left) and for its own initial state in a pooled fit.
+MIN_FRAMES_PER_DROP = 8
+# The pooled fit has 13 coefficients (Eqs. 9, 11): the data set needs more frames than that.
+MIN_FRAMES_TOTAL = 14
+
+
+@dataclass(frozen=True)
+class Drop:
+    """The usable frames of one film, reduced (Eqs. 1-4), with its film.toml.
+
+    Arrays have shape (n,) in frame order. x_m is inertial (includes U t), z_m
+    down, theta_deg positive nose-down; t_s is the nominal frame time
+    (F_N - release_frame)/N. ``sigma_*`` are the per-frame measurement
+    standard deviations when the frame reader supplied them, else None.
+    """
+
+    name: str
+    cfg: FilmConfig
+    frame: np.ndarray
+    t_s: np.ndarray
+    x_m: np.ndarray
+    z_m: np.ndarray
+    theta_deg: np.ndarray
+    sigma_x_m: np.ndarray | None = None
+    sigma_z_m: np.ndarray | None = None
+    sigma_theta_deg: np.ndarray | None = None
+    source: str = ""
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    @property
+    def tau(self) -> np.ndarray:
+        """Nondimensional time tau = t U / l (Eq. 4)."""
+        return self.t_s * self.cfg.flight.airspeed_m_s / self.cfg.store.length_m
+
+    @property
+    def xi(self) -> np.ndarray:
+        """xi = x / l (Eq. 3)."""
+        return self.x_m / self.cfg.store.length_m
+
+    @property
+    def zeta(self) -> np.ndarray:
+        """zeta = z / l (Eq. 3)."""
+        return self.z_m / self.cfg.store.length_m
+
+    @property
+    def x_rel_m(self) -> np.ndarray:
+        """x - U t: the position relative to the (unaccelerated) aircraft, m."""
+        return self.x_m - self.cfg.flight.airspeed_m_s * self.t_s
+
+    @classmethod
+    def from_trajectory(cls, traj: Trajectory, cfg: FilmConfig, name: str | None = None,
+                        source: str = "") -> "Drop":
+        """The usable rows of a :class:`~dropfilm.trajectory.Trajectory`; checks them."""
+        used = traj.used()
+        label = source or name or traj.name
+        for col in ("t_s", "x_m", "z_m", "theta_deg"):
+            if not np.all(np.isfinite(getattr(used, col))):
+                raise InputError(f"{label}: column {col} is NaN in a usable frame")
+        if np.any(used.t_s < 0):
+            first = int(used.frame[np.argmax(used.t_s < 0)])
+            raise InputError(f"{label}: usable frame {first} is before the release frame "
+                             f"(t_s < 0); check [film] release_frame")
+        if np.any(np.diff(used.t_s) <= 0):
+            raise InputError(f"{label}: t_s must increase from one usable frame to the next")
+
+        def sig(a):
+            a = np.asarray(a, float)
+            return a.copy() if a.size and np.all(np.isfinite(a) & (a > 0)) else None
+
+        return cls(name=name or traj.name, cfg=cfg, frame=np.asarray(used.frame, int),
+                   t_s=np.asarray(used.t_s, float), x_m=np.asarray(used.x_m, float),
+                   z_m=np.asarray(used.z_m, float), theta_deg=np.asarray(used.theta_deg, float),
+                   sigma_x_m=sig(used.sigma_x_m), sigma_z_m=sig(used.sigma_z_m),
+                   sigma_theta_deg=sig(used.sigma_theta_deg), source=source)
+
+
+def check_drops(drops: Sequence[Drop]) -> None:
+    """Raise :class:`InputError` (one line) if the drops cannot be identified."""
+    if not drops:
+        raise InputError("identify: no trajectories given")
+    for d in drops:
+        if len(d) < MIN_FRAMES_PER_DROP:
+            raise InputError(f"{d.source or d.name}: {len(d)} usable frames; identification needs "
+                             f"at least {MIN_FRAMES_PER_DROP} per drop")
+    total = sum(len(d) for d in drops)
+    if total < MIN_FRAMES_TOTAL:
+        raise InputError(f"{', '.join(d.source or d.name for d in drops)}: {total} usable frames in all; "
+                         f"the 13 coefficients of Eqs. 9 and 11 need at least {MIN_FRAMES_TOTAL}")
+
+
+def _unique_names(names: list[str]) -> list[str]:
+    out, seen = [], {}
+    for n in names:
+        n = n or "drop"
+        if n in seen:
+            seen[n] += 1
+            n = f"{n}-{seen[n]}"
+        else:
+            seen[n] = 1
+        out.append(n)
+    return out
+
+
+def load_drops(csv_paths: Sequence[str | Path], config: str | Path | None = None) -> list[Drop]:
+    """Read trajectory.csv files and their film.toml (beside each CSV unless ``config``).
+
+    Raises :class:`InputError` with one line for a missing/malformed file, a NaN
+    or missing column, or too few usable frames (the message says how many are needed).
+    """
+    paths = [Path(p) for p in csv_paths]
+    shared_cfg = load_config(config) if config is not None else None
+    names = _unique_names([p.parent.name if p.stem == "trajectory" and p.parent.name else p.stem
+                           for p in paths])
+    drops = []
+    for path, name in zip(paths, names):
+        traj = read_trajectory_csv(path)
+        cfg = shared_cfg if shared_cfg is not None else load_config(path.parent / "film.toml")
+        drops.append(Drop.from_trajectory(traj, cfg, name=name, source=str(path)))
+    check_drops(drops)
+    return drops

@@ -1,0 +1,471 @@
+"""Output-error identification: integrate Eq. 5 and fit the measured x, z, theta directly.
+
+    output_error(drops, *, effects=(), start=None, fix=None) -> Identification
+
+Parameters fitted (names as in :class:`~dropfilm.identify.result.Identification`):
+
+* the 13 coefficients of Eqs. 9 and 11, shared by all drops (one store);
+* per drop its state at release ``x0_m@<film>``, ``z0_m@<film>``, ``theta0_deg@<film>``;
+  the initial velocities are the aircraft's (u = U, w = 0, q = 0, a gravity
+  jettison), so that an ejector's impulse shows as a mismatch the diagnosis can
+  test (the ``ejection`` effect) instead of vanishing into free parameters;
+* each effect's parameters (:class:`dropfilm.effects.Effect`): ``<id>.<name>``
+  when ``effect.shared`` (one set for all drops), else ``<id>.<name>@<film>``;
+  started at ``effect.guess`` and kept within ``effect.lower``/``effect.upper``.
+
+The model of drop d is Eq. 5 (:func:`dropfilm.dynamics.simulate`) with the terms
+[polynomial model] + every effect's ``terms(p)``, started from
+``effect.initial(y0, p)`` (applied in order), sampled at ``effect.time_map(t, p)``
+(true times of the nominal frame times) and observed through
+``effect.measure(...)`` (what the film shows). All hooks receive a leading batch
+axis P.
+
+Cost: sum over drops, frames and channels of (model - measured)^2 / sigma^2.
+sigma is the per-frame value from the frame reader when trajectory.csv has
+sigma_x_m, sigma_z_m, sigma_theta_deg (used as relative weights), times one
+factor per drop and channel estimated from the residuals (so a reader that is
+optimistic about its precision does not make the bounds optimistic); without
+per-frame values, one sigma per drop and channel is estimated from the
+residuals (started from the smoothing residuals of :mod:`dropfilm.smooth`).
+The fit is refined until those noise estimates settle.
+
+Minimiser: :func:`scipy.optimize.least_squares` (trust-region reflective, so
+effect bounds are honoured) on scaled parameters. The Jacobian is by forward
+differences, all perturbed models of a drop (and all drops sharing a store and
+flight condition) integrated in one batched call of :func:`simulate`, so that the
+integrator takes the same steps for every member and its error cancels in the
+differences.
+
+Standard errors: the Cramer-Rao bound (J^T W J)^-1 at the solution
+(``covariance``); ``covariance_alt`` ("std_errors_coloured" in the JSON) is the
+same corrected for coloured residuals (Morelli's method, per drop and channel),
+which is the honest figure when the model misses physics.
+
+``start``: None (the equation-error estimate, and the smoothed release state;
+if that model leaves the model's range the linear part alone, or zero, whichever
+fits better), an :class:`Identification` (every parameter it has with the same
+name) or a dict name -> value. ``fix``: dict name -> value of parameters held
+fixed (e.g. ``{"CL0": 0.044}``, the seed's constraint of Eq. 13).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from typing import Mapping, Sequence
+
+import numpy as np
+from scipy.linalg import toeplitz
+from scipy.optimize import least_squares
+
+from dropfilm.aero import COEFF_NAMES, PolynomialAero, cl_regressors, cm_regressors
+from dropfilm.dynamics import simulate
+from dropfilm.effects import Effect
+from dropfilm.errors import InputError
+from dropfilm.identify.drops import Drop, check_drops
+from dropfilm.identify.equation import equation_error, release_state, smooth_drop
+from dropfilm.identify.result import CHANNELS, Identification, collinearity, resim_check
+
+log = logging.getLogger(__name__)
+
+INIT_NAMES = ("x0_m", "z0_m", "theta0_deg")
+# Integration inside the fit: RK45 at rtol 1e-6 errs by < 1e-6 m in z and < 3e-4 deg in
+# theta over 40 frames of these drops (checked against rtol 1e-12), under 1 % of any
+# film's noise (the re-simulation reported uses the same integration as the fit).
+FIT_INTEGRATOR = dict(rtol=1e-6, atol=1e-6, method="RK45")
+NONFINITE_RESIDUAL = 1e4   # stands for a frame the model never reached (the store tumbled)
+FD_STEP = 1e-4         # forward-difference step in scaled parameters (C_L, C_M change ~1e-4)
+MAX_NOISE_PASSES = 4   # refits while the per-channel noise estimates change by more than 20 %
+
+
+@dataclass(frozen=True)
+class _Param:
+    name: str
+    kind: str          # "coef", "init", "effect"
+    drop: int | None   # None: affects every drop
+    index: int         # coefficient index, init index, or parameter index within the effect
+    effect: int = -1
+    scale: float = 1.0
+    lower: float = -np.inf
+    upper: float = np.inf
+
+
+def _overrides(effect: Effect, hook: str) -> bool:
+    return getattr(type(effect), hook) is not getattr(Effect, hook)
+
+
+class _Model:
+    """The pooled model: parameters, batched simulation and weighted residuals."""
+
+    def __init__(self, drops: Sequence[Drop], effects: Sequence[Effect], visited_rms: np.ndarray):
+        self.drops = list(drops)
+        self.effects = list(effects)
+        params: list[_Param] = []
+        for j, n in enumerate(COEFF_NAMES):
+            # scale: 1 / RMS of the regressor at the visited points, so that a unit
+            # change of a scaled coefficient changes C_L or C_M by about 1 there
+            params.append(_Param(n, "coef", None, j, scale=1.0 / max(visited_rms[j], 1e-12)))
+        for d, drop in enumerate(drops):
+            for k, n in enumerate(INIT_NAMES):
+                params.append(_Param(f"{n}@{drop.name}", "init", d, k, scale=(0.1, 0.1, 1.0)[k]))
+        for e, eff in enumerate(effects):
+            owners = [None] if eff.shared else list(range(len(drops)))
+            for d in owners:
+                for k, n in enumerate(eff.param_names):
+                    lo, hi = float(eff.lower[k]), float(eff.upper[k])
+                    span = hi - lo if np.isfinite(hi - lo) else np.inf
+                    scale = span / 20.0 if np.isfinite(span) and span > 0 else max(abs(eff.guess[k]), 1.0) * 0.1
+                    suffix = "" if d is None else f"@{drops[d].name}"
+                    params.append(_Param(f"{eff.id}.{n}{suffix}", "effect", d, k, effect=e,
+                                         scale=scale, lower=lo, upper=hi))
+        self.params = params
+        self.names = tuple(p.name for p in params)
+        self.times_mapped = any(_overrides(e, "time_map") for e in effects)
+        groups: dict = {}
+        for d, drop in enumerate(drops):
+            groups.setdefault((drop.cfg.store, drop.cfg.flight), []).append(d)
+        self.groups = list(groups.values())
+        self.sigma = [np.ones((3, len(d))) for d in drops]    # per drop (3, n): x m, z m, theta deg
+
+    # ------------------------------------------------------------ simulation
+    def _effect_p(self, theta: np.ndarray, d: int) -> list[np.ndarray]:
+        out = [np.array(e.guess, float) for e in self.effects]
+        for i, p in enumerate(self.params):
+            if p.kind == "effect" and (p.drop is None or p.drop == d):
+                out[p.effect][p.index] = theta[i]
+        return out
+
+    def _init_index(self, d: int) -> list[int]:
+        return [i for i, p in enumerate(self.params) if p.kind == "init" and p.drop == d]
+
+    def simulate(self, members: list[tuple[int, np.ndarray]], full: bool = False,
+                 integrator: dict = FIT_INTEGRATOR) -> list:
+        """Each member (drop index, parameter vector) -> dict of arrays at its frames."""
+        out: list = [None] * len(members)
+        for group in self.groups:
+            idx = [i for i, (d, _) in enumerate(members) if d in group]
+            if idx:
+                self._simulate_group(members, idx, out, full, integrator)
+        return out
+
+    def _simulate_group(self, members, idx, out, full, integrator):
+        drop0 = self.drops[members[idx[0]][0]]
+        store, flight = drop0.cfg.store, drop0.cfg.flight
+        U = flight.airspeed_m_s
+        P = len(idx)
+        coef = np.array([members[i][1][:13] for i in idx])
+        y0 = np.zeros((P, 6))
+        effp = [np.zeros((P, len(e.param_names))) for e in self.effects]
+        for row, i in enumerate(idx):
+            d, th = members[i]
+            ii = self._init_index(d)
+            y0[row] = [th[ii[0]], th[ii[1]], U, 0.0, np.radians(th[ii[2]]), 0.0]
+            for e, p in enumerate(self._effect_p(th, d)):
+                effp[e][row] = p
+        for e, eff in enumerate(self.effects):
+            y0 = np.asarray(eff.initial(y0, effp[e]), float)
+        terms = [PolynomialAero(coef[:, :6], coef[:, 6:13])]
+        for e, eff in enumerate(self.effects):
+            terms.extend(eff.terms(effp[e]))
+        t_true = []
+        for row, i in enumerate(idx):
+            t = self.drops[members[i][0]].t_s
+            for e, eff in enumerate(self.effects):
+                if _overrides(eff, "time_map"):
+                    t = np.asarray(eff.time_map(t, effp[e][row:row + 1]), float)[0]
+            t_true.append(np.asarray(t, float))
+        t_all = np.unique(np.concatenate(t_true))
+        if t_all[0] < 0:
+            t_all = t_all.clip(0.0)   # a camera model that puts a frame before release: the state at release
+        sim = simulate(store, flight, terms, y0, t_all, **integrator)
+        for row, i in enumerate(idx):
+            d = members[i][0]
+            pos = np.searchsorted(t_all, np.clip(t_true[row], 0.0, None))
+            x, z, th = sim.x_m[row, pos], sim.z_m[row, pos], sim.theta_deg[row, pos]
+            t_nom = self.drops[d].t_s
+            for e, eff in enumerate(self.effects):
+                if _overrides(eff, "measure"):
+                    x, z, th = (np.asarray(v, float)[0] for v in eff.measure(
+                        t_nom, t_true[row][None], x[None], z[None], th[None], effp[e][row:row + 1], U))
+            res = {"x_m": x, "z_m": z, "theta_deg": th}
+            if full:
+                res.update(t_true=t_true[row], alpha_deg=sim.alpha_deg[row, pos],
+                           alpha_dot=sim.alpha_dot[row, pos], CL=sim.CL[row, pos], CD=sim.CD[row, pos],
+                           CM=sim.CM[row, pos])
+            out[i] = res
+
+    # ------------------------------------------------------------ residuals
+    def raw_residual(self, d: int, sim: dict) -> np.ndarray:
+        """(3, n) model minus measurement, m, m, deg."""
+        drop = self.drops[d]
+        return np.stack([sim["x_m"] - drop.x_m, sim["z_m"] - drop.z_m, sim["theta_deg"] - drop.theta_deg])
+
+    def residual(self, d: int, sim: dict) -> np.ndarray:
+        r = (self.raw_residual(d, sim) / self.sigma[d]).ravel()
+        return np.where(np.isfinite(r), r, NONFINITE_RESIDUAL)
+
+    def affects(self, i: int, d: int) -> bool:
+        p = self.params[i]
+        return p.drop is None or p.drop == d
+
+
+class _Problem:
+    """least_squares callbacks on scaled free parameters s: theta = theta0 + scale * s.
+
+    Every evaluation integrates the base models *and* their forward-difference
+    perturbations in one batch (a batch of 50 costs little more than one of 3,
+    the integrator's overhead dominates), so the Jacobian at an accepted point is
+    already there when the minimiser asks for it.
+    """
+
+    def __init__(self, model: _Model, theta0: np.ndarray, free: np.ndarray):
+        self.m = model
+        self.theta0 = theta0.copy()
+        self.free = np.flatnonzero(free)
+        self.scale = np.array([model.params[i].scale for i in self.free])
+        self._cache: dict = {}
+        self.n_sim = 0
+
+    def theta(self, s: np.ndarray) -> np.ndarray:
+        th = self.theta0.copy()
+        th[self.free] += self.scale * s
+        return th
+
+    def bounds(self):
+        lo = np.array([self.m.params[i].lower for i in self.free]) - self.theta0[self.free]
+        hi = np.array([self.m.params[i].upper for i in self.free]) - self.theta0[self.free]
+        return lo / self.scale, hi / self.scale
+
+    def _evaluate(self, s: np.ndarray):
+        key = s.tobytes()
+        if key in self._cache:
+            return self._cache[key]
+        th = self.theta(s)
+        members, where = [], []
+        for d in range(len(self.m.drops)):
+            members.append((d, th))
+            where.append((d, None))
+            for c, i in enumerate(self.free):
+                if self.m.affects(i, d):
+                    tp = th.copy()
+                    tp[i] += self.scale[c] * FD_STEP
+                    members.append((d, tp))
+                    where.append((d, c))
+        sims = self.m.simulate(members)
+        self.n_sim += 1
+        base = {d: self.m.residual(d, sims[k]) for k, (d, c) in enumerate(where) if c is None}
+        base_sims = [sims[k] for k, (d, c) in enumerate(where) if c is None]
+        rows = np.cumsum([0] + [3 * len(dr) for dr in self.m.drops])
+        J = np.zeros((rows[-1], self.free.size))
+        for k, (d, c) in enumerate(where):
+            if c is not None:
+                J[rows[d]:rows[d + 1], c] = (self.m.residual(d, sims[k]) - base[d]) / FD_STEP
+        r = np.concatenate([base[d] for d in range(len(self.m.drops))])
+        if len(self._cache) > 4:
+            self._cache.clear()
+        self._cache[key] = (r, J, base_sims)
+        return self._cache[key]
+
+    def fun(self, s: np.ndarray) -> np.ndarray:
+        return self._evaluate(s)[0]
+
+    def jac(self, s: np.ndarray) -> np.ndarray:
+        return self._evaluate(s)[1]
+
+    def sims(self, s: np.ndarray) -> list:
+        return self._evaluate(s)[2]
+
+
+def _start_vector(model: _Model, drops, start, ee) -> np.ndarray:
+    theta = np.zeros(len(model.params))
+    for i, p in enumerate(model.params):
+        if p.kind == "effect":
+            theta[i] = model.effects[p.effect].guess[p.index]
+    if ee is not None:
+        theta[:13] = ee.estimate[:13]
+    for d, drop in enumerate(drops):
+        init = release_state(drop, smooth_drop(drop))
+        ii = model._init_index(d)
+        theta[ii] = [init.x_m, init.z_m, init.theta_deg]
+    if start is not None:
+        values = dict(zip(start.param_names, start.estimate)) if isinstance(start, Identification) else dict(start)
+        for i, n in enumerate(model.names):
+            if n in values:
+                theta[i] = float(values[n])
+    return theta
+
+
+def _noise_from_residuals(model: _Model, sims, rel: list[np.ndarray], n_free: int) -> list[np.ndarray]:
+    """One sigma per drop and channel from the residuals (dof-corrected), times the relative weights."""
+    N = sum(3 * len(d) for d in model.drops)
+    dof = max(1.0 - n_free / N, 0.1)
+    out = []
+    for d, sim in enumerate(sims):
+        r = model.raw_residual(d, sim) / rel[d]
+        level = np.sqrt(np.nanmean(r**2, axis=1) / dof)
+        level = np.where(np.isfinite(level) & (level > 0), level, 1.0)
+        out.append(level[:, None] * rel[d])
+    return out
+
+
+def _relative_weights(drop: Drop) -> np.ndarray:
+    rel = np.ones((3, len(drop)))
+    for c, s in enumerate((drop.sigma_x_m, drop.sigma_z_m, drop.sigma_theta_deg)):
+        if s is not None:
+            rel[c] = s / np.mean(s)
+    return rel
+
+
+def _coloured_covariance(J: np.ndarray, r: np.ndarray, rows: np.ndarray, M_inv: np.ndarray) -> np.ndarray:
+    """Morelli's correction: M^-1 [sum_blocks J_b^T R_b J_b] M^-1, blocks = drop x channel."""
+    middle = np.zeros((J.shape[1], J.shape[1]))
+    for d in range(len(rows) - 1):
+        n = (rows[d + 1] - rows[d]) // 3
+        for c in range(3):
+            sl = slice(rows[d] + c * n, rows[d] + (c + 1) * n)
+            e = r[sl]
+            acf = np.array([e[: n - k] @ e[k:] for k in range(n)]) / n
+            middle += J[sl].T @ toeplitz(acf) @ J[sl]
+    return M_inv @ middle @ M_inv
+
+
+def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start=None,
+                 fix: Mapping[str, float] | None = None) -> Identification:
+    """Output-error identification pooled over drops (see the module docstring).
+
+    Returns
+    -------
+    Identification with method "output-error": the coefficients, each drop's
+    release state and the effects' parameters, their Cramer-Rao covariance and
+    correlations, the noise per drop and channel, and the re-simulation of each drop.
+    """
+    check_drops(drops)
+    effects = tuple(effects)
+    fix = dict(fix or {})
+    ee = None
+    if start is None or not isinstance(start, Identification):
+        ee = equation_error(drops, resimulate=False)
+    # visited (alpha, alpha-dot): the equation-error estimate of them (the start's scale)
+    a = np.concatenate([pf["alpha_deg"] for pf in ee.per_frame]) if ee is not None else \
+        np.concatenate([pf["alpha_deg"] for pf in start.per_frame])
+    q = np.concatenate([pf["alpha_dot"] for pf in ee.per_frame]) if ee is not None else \
+        np.concatenate([pf["alpha_dot"] for pf in start.per_frame])
+    ok = np.isfinite(a) & np.isfinite(q)
+    X = np.concatenate([cl_regressors(a[ok], q[ok]), cm_regressors(a[ok], q[ok])], axis=1)
+    model = _Model(drops, effects, np.sqrt(np.mean(X**2, axis=0)))
+    unknown = [n for n in fix if n not in model.names]
+    if unknown:
+        raise ValueError(f"output_error: fix names unknown parameters {unknown}; known: {model.names}")
+    theta = _start_vector(model, drops, start, ee)
+    free = np.ones(len(theta), bool)
+    for n, v in fix.items():
+        theta[model.names.index(n)] = float(v)
+        free[model.names.index(n)] = False
+    rel = [_relative_weights(d) for d in drops]
+    # starting noise: the smoothing residuals per drop and channel (x, z in m, theta in deg)
+    sm = [smooth_drop(d) for d in drops]
+    l_of = [d.cfg.store.length_m for d in drops]
+    model.sigma = [np.array([[s["xi"].sigma * l], [s["zeta"].sigma * l], [np.degrees(s["theta"].sigma)]])
+                   * r for s, l, r in zip(sm, l_of, rel)]
+    prob = _safe_start(model, theta, free, fix)
+
+    n_sim = 0
+    for passes in range(1, MAX_NOISE_PASSES + 1):
+        sol = _minimise(prob)
+        n_sim += prob.n_sim
+        theta = prob.theta(sol.x)
+        r_old, J, sims = prob._evaluate(sol.x)
+        new_sigma = _noise_from_residuals(model, sims, rel, int(free.sum()))
+        ratio = np.concatenate([(ns[:, 0] / os[:, 0]) for ns, os in zip(new_sigma, model.sigma)])
+        # the Jacobian and residuals at the solution, re-weighted by the new noise estimate
+        w = np.concatenate([(os / ns).ravel() for os, ns in zip(model.sigma, new_sigma)])
+        J = J * w[:, None]
+        model.sigma = new_sigma
+        r = np.concatenate([model.residual(d, s) for d, s in enumerate(sims)])
+        if np.all(np.abs(np.log(ratio)) < np.log(1.2)) or passes == MAX_NOISE_PASSES:
+            break
+        prob = _Problem(model, theta, free)
+    M = J.T @ J
+    M_inv = np.linalg.pinv(M, rcond=1e-12, hermitian=True)
+    rank = np.linalg.matrix_rank(M, hermitian=True)
+    if rank < M.shape[0]:
+        log.warning("output-error: the information matrix has rank %d of %d; some parameters are "
+                    "not identifiable from these drops (their bounds are meaningless)", rank, M.shape[0])
+    rows = np.cumsum([0] + [3 * len(dr) for dr in drops])
+    D = np.diag(prob.scale)
+    fi = np.flatnonzero(free)
+    cov = np.zeros((len(theta), len(theta)))
+    cov[np.ix_(fi, fi)] = D @ M_inv @ D
+    cov_c = np.zeros_like(cov)
+    cov_c[np.ix_(fi, fi)] = D @ _coloured_covariance(J, r, rows, M_inv) @ D
+
+    final = model.simulate([(d, theta) for d in range(len(drops))], full=True)
+    resim = tuple(resim_check(dr, s["x_m"], s["z_m"], s["theta_deg"], s["alpha_deg"], s["alpha_dot"],
+                              s["CL"], s["CD"], s["CM"]) for dr, s in zip(drops, final))
+    per_frame = tuple({"frame": dr.frame, "t_s": dr.t_s, "alpha_deg": s["alpha_deg"], "alpha_dot": s["alpha_dot"],
+                       "CL": s["CL"], "CD": s["CD"], "CM": s["CM"]} for dr, s in zip(drops, final))
+    a = np.concatenate([s["alpha_deg"] for s in final])
+    q = np.concatenate([s["alpha_dot"] for s in final])
+    coll = collinearity(a, q, label="output-error")
+    noise = {dr.name: {c: float(np.mean(s[k])) for k, c in enumerate(CHANNELS)}
+             for dr, s in zip(drops, model.sigma)}
+    info = {"success": bool(sol.success), "message": str(sol.message), "integrations": int(n_sim),
+            "minimiser": sol.method_used,
+            "noise_passes": passes, "cost": float(sol.cost), "chi2_per_dof": float(r @ r / max(r.size - free.sum(), 1)),
+            "n_residuals": int(r.size), "n_free": int(free.sum()), "rank": int(rank),
+            "effects": [e.id for e in effects], "fixed": fix,
+            "per_frame_sigmas": [d.name for d in drops if d.sigma_x_m is not None]}
+    if not sol.success:
+        log.warning("output-error: the fit did not converge (%s)", sol.message)
+    return Identification(method="output-error", param_names=model.names, estimate=theta, covariance=cov,
+                          free=free, films=tuple(d.name for d in drops),
+                          frames_used=int(sum(len(d) for d in drops)), resim=resim, per_frame=per_frame,
+                          noise=noise, collinearity=coll, info=info, covariance_alt=cov_c,
+                          alt_label="std_errors_coloured")
+
+
+def _minimise(prob: _Problem):
+    """Levenberg-Marquardt (MINPACK) when nothing is bounded, else trust-region reflective."""
+    lo, hi = prob.bounds()
+    x0 = np.zeros(prob.free.size)
+    bounded = bool(np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)))
+    if bounded:
+        sol = least_squares(prob.fun, x0, jac=prob.jac, bounds=(lo, hi), method="trf", x_scale=1.0,
+                            ftol=1e-8, xtol=1e-8, gtol=1e-8, max_nfev=200)
+    else:
+        sol = least_squares(prob.fun, x0, jac=prob.jac, method="lm", x_scale=1.0,
+                            ftol=1e-8, xtol=1e-8, gtol=1e-8, max_nfev=200)
+    sol.method_used = "trf" if bounded else "lm"
+    return sol
+
+
+def _safe_start(model: _Model, theta: np.ndarray, free: np.ndarray, fix) -> _Problem:
+    """A problem at the start, or at a tamer start if the start's model tumbles."""
+    candidates = [theta]
+    tame = theta.copy()
+    for j, n in enumerate(COEFF_NAMES):
+        if n in ("a3", "a4", "a5", "b3", "b4", "b5", "b6") and n not in fix:
+            tame[j] = 0.0
+    candidates.append(tame)
+    zero = tame.copy()
+    for j, n in enumerate(COEFF_NAMES):
+        if n not in fix:
+            zero[j] = 0.0
+    candidates.append(zero)
+    best, best_cost = None, np.inf
+    x0 = np.zeros(int(free.sum()))
+    for k, cand in enumerate(candidates):
+        prob = _Problem(model, cand, free)
+        sims = prob.sims(x0)
+        reached = all(np.all(np.isfinite(sim["z_m"])) for sim in sims)
+        if k == 0 and reached:
+            return prob
+        r = prob.fun(x0)
+        cost = float(r @ r) if reached else np.inf
+        if cost < best_cost:
+            best, best_cost = prob, cost
+    if best is None:
+        raise InputError("output-error: no starting model keeps the store within the model's range "
+                         "(|alpha| < 90 deg) over these frames")
+    log.info("output-error: the equation-error start leaves the model's range; starting from a tamer model")
+    return best

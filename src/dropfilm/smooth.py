@@ -1,0 +1,114 @@
+"""Least-squares polynomial smoothing of a measured history (the seed's "Solution" step).
+
+The seed smooths each of xi, zeta, theta against tau with one least-squares
+polynomial over the whole drop and differentiates the polynomial, because finite
+differences (and interpolating splines) amplify the scatter of the film
+measurements. The seed does not say which degree it used; here the degree is
+chosen from the data by a model-selection criterion:
+
+* ``"aicc"`` (default): Akaike's criterion with the small-sample correction,
+  n ln(RSS/n) + 2p + 2p(p + 1)/(n - p - 1), p = degree + 1;
+* ``"gcv"``: generalised cross-validation, n RSS / (n - p)^2.
+
+The polynomial is fitted in a Legendre basis on tau scaled to [-1, 1], so that
+high degrees stay well conditioned. A smoother of this kind is a biased
+estimator of the derivatives (the degree trades bias against noise); the
+output-error method of :mod:`dropfilm.identify` avoids differentiation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.polynomial import Legendre
+
+MAX_DEGREE = 12
+
+
+@dataclass(frozen=True)
+class PolynomialSmooth:
+    """A smoothing polynomial y(tau) and how it was chosen.
+
+    Attributes
+    ----------
+    series : the Legendre series (numpy), in the units of the data.
+    degree : the chosen degree.
+    sigma : residual standard deviation RSS/(n - degree - 1), units of y.
+    n : number of samples fitted.
+    criterion : "aicc", "gcv" or "fixed".
+    scores : criterion value for each degree tried (index = degree; NaN if not tried).
+    """
+
+    series: Legendre
+    degree: int
+    sigma: float
+    n: int
+    criterion: str
+    scores: tuple[float, ...]
+
+    def __call__(self, tau, derivative: int = 0) -> np.ndarray:
+        """The smoothed value (derivative=0) or its first/second derivative in tau."""
+        s = self.series if derivative == 0 else self.series.deriv(derivative)
+        return s(np.asarray(tau, float))
+
+
+def _score(rss: float, n: int, p: int, criterion: str) -> float:
+    rss = max(rss, 1e-300)
+    if criterion == "aicc":
+        if n - p - 1 <= 0:
+            return np.inf
+        return n * np.log(rss / n) + 2 * p + 2 * p * (p + 1) / (n - p - 1)
+    if criterion == "gcv":
+        if n - p <= 0:
+            return np.inf
+        return n * rss / (n - p) ** 2
+    raise ValueError(f"unknown criterion {criterion!r} (aicc or gcv)")
+
+
+def fit_polynomial(tau, y, *, degree: int | None = None, max_degree: int = MAX_DEGREE,
+                   min_degree: int = 2, criterion: str = "aicc", weights=None) -> PolynomialSmooth:
+    """Fit y(tau) with a least-squares polynomial, the degree chosen from the data.
+
+    Parameters
+    ----------
+    tau, y : arrays of shape (n,); tau increasing (any units).
+    degree : a fixed degree (no selection) when given.
+    max_degree, min_degree : the degrees tried, capped so that at least three
+        residual degrees of freedom remain (min_degree 2: a trajectory under
+        gravity is at least quadratic).
+    criterion : "aicc" or "gcv" (module doc).
+    weights : optional per-sample weights 1/sigma_i (relative).
+
+    Returns
+    -------
+    PolynomialSmooth
+    """
+    tau = np.asarray(tau, float)
+    y = np.asarray(y, float)
+    n = tau.size
+    w = None if weights is None else np.asarray(weights, float)
+    wr = np.ones(n) if w is None else w
+    if degree is not None:
+        degrees = [int(degree)]
+        crit = "fixed"
+    else:
+        top = min(max_degree, n - 4)
+        degrees = list(range(min(min_degree, top), top + 1)) if top >= 1 else [max(0, n - 2)]
+        crit = criterion
+    scores = np.full(max(degrees) + 1, np.nan)
+    best = None
+    for k in degrees:
+        series = Legendre.fit(tau, y, k, w=w)
+        rss = float(np.sum((wr * (y - series(tau))) ** 2))
+        score = _score(rss, n, k + 1, criterion) if crit != "fixed" else 0.0
+        scores[k] = score
+        if best is None or score < best[0]:
+            best = (score, k, series, rss)
+    _, k, series, rss = best
+    dof = max(n - k - 1, 1)
+    sigma = float(np.sqrt(rss / dof))
+    if w is not None:
+        sigma /= float(np.sqrt(np.mean(w**2)))   # back to the units of y for an average sample
+    return PolynomialSmooth(series=series, degree=k, sigma=sigma, n=n, criterion=crit,
+                            scores=tuple(float(s) for s in scores))

@@ -1,0 +1,121 @@
+"""Reduction (Eqs. 1-4): c.g. trajectory -> pixels (project) -> FrameMeasurement -> reduce -> back."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from dropfilm.aero import SEED_TRUTH
+from dropfilm.config import Film, FilmConfig, Flight, Store
+from dropfilm.dynamics import InitialState, simulate
+from dropfilm.reduce import frame_times, project, reduce
+from dropfilm.trajectory import FrameMeasurement
+
+STORE = Store(3.0, 199.5, 1.815, 55.6, 0.0707)
+FLIGHT = Flight(110.0, 1.112)
+# Round trip in float64 through pixel coordinates of ~1e3: rounding ~1e-13 m; 1e-9 leaves room.
+ROUND_TRIP_M = 1e-9
+
+
+def _cfg(direction="right", release=3, print_px_per_mm=None):
+    return FilmConfig(STORE, FLIGHT, Film(64.0, release, flight_direction=direction,
+                                          print_px_per_mm=print_px_per_mm))
+
+
+def _measurements(frames, px, psi, diam=None):
+    out = []
+    for i, f in enumerate(frames):
+        out.append(FrameMeasurement(
+            frame=int(f), roundel_u_px=float(px["roundel_u_px"][i]), roundel_v_px=float(px["roundel_v_px"][i]),
+            tail_u_px=float(px["tail_u_px"][i]), tail_v_px=float(px["tail_v_px"][i]),
+            axis_deg=float(px["axis_deg"][i]), length_px=float(px["length_px"][i]),
+            aircraft_axis_deg=float(psi[i]),
+            roundel_diam_px=float(px["roundel_diam_px"][i]) if diam is not None else float("nan")))
+    return out
+
+
+@pytest.mark.parametrize("direction", ["right", "left"])
+@pytest.mark.parametrize("px_per_m,zoom", [(12.5, False), (61.0, False), (240.0, True)])
+@pytest.mark.parametrize("roll_deg", [0.0, 7.5])
+def test_round_trip(direction, px_per_m, zoom, roll_deg):
+    cfg = _cfg(direction)
+    frames = np.array([3, 4, 5, 7, 8, 11, 12, 13, 14, 16, 20, 21])     # dropped frames: 6, 9, 10, 15, ...
+    t = frame_times(frames, cfg)
+    np.testing.assert_allclose(t, (frames - 3) / 64.0, rtol=0, atol=1e-15)   # Eq. 4 keeps the gaps
+    sim = simulate(STORE, FLIGHT, [SEED_TRUTH], InitialState(x_m=0.4, z_m=0.1, theta_deg=1.8), t)
+    n = len(frames)
+    k = px_per_m * (1.0 + 0.02 * np.arange(n) if zoom else np.ones(n))   # chase camera zooming in
+    base = 0.0 if direction == "right" else 180.0
+    psi = base + roll_deg + 0.3 * np.sin(np.arange(n))                   # camera roll, varying per frame
+    roundel = np.stack([800 + 3 * np.arange(n), 400 - 2 * np.arange(n)], axis=-1).astype(float)
+    px = project(t, sim.x_m, sim.z_m, sim.theta_deg, cfg, px_per_m=k, roundel_uv=roundel,
+                 aircraft_axis_deg=psi, roundel_diam_m=0.6 if zoom else None)
+    traj = reduce(_measurements(frames, px, psi, diam=0.6 if zoom else None), cfg, name="rt")
+    assert traj.usable.all()
+    U = FLIGHT.airspeed_m_s
+    # Eq. 2: positions relative to the first usable frame (x keeps U t)
+    np.testing.assert_allclose(traj.x_m, sim.x_m - (sim.x_m[0] - U * t[0]), rtol=0, atol=ROUND_TRIP_M)
+    np.testing.assert_allclose(traj.z_m, sim.z_m - sim.z_m[0], rtol=0, atol=ROUND_TRIP_M)
+    np.testing.assert_allclose(traj.theta_deg, sim.theta_deg, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(traj.t_s, t, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(traj.scale_m_per_px, 1.0 / k, rtol=1e-12)
+
+
+def test_direction_matters():
+    """Reducing a left-flying film as if it flew right must not give the same trajectory (the test can fail)."""
+    cfg = _cfg("left")
+    frames = np.arange(1, 10) + 2
+    t = frame_times(frames, cfg)
+    sim = simulate(STORE, FLIGHT, [SEED_TRUTH], InitialState(theta_deg=2.75), t)
+    psi = np.full(len(t), 180.0)
+    px = project(t, sim.x_m, sim.z_m, sim.theta_deg, cfg, px_per_m=50.0, roundel_uv=(500.0, 300.0),
+                 aircraft_axis_deg=psi)
+    wrong = reduce(_measurements(frames, px, np.zeros(len(t))), _cfg("right"))
+    U = FLIGHT.airspeed_m_s
+    right_x = sim.x_m - (sim.x_m[0] - U * t[0])
+    assert np.max(np.abs(wrong.x_m - right_x)) > 1e-3        # x relative to the aircraft flips sign
+
+
+@pytest.mark.parametrize("print_px_per_mm,passes", [(None, {0: True, 3.0: True, 7.0: False, 10.0: False}),
+                                                     (2.4, {0: True, 3.0: True, 7.0: True, 10.0: False})])
+def test_length_gate(print_px_per_mm, passes):
+    """+-0.5 mm on the print against the first usable frame's apparent length.
+
+    Store 3.0 m at 40 px/m = 120 px. Default (no print scale): +-0.5 % of the length,
+    0.6 px; yaw shortens by 1 - cos(yaw): 3 deg 0.16 px, 7 deg 0.89 px, 10 deg 1.82 px.
+    print_px_per_mm 2.4: +-1.2 px.
+    """
+    cfg = _cfg(print_px_per_mm=print_px_per_mm)
+    yaws = list(passes)
+    frames = np.arange(3, 3 + len(yaws))
+    t = frame_times(frames, cfg)
+    x = FLIGHT.airspeed_m_s * t
+    z = 0.5 * 9.8 * t**2
+    px = project(t, x, z, np.full(len(t), 2.0), cfg, px_per_m=40.0, roundel_uv=(500.0, 300.0),
+                 yaw_deg=np.array(yaws))
+    traj = reduce(_measurements(frames, px, np.zeros(len(t))), cfg)
+    assert list(traj.usable) == [passes[y] for y in yaws]
+    assert all(r == ("" if ok else "length-gate") for r, ok in zip(traj.reason, traj.usable))
+    np.testing.assert_allclose(traj.yaw_deg, yaws, atol=1e-6)
+
+
+def test_unmeasured_frames_are_kept_but_not_usable():
+    cfg = _cfg()
+    frames = np.arange(3, 9)
+    t = frame_times(frames, cfg)
+    px = project(t, FLIGHT.airspeed_m_s * t, 0.5 * 9.8 * t**2, np.full(6, 2.0), cfg, px_per_m=40.0,
+                 roundel_uv=(500.0, 300.0))
+    ms = _measurements(frames, px, np.zeros(6))
+    ms[2] = FrameMeasurement(frame=int(frames[2]), reason="no-store")
+    traj = reduce(ms, cfg)
+    assert list(traj.usable) == [True, True, False, True, True, True]
+    assert traj.reason[2] == "no-store" and np.isnan(traj.x_m[2])
+    assert np.isfinite(traj.x_m[3])
+
+
+def test_measurement_dataclass_is_frozen():
+    m = FrameMeasurement(frame=1)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        m.frame = 2  # type: ignore[misc]
