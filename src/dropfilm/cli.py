@@ -59,7 +59,7 @@ def _cmd_diagnose(args) -> int:
 def _cmd_run(args) -> int:
     from dropfilm.pipeline import run_command
     print(run_command([Path(p) for p in args.films], Path(args.output), progress=not args.quiet,
-                      diagnose=not args.no_diagnose))
+                      diagnose=not args.no_diagnose, method=args.method))
     return 0
 
 
@@ -79,6 +79,8 @@ def _cmd_report(args) -> int:
 
 # ---------------------------------------------------------------- synth
 def _cmd_synth(args) -> int:
+    import tomllib
+
     import synth
     if args.list:
         for name, desc in synth.list_scenarios().items():
@@ -86,7 +88,29 @@ def _cmd_synth(args) -> int:
         return 0
     if not args.output or not args.scenario:
         raise InputError("synth: give OUT and --scenario NAME (or --list)")
-    truth = synth.render_film(args.scenario, Path(args.output), seed=args.seed)
+    overrides: dict = {}
+    if args.size:
+        try:
+            w, h = (int(v) for v in args.size.lower().split("x"))
+        except ValueError:
+            raise InputError(f"synth --size: expected WIDTHxHEIGHT in pixels, e.g. 640x480, got {args.size!r}") from None
+        overrides["camera"] = {"width_px": w, "height_px": h}
+    if args.frames is not None:
+        overrides["frames"] = args.frames
+    for item in args.set or ():
+        key, sep, value = item.partition("=")
+        try:
+            parsed = tomllib.loads(f"v = {value}")["v"] if sep else None
+        except tomllib.TOMLDecodeError:
+            parsed = None
+        if parsed is None or not key:
+            raise InputError(f"synth --set: expected SECTION.KEY=VALUE (a TOML value), got {item!r}")
+        *path, last = key.split(".")
+        node = overrides
+        for part in path:
+            node = node.setdefault(part, {})
+        node[last] = parsed
+    truth = synth.render_film(args.scenario, Path(args.output), seed=args.seed, overrides=overrides or None)
     print(f"rendered {truth.n_frames} frames of scenario {args.scenario!r} (seed {args.seed}) to {args.output}")
     return 0
 
@@ -137,6 +161,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("films", nargs="+", metavar="FILM")
     p.add_argument("-o", "--output", required=True, metavar="OUT")
     p.add_argument("--no-diagnose", action="store_true", help="skip the diagnosis stage")
+    p.add_argument("--method", choices=("output-error", "equation-error"), default="output-error",
+                   help="identification method (default output-error; equation-error is the seed's)")
     _add_common(p)
     p.set_defaults(func=_cmd_run)
 
@@ -163,6 +189,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scenario", metavar="NAME")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--list", action="store_true", help="list the scenarios")
+    p.add_argument("--size", metavar="WxH", help="image size in pixels (default the scenario's, 1600x1200)")
+    p.add_argument("--frames", type=int, metavar="N", help="number of frames (default the scenario's)")
+    p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
+                   help="override one scenario key, e.g. --set degrade.noise_percent=0 (repeatable)")
     _add_common(p)
     p.set_defaults(func=_cmd_synth)
     return parser

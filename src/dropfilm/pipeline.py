@@ -261,6 +261,8 @@ def summary_text(out: Path, films: Sequence[FilmOutput], ident: dict, diag: dict
     else:
         sel = diag.get("selected") or []
         lines.append(f"diagnosis: selected {', '.join(sel) if sel else 'nothing (the seed model suffices)'}")
+        if diag.get("finding"):
+            lines.append(f"  {diag['finding']}")
         for m in (diag.get("mismatches") or [])[:3]:
             lines.append(f"  mismatch {m.get('channel')} frames {m.get('frames')}: {m.get('text')}")
         for c in (diag.get("confounded") or [])[:3]:

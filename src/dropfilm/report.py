@@ -274,6 +274,8 @@ def _diagnosis_section(diag: dict | None) -> str:
         return (f"x {_num(r.get('x_m'), 3)} m, z {_num(r.get('z_m'), 3)} m, theta {_num(r.get('theta_deg'), 3)} deg; "
                 f"AICc {_num(d.get('aicc'), 6)}")
     parts = [f"<p>Baseline (the seed's model): {rms_text(base)}.<br>Final: {rms_text(final)}.</p>"]
+    if diag.get("finding"):
+        parts.append(f"<p>Finding: {_e(diag['finding'])}</p>")
     sel = diag.get("selected") or []
     parts.append(f"<p>Selected: <b>{_e(', '.join(sel)) if sel else 'nothing'}</b>.</p>")
     mm = diag.get("mismatches") or []
@@ -311,7 +313,7 @@ def _per_frame_section(f: FilmRecords, per_frame: dict) -> str:
                      "yes" if t.usable[i] else "no", _e(t.reason[i]), _num(t.x_m[i], 5), _num(t.z_m[i], 4),
                      _num(t.theta_deg[i], 4), _num(p.get("alpha_deg"), 4), _num(p.get("alpha_dot_rad_s"), 3),
                      _num(p.get("CL"), 3), _num(p.get("CM"), 3)))
-    return (f"<details><summary>{_e(f.name)}: {len(t)} frames</summary>"
+    return (f"<details open><summary>{_e(f.name)}: {len(t)} frames</summary>"
             + _table(("frame", "file", "t (s)", "usable", "reason", "x (m)", "z (m)", "theta (deg)",
                       "alpha (deg)", "alpha-dot (rad/s)", "C_L", "C_M"), rows, "frames") + "</details>")
 
