@@ -217,7 +217,9 @@ def robust_line(u: np.ndarray, v: np.ndarray, sigma: np.ndarray, *, huber: float
     """
     u = np.asarray(u, float)
     v = np.asarray(v, float)
-    sig = np.maximum(np.asarray(sigma, float), 1e-4)
+    sig = np.asarray(sigma, float)
+    good = np.isfinite(u) & np.isfinite(v) & np.isfinite(sig)
+    u, v, sig = u[good], v[good], np.maximum(sig[good], 1e-4)
     n = len(u)
     if n < 5:
         return None
@@ -260,4 +262,6 @@ def robust_line(u: np.ndarray, v: np.ndarray, sigma: np.ndarray, *, huber: float
     chi2 = float(np.sum(keep * res**2) / max(np.count_nonzero(keep) - 2, 1))
     infl = max(chi2, 1.0)  # the fit's own scatter when it exceeds the edge errors (shading, texture)
     cov = np.diag([infl / S0, infl / S2])
-    return LineFit(a_, b_, uref, cov, keep, float(np.sqrt(chi2)))
+    inliers = np.zeros(len(good), bool)
+    inliers[np.flatnonzero(good)] = keep          # indexed like the caller's points
+    return LineFit(a_, b_, uref, cov, inliers, float(np.sqrt(chi2)))

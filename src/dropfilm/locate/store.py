@@ -91,7 +91,15 @@ def _silhouette_edges(gray, cols, centre_rows, sides, search: int, out: int = 6,
     sky = np.median(prof[:, :3], axis=1)
     body_darker = np.median(prof[:, -3:], axis=1) < sky
     score = np.where(body_darker[:, None], -d, d)
-    k = np.argmax(score, axis=1)                     # edge between samples k and k+1
+    # a highlight stripe inside the body can step more strongly than the silhouette (whose
+    # limb may be nearly as bright as the sky): take the local gradient maximum of the right
+    # sign, at least a quarter of the strongest, nearest to the predicted edge
+    strong = score >= 0.25 * np.max(score, axis=1, keepdims=True)
+    peak = np.ones_like(strong)
+    peak[:, 1:] &= score[:, 1:] >= score[:, :-1]
+    peak[:, :-1] &= score[:, :-1] >= score[:, 1:]
+    dist = np.abs(np.arange(score.shape[1]) + 0.5 - search)[None, :]
+    k = np.argmin(np.where(strong & peak, dist, np.inf), axis=1)   # edge between samples k and k+1
     lo = np.clip(k + 1 - out, 0, prof.shape[1] - out - inn)
     idx = lo[:, None] + np.arange(out + inn)[None, :]
     win = np.take_along_axis(prof, idx, axis=1)
@@ -136,13 +144,14 @@ def _edges_of_store(gray, pose: StorePose, half: int, s_lo: float, s_hi: float, 
 
 
 def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half: int = 5, step: int | None = None,
-                  fixed_caps: bool = False, blur: float = 1.0):
+                  fixed_caps: bool = False, blur: float = 1.0, coarse_ends: bool = False):
     """Refine a store pose (predicted or found) in a grey frame region: StoreFit or StoreFailure.
 
     ``fixed_caps``: the pose's cap semi-axes are known (a rigid body seen in earlier frames);
     only the vertices are fitted. ``blur``: the effective blur seen so far (px), which
-    sets the fit windows (about 3 blur on the sky side). ``step``: every step-th column
-    (default: about 200 columns along the store, which is where the axis error stops
+    sets the fit windows (about 3 blur on the sky side). ``coarse_ends``: the length is
+    only roughly known (a search result): find each end along the axis first. ``step``: every step-th column
+    (default: about 400 columns along the store, which is where the axis error stops
     mattering against the 0.02 deg target and the cost stays below the frame's decode).
     """
     H, W = gray.shape
@@ -154,7 +163,7 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
             return StoreFailure("store-out-of-frame")
     L = pose.length
     if step is None:
-        step = max(1, int(round(L * abs(pose.e[0]) / 200.0)))
+        step = max(1, int(round(L * abs(pose.e[0]) / 400.0)))
     (u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b) = _edges_of_store(gray, pose, half, 0.04 * L, 0.96 * L, step, blur)
     both = ok_t & ok_b & (np.sign(f_t.contrast) == np.sign(f_b.contrast))
     if np.count_nonzero(both) < 20:
@@ -186,8 +195,12 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
                         radius=float(radius))
     blur = float(np.median(np.concatenate([f_t.s[cyl], f_b.s[cyl]])))
     half_cap = max(half, int(np.ceil(3 * blur)))
-    tail = _cap_vertex(gray, axis_pose, 0.0, pose.tail_a, -1.0, half_cap, blur, fixed_caps)
-    nose = _cap_vertex(gray, axis_pose, pose.length, pose.nose_a, +1.0, half_cap, blur, fixed_caps)
+    s_tail0, s_nose0 = 0.0, pose.length
+    if coarse_ends:
+        s_tail0 = _coarse_end(gray, axis_pose, s_tail0, -1.0, 0.08 * L)
+        s_nose0 = _coarse_end(gray, axis_pose, s_nose0, +1.0, 0.08 * L)
+    tail = _cap_vertex(gray, axis_pose, s_tail0, pose.tail_a, -1.0, half_cap, blur, fixed_caps)
+    nose = _cap_vertex(gray, axis_pose, s_nose0, pose.nose_a, +1.0, half_cap, blur, fixed_caps)
     if tail is None or nose is None:
         return StoreFailure("no-store")
     s_tail, sig_st, a_t = tail
@@ -210,6 +223,29 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
                     n_edge_points=n_pts)
 
 
+def _coarse_end(gray, pose: StorePose, s_end: float, direction: float, span: float) -> float:
+    """Where the body ends along its axis, to a pixel or so: the outermost half-way crossing
+    between the body's level (just inside the predicted end) and the sky's (beyond it)."""
+    s = s_end + np.arange(-span, span + 1.0, 1.0)
+    e = pose.e
+    nv = np.array([-e[1], e[0]])
+    n = np.array([-0.2, 0.0, 0.2]) * pose.radius
+    mu = (pose.tail_u + s[None, :] * e[0] + n[:, None] * nv[0]).astype(np.float32)
+    mv = (pose.tail_v + s[None, :] * e[1] + n[:, None] * nv[1]).astype(np.float32)
+    prof = cv2.remap(gray, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).mean(axis=0)
+    if direction < 0:
+        prof, s = prof[::-1], s[::-1]               # from inside the body outward
+    k = max(3, len(prof) // 8)
+    body, sky = float(np.median(prof[:k])), float(np.median(prof[-k:]))
+    if abs(body - sky) < 1e-3:
+        return s_end
+    beyond = (prof - 0.5 * (body + sky)) * np.sign(sky - body) > 0
+    # the first sample from which the profile stays on the sky's side
+    stay = np.flatnonzero(~beyond)
+    i = int(stay[-1]) + 1 if len(stay) else 0
+    return float(s[min(i, len(s) - 1)])
+
+
 def _cap_vertex(gray, pose: StorePose, s_end: float, a_guess: float, direction: float, half: int, blur: float,
                 fixed_a: bool = False):
     """The cap's vertex along the axis (s, px from the pose's tail) by an ellipse fit of its outline.
@@ -219,7 +255,9 @@ def _cap_vertex(gray, pose: StorePose, s_end: float, a_guess: float, direction: 
     Returns (s_vertex, sigma_s, semi-axis a) or None.
     """
     b = pose.radius
-    n = np.arange(-np.floor(0.7 * b), np.floor(0.7 * b) + 1)
+    # lines within 0.45 b of the axis: farther out, a tail fin rooted on the cone would be met
+    # before the body's outline
+    n = np.arange(-np.floor(0.45 * b), np.floor(0.45 * b) + 1)
     g = np.sqrt(np.clip(1 - (n / b) ** 2, 0, 1))
     a_guess = float(np.clip(a_guess, 0.5, 4 * b)) if np.isfinite(a_guess) else b
     # where each line should meet the outline: s_end for the vertex, moving in by a (1 - g)
@@ -263,8 +301,10 @@ def _cap_vertex(gray, pose: StorePose, s_end: float, a_guess: float, direction: 
         s_v = float(p[0])
         if not fixed_a:
             a = float(p[1])
-        if not (0.2 < a < 6 * b):
+        if not np.isfinite(a):
             return None
+        # near the vertex the lines barely see the cap's length: keep it in a sane range
+        a = float(np.clip(a, 0.3 * b, 6 * b))
         # the blurred outline lies sigma^2 kappa / 2 inside, along its normal; along s that is
         # sigma^2 kappa / (2 cos beta), with the ellipse's curvature kappa and normal angle beta
         t = np.arcsin(np.clip(n / b, -1, 1))
@@ -339,7 +379,7 @@ def locate_store(gray: np.ndarray, guess: StorePose, *, flying_left: bool, round
     fit: StoreFit | StoreFailure = StoreFailure("no-store")
     for k in range(rounds):
         fit = measure_store(gray, pose, flying_left=flying_left, half=8 if k == 0 else 5,
-                            blur=fit.blur if fit else 1.0)
+                            blur=fit.blur if fit else 1.0, coarse_ends=k == 0)
         if not fit:
             return fit
         moved = np.hypot(fit.pose.tail_u - pose.tail_u, fit.pose.tail_v - pose.tail_v)
