@@ -14,13 +14,31 @@ to "no change":
 finite-difference Jacobian integrates all its perturbed models at once.
 ``shared`` says whether one parameter set serves all drops of a pooled fit
 (aerodynamic effects) or each drop has its own (ejection, camera, aircraft).
+
+``null`` holds the parameter values that mean "the effect is absent" (zero
+drag, the nominal frame rate, ...): the diagnosis measures an effect's
+significance as the distance of its estimate from ``null`` in standard errors.
+``key`` names the parameters whose significance counts (an interference decay
+length means nothing when the increments are zero).
+
+Order of the measurement hooks: the simulated x is inertial (it includes U t
+in *true* time). ``aircraft-motion`` keeps that convention; ``frame-rate``
+converts it to the film's (x = U t_nominal + film x, as reduce.py writes it),
+so a model applies ``frame-rate`` last (:func:`ordered` sorts a list so).
+
+The catalog for a film comes from :func:`catalog`, because two effects need the
+film's numbers: the nominal camera speed (frame-rate guess and bounds) and the
+store's inertia and area (apparent mass).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
+
+from dropfilm.config import FilmConfig
 
 
 @dataclass(frozen=True)
@@ -34,6 +52,9 @@ class Effect:
     lower: tuple[float, ...]
     upper: tuple[float, ...]
     shared: bool = True
+    null: tuple[float, ...] | None = None      # parameter values meaning "absent"
+    key: tuple[str, ...] | None = None         # parameters whose significance counts
+    modelled: bool = True                      # False: listed, but no model to test
 
     def terms(self, p: np.ndarray) -> list:
         """Coefficient terms (callables AeroInput -> (dCL, dCD, dCM)), p of shape (P, k)."""
@@ -51,3 +72,258 @@ class Effect:
                 theta_deg: np.ndarray, p: np.ndarray, U: float):
         """What the film shows: (x_m, z_m, theta_deg) as reduced, each (P, T)."""
         return x, z, theta_deg
+
+    # -- description helpers (not hooks) -----------------------------------------
+    @property
+    def null_values(self) -> tuple[float, ...]:
+        """Parameter values that mean "no effect" (zeros unless ``null`` says otherwise)."""
+        return self.null if self.null is not None else tuple(0.0 for _ in self.param_names)
+
+    @property
+    def key_params(self) -> tuple[str, ...]:
+        return self.key if self.key is not None else self.param_names
+
+    def describe(self) -> dict:
+        """A JSON-ready description: id, name, explanation, parameters with units and bounds."""
+        return {"id": self.id, "name": self.name, "explanation": self.explanation,
+                "shared": self.shared, "modelled": self.modelled,
+                "parameters": {n: {"unit": u, "guess": g, "lower": lo, "upper": hi}
+                               for n, u, g, lo, hi in zip(self.param_names, self.units, self.guess,
+                                                          self.lower, self.upper)}}
+
+
+def _col(p: np.ndarray, i: int) -> np.ndarray:
+    """Column i of the (P, k) parameter array, shape (P,)."""
+    return np.asarray(p, float)[:, i]
+
+
+@dataclass(frozen=True)
+class Drag(Effect):
+    """A constant axial drag coefficient C_D = CD0 (the seed's model has C_D = 0).
+
+    Enters Eq. 5a-b through the C_D of the coefficient terms: the store
+    decelerates along its path by qbar S CD0 / m, i.e. falls back in x by about
+    (rho U^2 S CD0 / 4 m) t^2 relative to the aircraft.
+    """
+
+    def terms(self, p):
+        cd0 = _col(p, 0)
+
+        def drag(s):
+            return 0.0, cd0, 0.0
+        return [drag]
+
+
+@dataclass(frozen=True)
+class Interference(Effect):
+    """The parent aircraft's flow field: dC_L, dC_M = (dCL0, dCM0) exp(-separation / L).
+
+    ``separation_m`` is the c.g. distance from its release point relative to the
+    aircraft (AeroInput.separation_m), so the increments act at release and fade
+    as the store falls away.
+    """
+
+    def terms(self, p):
+        dcl0, dcm0, length = _col(p, 0), _col(p, 1), _col(p, 2)
+
+        def interference(s):
+            f = np.exp(-s.separation_m / length)
+            return dcl0 * f, 0.0, dcm0 * f
+        return [interference]
+
+
+@dataclass(frozen=True)
+class Ejection(Effect):
+    """Ejector impulse: the store leaves with w0 (down positive) and q0 (nose-down positive)."""
+
+    def initial(self, y0, p):
+        y = np.array(y0, float, copy=True)
+        y[:, 3] = y[:, 3] + _col(p, 0)                   # w, m/s, down positive
+        y[:, 5] = y[:, 5] + np.radians(_col(p, 1))       # q = d(theta)/dt, nose-down positive
+        return y
+
+
+def _true_time(t_nominal: np.ndarray, nominal_hz: float, rate_hz: np.ndarray, drift: np.ndarray):
+    """True times (P, T) of frames counted at a camera speed N(t) = N1 + D (t - t_c).
+
+    n = t_nominal * nominal_hz frames have passed since release. With
+    N(t) = N1 + D (t - t_c), n(t) = N1 t + D (t^2/2 - t_c t); the positive root is
+    t = 2 n / (b + sqrt(b^2 + 2 D n)), b = N1 - D t_c (stable as D -> 0).
+    t_c is the middle of the time from release to the last frame, so N1 is the
+    mean camera speed over the film (exactly, for a linear drift).
+    """
+    n = np.asarray(t_nominal, float)[None, :] * nominal_hz                  # (1, T)
+    N1 = np.asarray(rate_hz, float)[:, None]                               # (P, 1)
+    D = np.asarray(drift, float)[:, None]
+    t_c = 0.5 * n[:, -1:] / N1                                             # first-order middle
+    b = N1 - D * t_c
+    disc = np.maximum(b * b + 2.0 * D * n, 0.0)
+    return 2.0 * n / (b + np.sqrt(disc))
+
+
+@dataclass(frozen=True)
+class FrameRate(Effect):
+    """The camera's true speed: mean ``frame_rate_hz`` over the film, drifting linearly.
+
+    Frames are timed at the nominal rate (Eq. 4), so the dynamics run in true
+    time t_true (``time_map``) while the reduction put x = U t_nominal + film x;
+    ``measure`` keeps that convention: x_film = x(t_true) - U t_true + U t_nominal.
+    """
+
+    nominal_hz: float = 64.0
+
+    def time_map(self, t_nominal, p):
+        return _true_time(t_nominal, self.nominal_hz, _col(p, 0), _col(p, 1))
+
+    def measure(self, t_nominal, t_true, x, z, theta_deg, p, U):
+        return x - U * t_true + U * np.asarray(t_nominal, float)[None, :], z, theta_deg
+
+
+@dataclass(frozen=True)
+class AircraftMotion(Effect):
+    """The reference aircraft accelerates (az, down positive) and pitches (nose-down positive).
+
+    The film measures the store relative to the aircraft (roundel and reference
+    edge), so the motion enters the measurement, not the store's dynamics:
+    the aircraft has moved down by az t^2 / 2 and turned nose-down by
+    phi = pitch_rate t, so the store's position relative to its release point,
+    (x - U t, z - az t^2/2), is seen in axes turned by phi, and its angle as
+    theta - phi. The rotation is taken about the release point (the roundel's
+    offset from the store at release is not known to the model); for phi of a
+    few degrees and offsets under a metre this differs by a few mm at most.
+    """
+
+    def measure(self, t_nominal, t_true, x, z, theta_deg, p, U):
+        az = _col(p, 0)[:, None]
+        phi = np.radians(_col(p, 1))[:, None] * t_true               # aircraft pitch, rad, nose-down
+        x_rel = x - U * t_true
+        z_rel = z - 0.5 * az * t_true**2
+        c, s = np.cos(phi), np.sin(phi)
+        x_film = c * x_rel + s * z_rel                                # along the turned nose axis
+        z_film = -s * x_rel + c * z_rel                               # along the turned "down" axis
+        return U * t_true + x_film, z_film, theta_deg - np.degrees(phi)
+
+
+@dataclass(frozen=True)
+class ApparentMass(Effect):
+    """Non-circulatory lift and moment proportional to alpha-double-dot.
+
+    dC_L = CL_addot * alpha_ddot, dC_M = CM_addot * alpha_ddot (alpha_ddot in
+    rad/s^2, so the parameters are per rad/s^2, as alpha-dot is dimensional in
+    Eqs. 9, 11). A coefficient term sees the state but not the accelerations, so
+    alpha_ddot is approximated by its dominant part, the pitch acceleration of
+    the reference model: alpha_ddot = gamma_ddot - q_dot ~ -q_dot =
+    (qbar S l / I) C_M,ref(alpha, alpha-dot) (Eq. 5c), with C_M,ref the baseline
+    fit's moment polynomial (``reference_cm``, the 7 coefficients of Eq. 11).
+    gamma_ddot = -(qbar S / m V) dC_L/dt is about 5-10 % of q_dot for this store
+    and is neglected. For a store of fixed inertia the moment part is an added
+    pitch inertia, which the floating C_M coefficients absorb almost exactly:
+    the diagnosis should find this effect confounded with them.
+    """
+
+    store_inertia_kg_m2: float = 1.0
+    store_area_m2: float = 1.0
+    store_length_m: float = 1.0
+    air_density_kg_m3: float = 1.0
+    reference_cm: tuple[float, ...] = (0.0,) * 7
+
+    def alpha_ddot(self, s) -> np.ndarray:
+        """The approximated alpha-double-dot (rad/s^2) for an AeroInput ``s``."""
+        a, q = s.alpha_deg, s.alpha_dot
+        c = self.reference_cm
+        cm = (c[0] + c[1] * a + c[2] * q + c[3] * a**3 + c[4] * q**3 + c[5] * a**2 * q
+              + c[6] * a * q**2)                                           # Eq. 11
+        qbar = 0.5 * self.air_density_kg_m3 * s.V**2
+        return qbar * self.store_area_m2 * self.store_length_m * cm / self.store_inertia_kg_m2
+
+    def terms(self, p):
+        kl, km = _col(p, 0), _col(p, 1)
+
+        def apparent_mass(s):
+            add = self.alpha_ddot(s)
+            return kl * add, 0.0, km * add
+        return [apparent_mass]
+
+
+@dataclass(frozen=True)
+class OutOfPlane(Effect):
+    """Yaw out of the film plane: listed, not modelled (the length gate rejects such frames)."""
+
+
+EFFECT_IDS = ("drag", "interference", "ejection", "frame-rate", "aircraft-motion", "apparent-mass",
+              "out-of-plane")
+
+
+def catalog(cfg: FilmConfig, *, reference_cm: Sequence[float] | None = None) -> dict[str, Effect]:
+    """The candidate effects for a film, by contract id (insertion order = :data:`EFFECT_IDS`).
+
+    Parameters
+    ----------
+    cfg : the film's configuration (nominal camera speed; store and air for apparent mass).
+    reference_cm : the 7 C_M coefficients of Eq. 11 used to approximate alpha-double-dot in
+        ``apparent-mass`` (the baseline fit's); the seed's Eq. 12b when not given.
+    """
+    if reference_cm is None:
+        from dropfilm.aero import SEED_TRUTH
+        reference_cm = tuple(float(c) for c in SEED_TRUTH.cm)
+    N = cfg.film.frame_rate_hz
+    st = cfg.store
+    effects: list[Effect] = [
+        Drag(
+            id="drag", name="axial drag",
+            explanation="The seed abandoned the drag coefficient (Eq. 6b was too noisy to use), so the "
+                        "model has no axial force: a real store slows along its path and falls back "
+                        "relative to the aircraft, roughly as t^2 in x.",
+            param_names=("CD0",), units=("-",), guess=(0.1,), lower=(-0.5,), upper=(2.0,)),
+        Interference(
+            id="interference", name="aircraft flow field",
+            explanation="Near the aircraft the store sits in the wing's downwash and the fuselage's "
+                        "flow field: extra lift and pitching moment at release that fade as the store "
+                        "separates, modelled as (dCL0, dCM0) exp(-separation / decay length).",
+            param_names=("dCL0", "dCM0", "decay_length_m"), units=("-", "-", "m"),
+            guess=(0.0, 0.0, 1.0), lower=(-3.0, -1.0, 0.1), upper=(3.0, 1.0, 10.0),
+            key=("dCL0", "dCM0")),
+        Ejection(
+            id="ejection", name="ejector impulse",
+            explanation="An ejector pushes the store away, so it leaves with a downward velocity and a "
+                        "pitch rate instead of the aircraft's motion: z grows like w0 t from the first "
+                        "frame and theta like q0 t.",
+            param_names=("w0_m_s", "q0_deg_s"), units=("m/s", "deg/s"), guess=(0.0, 0.0),
+            lower=(-3.0, -60.0), upper=(10.0, 60.0), shared=False),
+        FrameRate(
+            id="frame-rate", name="camera speed",
+            explanation="The frame times assume the nominal camera speed; the seed's camera ran between "
+                        "56 and 64 frames/s. A wrong or drifting speed stretches time, scaling every "
+                        "acceleration and hence every coefficient.",
+            param_names=("frame_rate_hz", "drift_hz_per_s"), units=("Hz", "Hz/s"),
+            guess=(N, 0.0), lower=(0.8 * N, -0.5 * N), upper=(1.2 * N, 0.5 * N), shared=False,
+            null=(N, 0.0), nominal_hz=N),
+        AircraftMotion(
+            id="aircraft-motion", name="aircraft motion",
+            explanation="Positions are measured relative to the aircraft; after it sheds the store's "
+                        "weight it rises (az < 0) and may pitch, which the film shows as an extra "
+                        "-az t^2/2 in z and -pitch_rate t in theta.",
+            param_names=("az_m_s2", "pitch_rate_deg_s"), units=("m/s^2", "deg/s"), guess=(0.0, 0.0),
+            lower=(-10.0, -20.0), upper=(10.0, 20.0), shared=False),
+        ApparentMass(
+            id="apparent-mass", name="apparent mass",
+            explanation="Accelerating the store also accelerates the air around it: non-circulatory "
+                        "lift and moment proportional to alpha-double-dot (an added mass and inertia), "
+                        "approximated through the reference model's pitch acceleration.",
+            param_names=("CL_addot", "CM_addot"), units=("s^2/rad", "s^2/rad"), guess=(0.0, 0.0),
+            lower=(-0.5, -0.5), upper=(0.5, 0.5),
+            store_inertia_kg_m2=st.pitch_inertia_kg_m2, store_area_m2=st.reference_area_m2,
+            store_length_m=st.length_m, air_density_kg_m3=cfg.flight.air_density_kg_m3,
+            reference_cm=tuple(float(c) for c in reference_cm)),
+        OutOfPlane(
+            id="out-of-plane", name="yaw out of the film plane",
+            explanation="A store yawing out of the film plane looks shorter and its projected angle is "
+                        "wrong; the +-0.5 mm length gate removes such frames. Not modelled here.",
+            param_names=(), units=(), guess=(), lower=(), upper=(), modelled=False),
+    ]
+    return {e.id: e for e in effects}
+
+
+def ordered(effects: Sequence[Effect]) -> list[Effect]:
+    """The effects with ``frame-rate`` last (see the module doc on measurement hooks)."""
+    return sorted(effects, key=lambda e: e.id == "frame-rate")

@@ -1,0 +1,772 @@
+"""Missing physics: locate where the identified model misses the film, test the catalog.
+
+Three steps, each on the output-error fit of :func:`dropfilm.identify.output_error`:
+
+1. **Locate** (:func:`analyse_residuals`). The residual (measured - re-simulated)
+   of every channel (x_m, z_m, theta_deg) is compared with the measurement noise
+   estimated from the frames themselves (:func:`noise_floor`: third differences of
+   consecutive frames, which cancel any smooth trajectory), tested for structure
+   (excess over the noise, Ljung-Box whiteness, Wald-Wolfowitz runs, linear
+   trend) and described by projecting it on shape templates (t^2 growth, drift,
+   offset, a step at release, decay with separation, oscillation). The frames
+   where a smoothed residual stands above the noise are reported.
+2. **Test** (:func:`diagnose`). Forward selection over the effect catalog
+   (:mod:`dropfilm.effects`): each candidate is refitted with every coefficient
+   floating and compared by AICc (small-sample Akaike criterion) with the current
+   model; a candidate is significant when delta AICc < ``DELTA_AICC`` and one of
+   its key parameters is more than ``Z_MIN`` standard errors from "absent".
+   The best significant candidate joins the model and the rest are tested again,
+   until nothing more is significant.
+3. **Confounding**. From the refit's correlation matrix, an effect parameter
+   correlated above ``CONFOUNDED_R`` with an aerodynamic coefficient, another
+   effect's parameter, or with the overall scale of the coefficients, cannot be
+   told apart from them by these data: the effect is reported in ``confounded``
+   with the measurement that would separate it, and not claimed in ``selected``
+   (it still joins the working model when significant, so that its structure is
+   not mistaken for another effect's).
+
+AICc: with the channels weighted by their noise floors sigma_c (fixed for the
+whole diagnosis) and a common unknown scale, -2 ln L = N ln(WSSR/N) + const, so
+AICc = N ln(WSSR/N) + 2k + 2k(k+1)/(N-k-1), N the number of measurements and k
+the number of free parameters (coefficients, initial states, effect parameters).
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+from scipy import stats
+
+from dropfilm.aero import COEFF_NAMES
+from dropfilm.effects import Effect, catalog, ordered
+from dropfilm.errors import InputError
+
+log = logging.getLogger(__name__)
+
+CHANNELS = ("x_m", "z_m", "theta_deg")
+CHANNEL_UNITS = {"x_m": "m", "z_m": "m", "theta_deg": "deg"}
+CHANNEL_WORDS = {"x_m": "x", "z_m": "z", "theta_deg": "theta"}
+
+# Selection thresholds. delta AICc < -10 is "essentially no support" for the
+# smaller model (Burnham & Anderson); 3 standard errors keeps a parameter that is
+# merely absorbing noise out (two-sided p = 0.003).
+DELTA_AICC = -10.0
+Z_MIN = 3.0
+# |correlation| above which two parameters are not separable by the data.
+CONFOUNDED_R = 0.95
+# A residual test is "structured" below this p-value (three channels, four tests:
+# about 1 % false alarms on a white residual).
+P_STRUCTURE = 1e-3
+# Frames: a 5-frame moving mean of the normalised residual beyond 3.5 of its sigmas
+# (about 5 % chance of a false flag somewhere in 3 drops x 40 white frames).
+SMOOTH_FRAMES = 5
+FRAME_Z = 3.5
+
+# What would separate an effect from what it is confounded with.
+SEPARATING_MEASUREMENT = {
+    "aircraft-motion": "an accelerometer and a pitch-rate gyro (or a ground camera) on the parent aircraft",
+    "frame-rate": "a timing light (time marks) on the camera film",
+    "ejection": "a measurement of the ejector stroke or a high-speed camera at release",
+    "interference": "a second drop further from the aircraft or a wind-tunnel grid survey of the flow field",
+    "drag": "a second film at a different airspeed or a wind-tunnel drag measurement",
+    "apparent-mass": "an independent pitch-inertia measurement (swing test) and drops at different weights",
+}
+
+
+# ----------------------------------------------------------------- noise floor
+def _third_differences(t: np.ndarray, frame: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Third differences over runs of 4 consecutive frames (a dropped frame breaks a run)."""
+    ok = np.isfinite(y)
+    out = []
+    for i in range(len(y) - 3):
+        if np.all(ok[i:i + 4]) and np.all(np.diff(frame[i:i + 4]) == 1):
+            out.append(y[i + 3] - 3 * y[i + 2] + 3 * y[i + 1] - y[i])
+    return np.asarray(out, float)
+
+
+def noise_floor(drops: Sequence) -> dict:
+    """Measurement noise per channel estimated from the frames alone (m, m, deg).
+
+    A third difference y[i+3] - 3y[i+2] + 3y[i+1] - y[i] of white noise has
+    variance 20 sigma^2, while a smooth trajectory contributes only its jerk
+    times dt^3 (about 0.04 mm for z at 64 frames/s; U t cancels exactly in x).
+    sigma is the RMS of the third differences pooled over the drops, outliers
+    beyond 5 median-absolute-deviation sigmas dropped, divided by sqrt(20).
+    """
+    out = {}
+    for c in CHANNELS:
+        d = np.concatenate([_third_differences(np.asarray(dr.t_s), np.asarray(dr.frame), np.asarray(getattr(dr, c), float))
+                            for dr in drops])
+        if d.size < 3:
+            out[c] = math.nan
+            continue
+        # RMS of the third differences after dropping outliers (beyond 5 robust sigmas):
+        # about 10 % scatter for 3 drops of 40 frames, against 14 % for the MAD itself.
+        mad = np.median(np.abs(d - np.median(d))) * 1.4826
+        keep = np.abs(d - np.median(d)) <= 5.0 * mad if mad > 0 else np.ones(d.size, bool)
+        out[c] = float(np.sqrt(np.mean(d[keep] ** 2) / 20.0))
+    return out
+
+
+# ----------------------------------------------------------------- residual tests
+def ljung_box_p(r: np.ndarray, lags: int | None = None) -> float:
+    """Ljung-Box whiteness test of one residual series (p-value; small = correlated)."""
+    r = np.asarray(r, float)
+    n = r.size
+    h = lags or max(1, min(10, n // 4))
+    r = r - r.mean()
+    den = np.sum(r * r)
+    if n < 4 or den <= 0:
+        return 1.0
+    rho = np.array([np.sum(r[k:] * r[:-k]) / den for k in range(1, h + 1)])
+    q = n * (n + 2) * np.sum(rho**2 / (n - np.arange(1, h + 1)))
+    return float(stats.chi2.sf(q, h))
+
+
+def _runs(r: np.ndarray) -> tuple[float, float, float]:
+    """Observed runs of sign, their expectation and variance (Wald-Wolfowitz)."""
+    s = np.sign(r[r != 0])
+    n1, n2 = float(np.sum(s > 0)), float(np.sum(s < 0))
+    n = n1 + n2
+    if n1 == 0 or n2 == 0:
+        return 1.0, 1.0, 0.0
+    runs = 1.0 + np.sum(s[1:] != s[:-1])
+    mu = 2 * n1 * n2 / n + 1
+    var = 2 * n1 * n2 * (2 * n1 * n2 - n) / (n * n * (n - 1))
+    return runs, mu, var
+
+
+def _pooled_series_tests(series: list[np.ndarray], t: list[np.ndarray]) -> dict:
+    """Ljung-Box, runs and trend p-values pooled over drops (normalised residuals)."""
+    q_sum, dof = 0.0, 0
+    R = M = V = 0.0
+    num = den = 0.0
+    for r, tt in zip(series, t):
+        n = r.size
+        h = max(1, min(10, n // 4))
+        rc = r - r.mean()
+        d = float(np.sum(rc * rc))
+        if n >= 4 and d > 0:
+            rho = np.array([np.sum(rc[k:] * rc[:-k]) / d for k in range(1, h + 1)])
+            q_sum += n * (n + 2) * np.sum(rho**2 / (n - np.arange(1, h + 1)))
+            dof += h
+        a, b, c = _runs(r)
+        R, M, V = R + a, M + b, V + c
+        tc = tt - tt.mean()
+        num += float(np.sum(tc * r))
+        den += float(np.sum(tc * tc))
+    p_lb = float(stats.chi2.sf(q_sum, dof)) if dof else 1.0
+    # Too few runs (same-sign stretches) is the structured side: one-sided.
+    p_runs = float(stats.norm.cdf((R - M) / math.sqrt(V))) if V > 0 else 1.0
+    # Trend: slope of the normalised residual on t, whose sd with unit noise is 1/sqrt(sum tc^2).
+    p_trend = float(2 * stats.norm.sf(abs(num / math.sqrt(den)))) if den > 0 else 1.0
+    return {"ljung_box_p": p_lb, "runs_p": p_runs, "trend_p": p_trend}
+
+
+# ----------------------------------------------------------------- shapes
+SHAPE_WORDS = {
+    "t^2": "grows as t^2",
+    "drift": "drifts linearly with time",
+    "offset": "is a constant offset",
+    "step": "steps at release and then stays",
+    "separation-decay": "decays with separation from the aircraft",
+    "oscillation": "oscillates",
+}
+
+
+def _templates(t: np.ndarray, sep: np.ndarray) -> dict[str, np.ndarray]:
+    """Shape templates on one drop's frames: name -> (n, k) columns."""
+    tn = t / max(float(t.max()), 1e-9)
+    out = {"t^2": tn[:, None] ** 2, "drift": tn[:, None], "offset": np.ones((t.size, 1)),
+           "step": (1.0 - np.exp(-t / (2.0 / 64.0)))[:, None]}
+    for L in (0.2, 0.5, 1.0, 2.0):
+        out[f"separation-decay@{L}"] = np.exp(-sep / L)[:, None]
+    T = max(float(t.max() - t.min()), 1e-9)
+    for cycles in (1.0, 1.5, 2.0, 3.0, 4.0, 6.0):
+        w = 2 * np.pi * cycles / T
+        out[f"oscillation@{cycles}"] = np.stack([np.sin(w * t), np.cos(w * t)], axis=1)
+    return out
+
+
+def describe_shape(series: list[np.ndarray], t: list[np.ndarray], sep: list[np.ndarray]) -> tuple[str, float, dict]:
+    """The template that explains the largest share of the residual sum of squares.
+
+    Each drop gets its own amplitude (per-drop effects have per-drop sizes).
+    Returns (shape name, fraction of the residual sum of squares explained,
+    fractions of every shape).
+    """
+    total = sum(float(np.sum(r * r)) for r in series)
+    fractions: dict[str, float] = {}
+    per_drop = [_templates(tt, ss) for tt, ss in zip(t, sep)]
+    for name in per_drop[0]:
+        explained = 0.0
+        for r, tpl in zip(series, per_drop):
+            X = tpl[name]
+            coef, *_ = np.linalg.lstsq(X, r, rcond=None)
+            explained += float(np.sum((X @ coef) ** 2))
+        base = name.split("@")[0]
+        fractions[base] = max(fractions.get(base, 0.0), explained / total if total > 0 else 0.0)
+    best = max(fractions, key=fractions.get)
+    return best, fractions[best], fractions
+
+
+def _flag_frames(series: list[np.ndarray], frames: list[np.ndarray]) -> tuple[int, int] | None:
+    """First and last frame where the moving mean of the normalised residual exceeds FRAME_Z."""
+    hits = []
+    k = SMOOTH_FRAMES
+    for r, f in zip(series, frames):
+        if r.size < k:
+            continue
+        # Moving sum over k frames divided by sqrt(count): unit variance for white
+        # unit noise, also at the edges where fewer frames enter.
+        cnt = np.convolve(np.ones_like(r), np.ones(k), mode="same")
+        z = np.convolve(r, np.ones(k), mode="same") / np.sqrt(cnt)
+        hits.extend(int(fr) for fr in f[np.abs(z) > FRAME_Z])
+    if not hits:
+        return None
+    return min(hits), max(hits)
+
+
+@dataclass(frozen=True)
+class ChannelResidual:
+    """One channel's residual (measured - re-simulated) against the noise floor.
+
+    rms and noise in the channel's unit (m or deg); ``excess_p`` tests the sum
+    of squares against chi^2 with n - k_share degrees of freedom; ``frames`` is
+    (first, last) frame number where the residual stands out, or None.
+    """
+
+    channel: str
+    rms: float
+    noise: float
+    n: int
+    excess_p: float
+    ljung_box_p: float
+    runs_p: float
+    trend_p: float
+    shape: str
+    shape_fraction: float
+    shape_fractions: dict
+    frames: tuple[int, int] | None
+    structured: bool
+
+    def text(self) -> str:
+        """One sentence in plain words."""
+        u = CHANNEL_UNITS[self.channel]
+        scale, unit = (1000.0, "mm") if u == "m" else (1.0, "deg")
+        word = CHANNEL_WORDS[self.channel]
+        where = f"over frames {self.frames[0]}-{self.frames[1]}" if self.frames else "over the film"
+        p = min(self.excess_p, self.ljung_box_p, self.runs_p, self.trend_p)
+        return (f"the {word} residual {SHAPE_WORDS.get(self.shape, self.shape)} {where} "
+                f"(RMS {self.rms * scale:.3g} {unit} against a noise floor of {self.noise * scale:.2g} {unit}; "
+                f"{self.shape_fraction:.0%} of it fits that shape; structure p = {p:.1g})")
+
+    def to_dict(self) -> dict:
+        return {"channel": self.channel, "rms": _num(self.rms), "noise": _num(self.noise), "n": self.n,
+                "excess_p": _num(self.excess_p), "ljung_box_p": _num(self.ljung_box_p),
+                "runs_p": _num(self.runs_p), "trend_p": _num(self.trend_p), "shape": self.shape,
+                "shape_fraction": _num(self.shape_fraction),
+                "shape_fractions": {k: _num(v) for k, v in self.shape_fractions.items()},
+                "frames": list(self.frames) if self.frames else None, "structured": self.structured}
+
+
+def _num(v):
+    if v is None:
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None
+
+
+def analyse_residuals(fit, drops: Sequence, noise: dict, *, n_params: int | None = None) -> list[ChannelResidual]:
+    """Locate and describe the structure of each channel's residual (see module doc).
+
+    Parameters
+    ----------
+    fit : an Identification (output-error) whose ``resim`` holds, per drop, the
+        measured and re-simulated channels at the usable frames.
+    drops : the drops of the fit, in the same order (for times and separation).
+    noise : the noise floor per channel (:func:`noise_floor`).
+    n_params : free parameters of the fit (shares of degrees of freedom per channel).
+    """
+    res = residuals_of(fit, drops)
+    k = n_params if n_params is not None else int(np.sum(fit.free))
+    n_total = sum(d["t_s"].size for d in res) * len(CHANNELS)
+    out = []
+    for c in CHANNELS:
+        sigma = noise[c]
+        rr = [d[c] for d in res]
+        ok = [np.isfinite(r) for r in rr]
+        series = [r[m] / sigma for r, m in zip(rr, ok)]
+        tt = [d["t_s"][m] for d, m in zip(res, ok)]
+        ss = [d["separation_m"][m] for d, m in zip(res, ok)]
+        ff = [d["frame"][m] for d, m in zip(res, ok)]
+        allr = np.concatenate([r[m] for r, m in zip(rr, ok)])
+        n = allr.size
+        rms = float(np.sqrt(np.mean(allr**2))) if n else math.nan
+        dof = max(1.0, n - k * n / max(n_total, 1))
+        chi2 = float(np.sum(np.concatenate(series) ** 2))
+        excess_p = float(stats.chi2.sf(chi2, dof))
+        tests = _pooled_series_tests(series, tt)
+        shape, frac, fracs = describe_shape(series, tt, ss)
+        frames = _flag_frames(series, ff)
+        structured = min(excess_p, *tests.values()) < P_STRUCTURE
+        if structured and frames is None:
+            frames = (int(min(f.min() for f in ff)), int(max(f.max() for f in ff)))
+        out.append(ChannelResidual(channel=c, rms=rms, noise=sigma, n=n, excess_p=excess_p, shape=shape,
+                                   shape_fraction=frac, shape_fractions=fracs, frames=frames,
+                                   structured=structured, **tests))
+    return out
+
+
+def residuals_of(fit, drops: Sequence) -> list[dict]:
+    """Per drop: frame, t_s, separation_m (from the measurements) and measured - simulated per channel."""
+    out = []
+    for r, drop in zip(fit.resim, drops):
+        d = {"frame": np.asarray(r.frame), "t_s": np.asarray(r.t_s, float)}
+        for c in CHANNELS:
+            d[c] = np.asarray(r.measured[c], float) - np.asarray(r.simulated[c], float)
+        U = drop.cfg.flight.airspeed_m_s
+        xr = np.asarray(r.measured["x_m"], float) - U * d["t_s"]
+        zr = np.asarray(r.measured["z_m"], float)
+        d["separation_m"] = np.hypot(xr - xr[0], zr - zr[0])
+        out.append(d)
+    return out
+
+
+# ----------------------------------------------------------------- information criteria
+def weighted_ssr(fit, drops: Sequence, noise: dict) -> tuple[float, int]:
+    """Sum over channels and drops of (residual / noise floor)^2, and the number of terms."""
+    total, n = 0.0, 0
+    for d in residuals_of(fit, drops):
+        for c in CHANNELS:
+            r = d[c][np.isfinite(d[c])]
+            total += float(np.sum((r / noise[c]) ** 2))
+            n += r.size
+    return total, n
+
+
+def aicc(wssr: float, n: int, k: int) -> float:
+    """AICc = N ln(WSSR/N) + 2k + 2k(k+1)/(N-k-1) (see module doc)."""
+    if n - k - 1 <= 0:
+        return math.inf
+    return n * math.log(wssr / n) + 2 * k + 2 * k * (k + 1) / (n - k - 1)
+
+
+def channel_rms(fit, drops: Sequence) -> dict:
+    out = {}
+    res = residuals_of(fit, drops)
+    for c in CHANNELS:
+        r = np.concatenate([d[c] for d in res])
+        r = r[np.isfinite(r)]
+        out[c] = float(np.sqrt(np.mean(r**2))) if r.size else math.nan
+    return out
+
+
+# ----------------------------------------------------------------- records
+@dataclass(frozen=True)
+class CandidateTest:
+    """One candidate effect refitted on top of the current model.
+
+    ``parameters`` and ``std_errors`` map parameter names (``name`` for a shared
+    effect, ``name@film`` per drop) to values in the effect's units; ``z`` is the
+    largest distance of a key parameter from "absent", in standard errors.
+    ``confounded_with`` lists (parameter, partner, correlation) pairs above
+    CONFOUNDED_R.
+    """
+
+    id: str
+    name: str
+    explanation: str
+    round: int
+    parameters: dict
+    std_errors: dict
+    units: dict
+    delta_aicc: float
+    aicc: float
+    z: float
+    rms: dict
+    significant: bool
+    confounded_with: tuple
+    failed: str = ""
+
+    def to_dict(self) -> dict:
+        return {"id": self.id, "name": self.name, "explanation": self.explanation,
+                "parameters": {k: _num(v) for k, v in self.parameters.items()},
+                "delta_aicc": _num(self.delta_aicc), "significant": bool(self.significant),
+                "std_errors": {k: _num(v) for k, v in self.std_errors.items()},
+                "units": self.units, "round": self.round, "aicc": _num(self.aicc), "z": _num(self.z),
+                "rms": {k: _num(v) for k, v in self.rms.items()},
+                "confounded_with": [{"parameter": a, "partner": b, "r": _num(r)}
+                                    for a, b, r in self.confounded_with],
+                "failed": self.failed or None}
+
+
+@dataclass(frozen=True)
+class Diagnosis:
+    """The result of :func:`diagnose`; ``to_json()`` writes diagnosis.json (contract.md).
+
+    ``baseline_fit`` and ``final_fit`` are the Identification records of the
+    model without effects and with the selected (and significant confounded)
+    effects; they are not serialised beyond their summaries.
+    """
+
+    noise: dict
+    baseline_rms: dict
+    baseline_aicc: float
+    baseline_residuals: tuple
+    mismatches: tuple
+    candidates: tuple
+    rounds: tuple
+    selected: tuple
+    confounded: tuple
+    unexplained: tuple
+    final_rms: dict
+    final_aicc: float
+    final_residuals: tuple
+    final_effects: tuple
+    finding: str
+    baseline_coefficients: dict
+    final_coefficients: dict
+    final_std_errors: dict
+    effect_estimates: dict
+    baseline_fit: object = field(default=None, repr=False, compare=False)
+    final_fit: object = field(default=None, repr=False, compare=False)
+
+    def to_dict(self) -> dict:
+        return {
+            "baseline": {"rms": {k: _num(v) for k, v in self.baseline_rms.items()}, "aicc": _num(self.baseline_aicc)},
+            "mismatches": [dict(m) for m in self.mismatches],
+            "candidates": [c.to_dict() for c in self.candidates],
+            "selected": list(self.selected),
+            "confounded": [dict(c) for c in self.confounded],
+            "final": {"rms": {k: _num(v) for k, v in self.final_rms.items()}, "aicc": _num(self.final_aicc)},
+            "finding": self.finding,
+            "noise_floor": {k: _num(v) for k, v in self.noise.items()},
+            "units": dict(CHANNEL_UNITS),
+            "unexplained": [dict(u) for u in self.unexplained],
+            "final_effects": list(self.final_effects),
+            "effect_estimates": self.effect_estimates,
+            "baseline_residuals": [r.to_dict() for r in self.baseline_residuals],
+            "final_residuals": [r.to_dict() for r in self.final_residuals],
+            "rounds": [[c.to_dict() for c in rnd] for rnd in self.rounds],
+            "coefficients": {"baseline": {k: _num(v) for k, v in self.baseline_coefficients.items()},
+                             "final": {k: _num(v) for k, v in self.final_coefficients.items()},
+                             "final_std_errors": {k: _num(v) for k, v in self.final_std_errors.items()}},
+            "thresholds": {"delta_aicc": DELTA_AICC, "z": Z_MIN, "confounded_r": CONFOUNDED_R,
+                           "structure_p": P_STRUCTURE},
+        }
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, allow_nan=False) + "\n"
+
+
+# ----------------------------------------------------------------- fitting adapter
+FitFunction = Callable[..., object]
+
+
+def _default_fit(drops, *, effects=(), start=None):
+    from dropfilm.identify import output_error
+    return output_error(drops, effects=tuple(effects), start=start)
+
+
+def _effect_param_names(fit, effect: Effect) -> list[tuple[str, str]]:
+    """(full name in the fit, short name) of an effect's parameters, e.g. ("ejection.w0_m_s@a", "w0_m_s@a")."""
+    out = []
+    for n in fit.param_names:
+        head = n.split("@")[0]
+        if head.startswith(effect.id + "."):
+            out.append((n, n[len(effect.id) + 1:]))
+    return out
+
+
+def _n_free(fit) -> int:
+    return int(np.sum(np.asarray(fit.free, bool)))
+
+
+def _scale_correlation(fit, i: int) -> float:
+    """Correlation of parameter i with the overall scale of the 13 coefficients.
+
+    The scale lambda in coefficients = lambda * c-hat, estimated from the
+    coefficients by least squares in the metric of their information matrix
+    (F = inverse of their covariance block): lambda = c^T F c-hat / c-hat^T F c-hat.
+    """
+    C = np.asarray(fit.covariance, float)
+    c_hat = np.asarray(fit.estimate[:13], float)
+    Ca = C[:13, :13]
+    try:
+        F = np.linalg.pinv(Ca, rcond=1e-12)
+    except np.linalg.LinAlgError:
+        return 0.0
+    w = F @ c_hat
+    den = float(c_hat @ w)
+    if not math.isfinite(den) or den <= 0:
+        return 0.0
+    w = w / den
+    cov = float(C[i, :13] @ w)
+    var_s = float(w @ Ca @ w)
+    var_i = float(C[i, i])
+    if var_s <= 0 or var_i <= 0:
+        return 0.0
+    return cov / math.sqrt(var_s * var_i)
+
+
+def confounding(fit, effect: Effect, effects_in_model: Sequence[Effect]) -> list[tuple[str, str, float]]:
+    """(parameter, partner, r) for this effect's parameters correlated above CONFOUNDED_R.
+
+    Partners: the 13 coefficients, every parameter of the other effects in the
+    model, and the overall coefficient scale ("scale of all coefficients").
+    """
+    corr = np.asarray(fit.correlation, float)
+    names = list(fit.param_names)
+    free = np.asarray(fit.free, bool)
+    mine = {n for n, _ in _effect_param_names(fit, effect)}
+    others = [n for e in effects_in_model if e.id != effect.id for n, _ in _effect_param_names(fit, e)]
+    partners = [n for n in list(COEFF_NAMES) + others if n in names]
+    out = []
+    for n, short in _effect_param_names(fit, effect):
+        if short.split("@")[0] not in effect.key_params:
+            continue
+        i = names.index(n)
+        if not free[i]:
+            continue
+        best = ("", 0.0)
+        for m in partners:
+            j = names.index(m)
+            if m in mine or not free[j]:
+                continue
+            if abs(corr[i, j]) > abs(best[1]):
+                best = (m, float(corr[i, j]))
+        rs = _scale_correlation(fit, i)
+        if abs(rs) > abs(best[1]):
+            best = ("scale of all coefficients", rs)
+        if abs(best[1]) > CONFOUNDED_R:
+            out.append((n, best[0], best[1]))
+    return out
+
+
+def _partner_label(partner: str) -> str:
+    if partner == "scale of all coefficients" or partner in COEFF_NAMES:
+        return partner
+    return partner.split(".")[0]
+
+
+def _test_candidate(drops, fit_fn, current_effects, current_fit, current_aicc, effect, noise, rnd) -> tuple:
+    """Refit with ``effect`` added; returns (CandidateTest, fit or None)."""
+    effects = ordered(list(current_effects) + [effect])
+    start = current_fit          # every parameter it has, by name; the new ones from effect.guess
+    units = dict(zip(effect.param_names, effect.units))
+    try:
+        fit = fit_fn(drops, effects=effects, start=start)
+    except (RuntimeError, ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
+        log.warning("diagnose: refit with %s failed: %s", effect.id, exc)
+        return CandidateTest(id=effect.id, name=effect.name, explanation=effect.explanation, round=rnd,
+                             parameters={}, std_errors={}, units=units, delta_aicc=math.nan, aicc=math.nan,
+                             z=math.nan, rms={}, significant=False, confounded_with=(),
+                             failed=str(exc).splitlines()[0] if str(exc) else type(exc).__name__), None
+    wssr, n = weighted_ssr(fit, drops, noise)
+    a = aicc(wssr, n, _n_free(fit))
+    names = list(fit.param_names)
+    std = np.asarray(fit.std, float)
+    params, errs, zs = {}, {}, []
+    null = dict(zip(effect.param_names, effect.null_values))
+    for full, short in _effect_param_names(fit, effect):
+        i = names.index(full)
+        v, s = float(fit.estimate[i]), float(std[i])
+        params[short], errs[short] = v, s
+        base = short.split("@")[0]
+        if base in effect.key_params and s > 0 and math.isfinite(s):
+            zs.append(abs(v - null[base]) / s)
+    z = max(zs) if zs else 0.0
+    delta = a - current_aicc
+    conf = tuple(confounding(fit, effect, effects))
+    significant = bool(delta < DELTA_AICC and z > Z_MIN)
+    test = CandidateTest(id=effect.id, name=effect.name, explanation=effect.explanation, round=rnd,
+                         parameters=params, std_errors=errs, units=units, delta_aicc=delta, aicc=a, z=z,
+                         rms=channel_rms(fit, drops), significant=significant and not conf,
+                         confounded_with=conf)
+    return test, fit
+
+
+def _fmt(v: float, s: float) -> str:
+    if not (math.isfinite(s) and s > 0):
+        return f"{v:.3g}"
+    digits = max(0, -int(math.floor(math.log10(s))) + 1)
+    return f"{v:.{digits}f} +- {s:.{digits}f}"
+
+
+def _summary_value(test: CandidateTest) -> str:
+    """"C_D = 0.29 +- 0.02" style text for a candidate's key parameters (means over drops)."""
+    parts = []
+    for base in dict.fromkeys(k.split("@")[0] for k in test.parameters):
+        keys = [k for k in test.parameters if k.split("@")[0] == base]
+        vals = np.array([test.parameters[k] for k in keys])
+        errs = np.array([test.std_errors[k] for k in keys])
+        if len(keys) == 1:
+            parts.append(f"{base} = {_fmt(vals[0], errs[0])}")
+        else:
+            parts.append(f"{base} = " + ", ".join(_fmt(v, s) for v, s in zip(vals, errs)) + " (per drop)")
+    return "; ".join(parts)
+
+
+def _rms_words(rms: dict, c: str) -> str:
+    scale, unit = (1000.0, "mm") if CHANNEL_UNITS[c] == "m" else (1.0, "deg")
+    return f"{rms[c] * scale:.2g} {unit}"
+
+
+def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit: FitFunction | None = None,
+             baseline=None, max_rounds: int = 4) -> Diagnosis:
+    """Locate the model's mismatch with the film and test the candidate effects.
+
+    Parameters
+    ----------
+    drops : the drops (``dropfilm.identify.Drop``) of one pooled identification.
+    candidates : effects to test; default the modelled effects of
+        :func:`dropfilm.effects.catalog` for the first drop's film (apparent mass
+        referred to the baseline fit's C_M).
+    fit : ``fit(drops, effects=..., start=...) -> Identification``; default
+        :func:`dropfilm.identify.output_error`.
+    baseline : an already computed baseline fit (no effects), to save one fit.
+    max_rounds : at most this many effects join the model.
+
+    Returns
+    -------
+    :class:`Diagnosis`.
+    """
+    drops = list(drops)
+    if not drops:
+        raise InputError("diagnose: no trajectories given")
+    fit_fn = fit or _default_fit
+    noise = noise_floor(drops)
+    for c, v in noise.items():
+        if not (math.isfinite(v) and v > 0):
+            raise InputError(f"{drops[0].source or drops[0].name}: cannot estimate the {c} noise floor "
+                             f"(needs runs of 4 consecutive usable frames with varying values)")
+    base = baseline if baseline is not None else fit_fn(drops, effects=(), start=None)
+    wssr, n = weighted_ssr(base, drops, noise)
+    base_aicc = aicc(wssr, n, _n_free(base))
+    base_res = analyse_residuals(base, drops, noise)
+    if candidates is None:
+        cat = catalog(drops[0].cfg, reference_cm=tuple(np.asarray(base.estimate[6:13], float)))
+        candidates = [e for e in cat.values() if e.modelled]
+    candidates = [e for e in candidates if e.modelled]
+
+    current_effects: list[Effect] = []
+    current_fit, current_aicc = base, base_aicc
+    decided: dict[str, CandidateTest] = {}
+    selected: list[str] = []
+    confounded: list[dict] = []
+    rounds = []
+    remaining = list(candidates)
+    for rnd in range(1, max_rounds + 1):
+        if not remaining:
+            break
+        tests = []
+        fits = {}
+        for e in remaining:
+            t, f = _test_candidate(drops, fit_fn, current_effects, current_fit, current_aicc, e, noise, rnd)
+            tests.append(t)
+            fits[e.id] = f
+            decided[e.id] = t
+        rounds.append(tuple(tests))
+        # Significant by the criteria, confounded or not: the best one joins the working model.
+        strong = [t for t in tests if t.delta_aicc < DELTA_AICC and t.z > Z_MIN and fits[t.id] is not None]
+        if not strong:
+            break
+        best = min(strong, key=lambda t: t.delta_aicc)
+        eff = next(e for e in remaining if e.id == best.id)
+        current_effects.append(eff)
+        current_fit, current_aicc = fits[best.id], best.aicc
+        remaining = [e for e in remaining if e.id != best.id]
+        if best.confounded_with:
+            ids = [best.id] + list(dict.fromkeys(_partner_label(p) for _, p, _ in best.confounded_with))
+            pairs = ", ".join(f"{a} with {b} (r = {r:+.3f})" for a, b, r in best.confounded_with)
+            confounded.append({"ids": ids, "text": (
+                f"{best.id} improves the fit (delta AICc = {best.delta_aicc:.1f}) but its parameters are "
+                f"correlated with what the model already fits: {pairs}; these data cannot tell them apart. "
+                f"{SEPARATING_MEASUREMENT.get(best.id, 'An independent measurement')[:1].upper()}"
+                f"{SEPARATING_MEASUREMENT.get(best.id, 'an independent measurement')[1:]} would separate them.")})
+        else:
+            selected.append(best.id)
+    # Candidates never significant but confounded in their own test: report the group too.
+    for t in decided.values():
+        if t.id in selected or any(t.id == c["ids"][0] for c in confounded):
+            continue
+        if t.confounded_with and t.delta_aicc < DELTA_AICC:
+            ids = [t.id] + list(dict.fromkeys(_partner_label(p) for _, p, _ in t.confounded_with))
+            pairs = ", ".join(f"{a} with {b} (r = {r:+.3f})" for a, b, r in t.confounded_with)
+            confounded.append({"ids": ids, "text": (
+                f"{t.id} would improve the fit (delta AICc = {t.delta_aicc:.1f}) but {pairs}: the data cannot "
+                f"separate them; {SEPARATING_MEASUREMENT.get(t.id, 'an independent measurement')} would.")})
+
+    final_res = analyse_residuals(current_fit, drops, noise) if current_effects else base_res
+    final_rms = channel_rms(current_fit, drops)
+    base_rms = channel_rms(base, drops)
+    mismatches = tuple({"channel": r.channel, "frames": list(r.frames) if r.frames else [],
+                        "text": r.text()} for r in base_res if r.structured)
+    unexplained = tuple({"channel": r.channel, "frames": list(r.frames) if r.frames else [],
+                         "shape": r.shape, "text": "located but unexplained: " + r.text()}
+                        for r in final_res if r.structured)
+    finding = _finding(base_res, final_res, decided, selected, confounded, base_rms, final_rms,
+                       base_aicc, current_aicc)
+    estimates = {e.id: {"parameters": decided[e.id].parameters, "std_errors": decided[e.id].std_errors,
+                        "units": decided[e.id].units} for e in current_effects}
+    return Diagnosis(
+        noise=noise, baseline_rms=base_rms, baseline_aicc=base_aicc, baseline_residuals=tuple(base_res),
+        mismatches=mismatches, candidates=tuple(decided[e.id] for e in candidates), rounds=tuple(rounds),
+        selected=tuple(selected), confounded=tuple(confounded), unexplained=unexplained,
+        final_rms=final_rms, final_aicc=current_aicc, final_residuals=tuple(final_res),
+        final_effects=tuple(e.id for e in current_effects), finding=finding,
+        baseline_coefficients=dict(base.coefficients), final_coefficients=dict(current_fit.coefficients),
+        final_std_errors=dict(current_fit.std_errors), effect_estimates=estimates,
+        baseline_fit=base, final_fit=current_fit)
+
+
+def _finding(base_res, final_res, decided, selected, confounded, base_rms, final_rms, base_aicc, final_aicc) -> str:
+    """The one-paragraph finding in plain words."""
+    structured = [r for r in base_res if r.structured]
+    if not structured and not selected and not confounded:
+        return ("The identified model reproduces the film to within the measurement noise "
+                f"(x {_rms_words(base_rms, 'x_m')}, z {_rms_words(base_rms, 'z_m')}, "
+                f"theta {_rms_words(base_rms, 'theta_deg')}); no candidate effect is significant.")
+    parts = []
+    if structured:
+        parts.append("; ".join(r.text() for r in structured) + ".")
+    else:
+        parts.append("No channel's residual stands out from the noise on its own.")
+    for sid in selected:
+        t = decided[sid]
+        worst = max(CHANNELS, key=lambda c: base_rms[c] / max(t.rms.get(c, base_rms[c]), 1e-300))
+        parts.append(f"{t.name.capitalize()} ({sid}), {_summary_value(t)}, explains it: {CHANNEL_WORDS[worst]} RMS "
+                     f"{_rms_words(base_rms, worst)} -> {_rms_words(t.rms, worst)}, delta AICc = {t.delta_aicc:.0f}.")
+    for c in confounded:
+        parts.append(c["text"])
+    if not selected and not confounded:
+        parts.append("No candidate effect explains it.")
+    left = [r for r in final_res if r.structured]
+    if left:
+        parts.append("Left unexplained: " + "; ".join(r.text() for r in left) + ".")
+    if selected or confounded:
+        parts.append(f"Overall AICc {base_aicc:.0f} -> {final_aicc:.0f}.")
+    return " ".join(parts)
+
+
+def diagnose_command(trajectories: Sequence[Path], *, config: Path | None = None, output: Path) -> str:
+    """`dropfilm diagnose TRAJ.csv [...] -o diagnosis.json`: returns the text to print."""
+    from dropfilm.identify import load_drops
+    from dropfilm.trajectory import atomic_write_text
+    drops = load_drops(trajectories, config=config)
+    result = diagnose(drops)
+    output = Path(output)
+    atomic_write_text(output, result.to_json())
+    lines = [f"wrote {output}", result.finding]
+    if result.selected:
+        lines.append("selected: " + ", ".join(result.selected))
+    for c in result.confounded:
+        lines.append("confounded: " + " / ".join(c["ids"]))
+    return "\n".join(lines)

@@ -1,0 +1,114 @@
+"""Locating a mismatch: noise floor from the frames, structure tests, shapes, frames.
+
+These use residuals built directly (white noise plus a known shape), so each
+test knows the answer: no fit is involved.
+"""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from dropfilm.config import Film, FilmConfig, Flight, Store
+from dropfilm.diagnose import aicc, analyse_residuals, describe_shape, ljung_box_p, noise_floor
+
+CFG = FilmConfig(Store(3.0, 199.5, 1.815, 55.6, 0.0707), Flight(110.0, 1.112), Film(64.0, 1))
+U = 110.0
+SIG = {"x_m": 1e-3, "z_m": 1e-3, "theta_deg": 0.05}
+
+
+def _drops(seed, n=40, k=3, gap=None):
+    """Smooth drop-like trajectories (x = U t + small, z ~ g t^2 / 2, theta oscillating) plus noise."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(k):
+        fr = np.arange(1, n + 1)
+        if gap is not None:
+            fr = np.delete(fr, gap)
+        t = (fr - 1) / 64.0
+        x = U * t - 0.05 * t**2 + rng.normal(0, SIG["x_m"], t.size)
+        z = 0.5 * 9.0 * t**2 + 0.1 * i * t + rng.normal(0, SIG["z_m"], t.size)
+        th = 2.0 + 3.0 * np.sin(4.0 * t + i) + rng.normal(0, SIG["theta_deg"], t.size)
+        out.append(SimpleNamespace(name=f"d{i}", cfg=CFG, frame=fr, t_s=t, x_m=x, z_m=z, theta_deg=th, source=""))
+    return out
+
+
+def _fit(drops, extra=None, seed=0):
+    """A stand-in fit record: simulated = the noise-free part, i.e. residual = noise (+ extra)."""
+    rng = np.random.default_rng(seed)
+    resim = []
+    for d in drops:
+        meas = {c: getattr(d, c) for c in ("x_m", "z_m", "theta_deg")}
+        sim = {c: meas[c] - rng.normal(0, SIG[c], d.t_s.size) for c in meas}
+        if extra:
+            for c, f in extra.items():
+                sim[c] = sim[c] - f(d)
+        resim.append(SimpleNamespace(frame=d.frame, t_s=d.t_s, measured=meas, simulated=sim))
+    return SimpleNamespace(resim=resim, free=np.ones(22, bool))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_noise_floor_from_third_differences(seed):
+    # 3 drops x 37 third differences: the trimmed RMS scatters by ~10 % (measured
+    # over 400 seeds), so 30 % is 3 sigma; the smooth parts add < 0.05 mm.
+    nf = noise_floor(_drops(seed))
+    for c, s in SIG.items():
+        assert nf[c] == pytest.approx(s, rel=0.30)
+
+
+def test_noise_floor_skips_dropped_frames():
+    # A dropped frame breaks the runs instead of making a spurious jump of z'' dt^2 * 2.
+    nf = noise_floor(_drops(1, gap=[10, 25]))
+    assert nf["z_m"] == pytest.approx(SIG["z_m"], rel=0.30)
+
+
+def test_ljung_box_white_and_correlated():
+    rng = np.random.default_rng(3)
+    white = rng.normal(size=120)
+    assert ljung_box_p(white) > 1e-3
+    ar = np.zeros(120)
+    for i in range(1, 120):
+        ar[i] = 0.8 * ar[i - 1] + rng.normal()
+    assert ljung_box_p(ar) < 1e-6
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_white_residual_is_not_structured(seed):
+    drops = _drops(seed)
+    res = analyse_residuals(_fit(drops, seed=seed + 10), drops, SIG)
+    assert not any(r.structured for r in res)
+    for r in res:
+        assert r.rms == pytest.approx(SIG[r.channel], rel=0.2)   # 120 samples: rms to ~7 %
+
+
+def test_t_squared_z_residual_is_located_and_described():
+    drops = _drops(5)
+    # 4 mm at the last frame, t^2: what an unmodelled constant force does.
+    extra = {"z_m": lambda d: 4e-3 * (d.t_s / d.t_s.max()) ** 2}
+    res = {r.channel: r for r in analyse_residuals(_fit(drops, extra), drops, SIG)}
+    z = res["z_m"]
+    assert z.structured and z.shape == "t^2"
+    assert z.frames is not None and z.frames[1] == 40 and z.frames[0] > 5   # grows: the end stands out, not the release
+    assert not res["x_m"].structured and not res["theta_deg"].structured
+    assert "grows as t^2" in z.text() and "frames" in z.text()
+
+
+def test_oscillation_and_decay_shapes():
+    rng = np.random.default_rng(7)
+    t = [np.arange(40) / 64.0 for _ in range(3)]
+    sep = [0.5 * 9.0 * tt**2 for tt in t]
+    osc = [3.0 * np.sin(2 * np.pi * 3.0 / tt.max() * tt + 0.3) + rng.normal(size=40) for tt in t]
+    assert describe_shape(osc, t, sep)[0] == "oscillation"
+    dec = [4.0 * np.exp(-s / 0.5) + rng.normal(size=40) * 0.3 for s in sep]
+    assert describe_shape(dec, t, sep)[0] == "separation-decay"
+    drift = [3.0 * tt / tt.max() + rng.normal(size=40) * 0.3 for tt in t]
+    assert describe_shape(drift, t, sep)[0] == "drift"
+
+
+def test_aicc_prefers_the_smaller_model_at_equal_fit():
+    assert aicc(100.0, 120, 10) < aicc(100.0, 120, 11)
+    assert aicc(50.0, 120, 11) < aicc(100.0, 120, 10)
+    # small-sample correction: 2k(k+1)/(n-k-1)
+    assert aicc(120.0, 120, 10) == pytest.approx(20 + 220 / 109)
