@@ -160,3 +160,21 @@ def test_batch_killed_midway_resumes_to_identical_outputs(tmp_path):
     assert sum(r["status"] == "done" for r in rows.values()) == 3
     assert _outputs(out) == _outputs(tmp_path / "reference")
     assert not list(out.rglob("*.part"))
+
+
+def test_batch_local_workers_run_in_parallel_processes(tmp_path, monkeypatch):
+    """The fast stand-in for benchmarks/bench_batch.py: 2 workers are 2 processes, both used.
+
+    Each film takes >= 0.6 s (stand-in pause), far longer than a task hand-off, so with 4
+    films and 2 workers both processes get work. (Wall-time ratios are left to the benchmark:
+    on a loaded 2-core machine they say more about the neighbours than about the batch.)
+    """
+    root, out = tmp_path / "root", tmp_path / "out"
+    for i in range(4):
+        make_film(root / f"f{i}", 6, seed=i)
+    monkeypatch.setenv("DROPFILM_STANDIN_DELAY_S", "0.1")
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")]))
+    batch_command(root, out, workers=2, progress=False, extractor=SPEC)
+    pids = {json.loads(m.read_text())["worker"]["pid"] for m in out.rglob("manifest.json")}
+    assert len(pids) == 2 and os.getpid() not in pids
+    assert all(float(r["seconds"]) >= 0.6 for r in read_batch_csv(out / "batch.csv"))

@@ -1,0 +1,83 @@
+"""Batch speed-up: `dropfilm batch` on N rendered films with 1 worker and with 2 workers.
+
+Both timings are measured in this run, on this machine, on the same films (the
+1-worker run is the baseline of the ratio). Each run writes into a fresh OUT, so
+nothing is skipped. Target (issue 5): 2 workers at least 1.7x faster than 1 on 8 films.
+
+    .venv/bin/python benchmarks/bench_batch.py [--films 8] [--frames 40] [--repeat 1]
+
+The ratio is only meaningful on an otherwise idle machine with at least 2 cores:
+the script prints the load average before and after so that a low ratio caused by
+other work on the machine can be recognised.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+SCENARIOS = ("clean-a", "clean-b", "clean-c")
+
+
+def render(root: Path, n_films: int, frames: int) -> float:
+    import synth
+    t0 = time.perf_counter()
+    for i in range(n_films):
+        synth.render_film(SCENARIOS[i % len(SCENARIOS)], root / f"film_{i:02d}", seed=100 + i,
+                          overrides={"frames": frames})
+    return time.perf_counter() - t0
+
+
+def timed_batch(root: Path, out: Path, workers: int) -> tuple[float, str]:
+    from dropfilm.batch import batch_command
+    t0 = time.perf_counter()
+    text, n_failed = batch_command(root, out, workers=workers, progress=False)
+    dt = time.perf_counter() - t0
+    if n_failed:
+        raise SystemExit(f"benchmark films failed:\n{text}")
+    return dt, text
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--films", type=int, default=8)
+    ap.add_argument("--frames", type=int, default=40)
+    ap.add_argument("--repeat", type=int, default=1, help="timings per worker count (the best is kept)")
+    args = ap.parse_args()
+    logging.basicConfig(level=logging.ERROR)
+    tmp = Path(tempfile.mkdtemp(prefix="bench_batch_"))
+    try:
+        load0 = os.getloadavg()
+        t_render = render(tmp / "root", args.films, args.frames)
+        times = {}
+        for workers in (1, 2):
+            runs = []
+            for r in range(args.repeat):
+                out = tmp / f"out_w{workers}_r{r}"
+                runs.append(timed_batch(tmp / "root", out, workers)[0])
+            times[workers] = min(runs)
+        same = all((tmp / "out_w1_r0" / f"film_{i:02d}" / "trajectory.csv").read_bytes()
+                   == (tmp / "out_w2_r0" / f"film_{i:02d}" / "trajectory.csv").read_bytes()
+                   for i in range(args.films))
+        load1 = os.getloadavg()
+        speedup = times[1] / times[2]
+        print(f"# dropfilm batch speed-up; {args.films} films x {args.frames} frames (1600x1200 PNG); "
+              f"{os.cpu_count()} CPUs; load average before {load0[0]:.2f}, after {load1[0]:.2f}")
+        print(f"# rendering the films took {t_render:.1f} s (not timed below)")
+        print(f"{'workers':>8s} {'wall_s':>8s} {'s_per_film':>10s} {'speedup':>8s}")
+        for w in (1, 2):
+            print(f"{w:>8d} {times[w]:>8.2f} {times[w] / args.films:>10.2f} {times[1] / times[w]:>8.2f}")
+        print(f"# outputs identical with 1 and 2 workers: {same}")
+        print(f"# target: speed-up >= 1.70 with 2 workers: {'met' if speedup >= 1.7 else 'NOT met'} "
+              f"({speedup:.2f})")
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+if __name__ == "__main__":
+    main()
