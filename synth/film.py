@@ -123,7 +123,7 @@ def render_frames(sc: Scenario, cfg: FilmConfig, seed: int, geo, cam):
         yield i, degrade_frame(img, d["degrade"], rng, i, scratches, cache)
 
 
-def _encode(img: np.ndarray, fmt: str, bit_depth: int, jpeg_quality: int) -> bytes:
+def _encode(img: np.ndarray, fmt: str, bit_depth: int, jpeg_quality: int, png_compression: int = 1) -> bytes:
     q = quantize(img, bit_depth)
     if fmt == "tif" and tifffile is not None:
         buf = io.BytesIO()
@@ -134,7 +134,9 @@ def _encode(img: np.ndarray, fmt: str, bit_depth: int, jpeg_quality: int) -> byt
     ext = {"png": ".png", "jpg": ".jpg", "tif": ".tif"}[fmt]
     params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if fmt == "jpg" else []
     if fmt == "png":
-        params = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
+        params = [cv2.IMWRITE_PNG_COMPRESSION, int(png_compression)]
+        if png_compression <= 3:          # fast: one filter (the default tries them all, 3x slower)
+            params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
     ok, buf = cv2.imencode(ext, q, params)
     if not ok:
         raise RuntimeError(f"cv2 could not encode a {fmt} frame")
@@ -191,7 +193,7 @@ def render_film(scenario: str | Scenario, out_dir, seed: int = 0, *, overrides: 
             n = int(table["frame"][i])
             if table["dropped"][i]:
                 continue
-            data = _encode(img, ext, int(film["bit_depth"]), int(film["jpeg_quality"]))
+            data = _encode(img, ext, int(film["bit_depth"]), int(film["jpeg_quality"]), int(film["png_compression"]))
             if table["truncated"][i]:
                 data = data[: len(data) * 2 // 5]
             name = f"frame_{n:04d}.{ext}"

@@ -39,7 +39,7 @@ DEFAULTS: dict[str, Any] = {
     "film": {                        # what film.toml says of the film (nominal)
         "frame_rate_hz": 64.0, "release_frame": 1, "print_px_per_mm": 0.0,
         "write_roundel_diameter": True, "format": "png", "bit_depth": 8, "color": True,
-        "jpeg_quality": 92, "dropped_frames": [], "truncated_frames": [], "stray_files": [],
+        "jpeg_quality": 92, "png_compression": 1, "dropped_frames": [], "truncated_frames": [], "stray_files": [],
     },
     "camera": {
         "width_px": 1600, "height_px": 1200,
