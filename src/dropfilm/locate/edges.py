@@ -93,7 +93,7 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
 
     The initial edge is the centroid of the absolute finite-difference gradient,
     the initial levels the profile's two ends. A fit is ``ok`` when it converged
-    with x0 inside the sampled span and the contrast at least 4x the residual noise.
+    with x0 inside the sampled span and the contrast at least 2.5x the batch's noise.
 
     ``ramp``: the far side (x > x0) is a linear ramp, not a flat level:
     I = a + c Phi(z) + d ((x - x0) Phi(z) + s phi(z)), the exact blur of a step onto a
@@ -169,7 +169,7 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
         pooled = float(np.median(noise[good])) if np.any(good) else 0.0
         sig = np.sqrt(np.maximum(cov_x0, 0.0)) * np.maximum(pooled, 1e-12)
     ok = (np.isfinite(x0) & (x0 > lo + 0.5) & (x0 < hi - 0.5) & np.isfinite(sig)
-          & (np.abs(c) > 4.0 * noise) & (s < s_bounds[1] * 0.999))
+          & (np.abs(c) > 2.5 * np.maximum(pooled, 1e-12)) & (s < s_bounds[1] * 0.999))
     return EdgeFit(x0=x0, sigma_x0=sig, s=s, contrast=c, noise=noise, ok=ok, ramp=d)
 
 
