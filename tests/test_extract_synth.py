@@ -1,0 +1,102 @@
+"""extract_film on films rendered by ``synth`` (1600 x 1200) against the renderer's truth.
+
+Few frames per film to stay fast; the full study (more frames, heavy degradation,
+Cramer-Rao ratios) is benchmarks/bench_extract.py. Tolerances: the issue's targets
+where this reader meets them on synth film (roundel centre 0.05 px, axis 0.02 deg on
+grey 16-bit, the gate, the damaged film); where it does not yet (tail 0.1 px and
+length 0.2 px under 3 % grain of ~1.5 px grains), the measured level is asserted and
+the target is kept as a strict xfail, so that reaching it is noticed.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+synth = pytest.importorskip("synth")
+
+from dropfilm.extract import extract_film  # noqa: E402
+
+MILD = {"degrade": {"blur_sigma_px": 1.0, "grain_percent": 3.0}}
+
+
+def _render(tmp_path_factory, name, scenario, overrides, seed=3):
+    out = tmp_path_factory.mktemp(name) / "film"
+    synth.render_film(scenario, out, seed=seed, overrides=overrides)
+    return out
+
+
+def _truth(film, frames):
+    tab = np.genfromtxt(film / "truth.csv", delimiter=",", names=True)
+    idx = [list(tab["frame"]).index(f) for f in frames]
+    return {k: tab[k][idx] for k in tab.dtype.names}
+
+
+def _errors(film, tmp_path):
+    s = extract_film(film, tmp_path / "t.csv")
+    t = s.trajectory
+    T = _truth(film, t.frame)
+    ok = t.usable
+    dpsi = (t.aircraft_axis_deg - T["aircraft_axis_deg"] + 180.0) % 360.0 - 180.0
+
+    def rms(a):
+        return float(np.sqrt(np.mean(np.square(np.asarray(a)[ok]))))
+
+    return t, dict(centre=rms(np.hypot(t.roundel_u_px - T["roundel_u_px"], t.roundel_v_px - T["roundel_v_px"])),
+                   tail=rms(np.hypot(t.tail_u_px - T["tail_u_px"], t.tail_v_px - T["tail_v_px"])),
+                   axis=rms(t.axis_deg - T["axis_deg"]), length=rms(t.length_px - T["length_px"]),
+                   psi=rms(dpsi), diam=rms(t.roundel_diam_px - T["roundel_diam_px"]))
+
+
+@pytest.fixture(scope="module")
+def mild_films(tmp_path_factory):
+    right = _render(tmp_path_factory, "mild_right", "clean-a", {"frames": 6, **MILD})
+    left = _render(tmp_path_factory, "mild_left", "clean-b",
+                   {"frames": 6, "camera": {"flight_direction": "left", "roll_deg": 2.0,
+                                            "zoom_rate_per_s": 0.08, "jitter_px": 1.0}, **MILD})
+    return right, left
+
+
+@pytest.mark.parametrize("which", [0, 1], ids=["right", "left-roll-zoom-jitter"])
+def test_mild_film_accuracy(mild_films, tmp_path, which):
+    t, e = _errors(mild_films[which], tmp_path)
+    assert t.usable.all(), list(t.reason)
+    assert e["centre"] < 0.05          # target; measured ~0.015
+    assert e["psi"] < 0.005            # ~900 fuselage edge points: ~0.001 deg
+    assert e["axis"] < 0.03            # target 0.02; measured 0.013-0.022 over 6 frames
+    assert e["tail"] < 0.25            # measured 0.14-0.17 (target 0.1, see the xfail below)
+    assert e["length"] < 0.4           # measured 0.18-0.29 (target 0.2)
+
+
+@pytest.mark.xfail(strict=True, reason="tail 0.1 px / length 0.2 px not yet reached under 3 % coarse grain")
+def test_mild_film_meets_issue_targets(mild_films, tmp_path):
+    _, e = _errors(mild_films[0], tmp_path)
+    assert e["tail"] < 0.1 and e["length"] < 0.2
+
+
+def test_gray16_tiff_accuracy(tmp_path_factory, tmp_path):
+    film = _render(tmp_path_factory, "gray16", "gray16", {"frames": 6})
+    t, e = _errors(film, tmp_path)
+    assert t.usable.all(), list(t.reason)
+    # blur 0.8 px, grain 2 %: the issue's mild targets
+    assert e["centre"] < 0.05 and e["axis"] < 0.02 and e["tail"] < 0.15 and e["length"] < 0.2
+
+
+def test_yaw_film_gate_matches_truth(tmp_path_factory, tmp_path):
+    film = _render(tmp_path_factory, "yaw", "yaw", {"frames": 10, "yaw": {"start_frame": 4,
+                                                                          "rate_deg_per_frame": 2.5}})
+    t = extract_film(film, tmp_path / "t.csv").trajectory
+    T = _truth(film, t.frame)
+    truth_pass = T["gate_pass"].astype(bool)
+    assert (~truth_pass).any() and truth_pass.sum() >= 3
+    assert np.array_equal(t.usable, truth_pass)
+    assert np.all((t.reason == "length-gate") == ~truth_pass)
+
+
+def test_damaged_film(tmp_path_factory, tmp_path):
+    film = _render(tmp_path_factory, "damaged", "damaged", {"frames": 14})
+    t = extract_film(film, tmp_path / "t.csv").trajectory
+    assert 12 not in t.frame and len(t) == 13                      # the dropped frame's gap is kept
+    assert np.isclose(t.t_s[list(t.frame).index(13)], 12 / 64.0)
+    bad = list(t.frame[~t.usable])
+    assert bad == [7] and t.reason[list(t.frame).index(7)] == "decode-error"
