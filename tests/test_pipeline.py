@@ -68,6 +68,9 @@ def test_run_one_film_layout(tmp_path_factory, tmp_path, capsys):
     """One film: trajectory.csv directly in OUT (contract.md); the seed's equation-error method."""
     film = film_copy(tmp_path_factory, tmp_path / "drop_c", "clean-c", 5)
     out = tmp_path / "out"
+    (out / "plots").mkdir(parents=True)                  # an earlier run's diagnosis, now stale
+    (out / "diagnosis.json").write_text('{"selected": ["drag"]}')
+    (out / "plots" / "diagnosis_residuals.png").write_bytes(b"old")
     assert main(["run", str(film), "-o", str(out), "--no-diagnose", "--method", "equation-error", "-q"]) == 0
     text = capsys.readouterr().out
     assert "drop_c:" in text and "diagnosis: not run" in text and "equation-error" in text
@@ -75,4 +78,7 @@ def test_run_one_film_layout(tmp_path_factory, tmp_path, capsys):
               "report.html", "run.json"):
         assert (out / f).is_file(), f
     assert not (out / "diagnosis.json").exists() and not (out / "drop_c").exists()
+    assert {p.stem for p in (out / "plots").glob("*.png")} == {"trajectory", "cl_alpha", "cm_alpha", "clmax",
+                                                               "contact_sheet"}
+    assert "drag" not in (out / "report.html").read_text()
     assert not list(out.rglob("*.part"))

@@ -135,6 +135,17 @@ def _write_run_json(out: Path, films: Sequence[FilmOutput], extra: dict) -> None
     atomic_write_text(out / "run.json", json.dumps(data, indent=1) + "\n")
 
 
+RUN_RECORDS = ("run.json", "identification.json", "per_frame.csv", "resim.csv", "diagnosis.json",
+               "diagnosis_residuals.csv", "report.html")
+
+
+def remove_stale_records(out: Path) -> None:
+    """Delete a previous run's records in OUT, so that a run that stops half-way (or skips
+    the diagnosis) never leaves an older result looking like this run's."""
+    for name in RUN_RECORDS:
+        (Path(out) / name).unlink(missing_ok=True)
+
+
 def have_module(name: str) -> bool:
     """True when ``dropfilm.<name>`` can be imported (a stage being built may be absent)."""
     return importlib.util.find_spec(f"dropfilm.{name}") is not None
@@ -218,6 +229,7 @@ def run_command(films: Sequence[Path], out: Path, progress: bool = True, diagnos
         check_film(film)
     out = Path(out)
     check_output(out)
+    remove_stale_records(out)
     outputs = extract_stage(films, out, progress=progress)
     drops, ident = identify_stage(out, outputs, method=method)
     diag = None

@@ -193,6 +193,10 @@ def make_figures(run: RunRecords) -> list[tuple[str, str, Path]]:
                            "after": {c: cols[f"{c}_after"] for c in CHANNELS if f"{c}_after" in cols}})
         save("diagnosis_residuals", "Residuals of the re-simulation before and after the physics the "
              "diagnosis selected.", plots.residuals_figure(series))
+    keep = {p.name for _, _, p in made}
+    for old in pdir.glob("*.png") if pdir.is_dir() else ():
+        if old.name not in keep:            # a figure of an earlier run whose record is gone
+            old.unlink()
     return made
 
 
