@@ -112,3 +112,22 @@ def test_aicc_prefers_the_smaller_model_at_equal_fit():
     assert aicc(50.0, 120, 11) < aicc(100.0, 120, 10)
     # small-sample correction: 2k(k+1)/(n-k-1)
     assert aicc(120.0, 120, 10) == pytest.approx(20 + 220 / 109)
+
+
+def test_cli_diagnose_bad_input_exits_2(tmp_path, capsys):
+    from dropfilm.cli import main
+    rc = main(["diagnose", str(tmp_path / "missing.csv"), "-o", str(tmp_path / "d.json")])
+    assert rc == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "missing.csv" in err[0]
+    assert not (tmp_path / "d.json").exists()
+
+
+def test_too_few_frames_for_a_noise_floor_is_an_input_error():
+    from dropfilm.diagnose import diagnose
+    from dropfilm.errors import InputError
+    d = _drops(0, n=40)[0]
+    short = SimpleNamespace(**{**d.__dict__, "frame": d.frame[::2], "t_s": d.t_s[::2], "x_m": d.x_m[::2],
+                               "z_m": d.z_m[::2], "theta_deg": d.theta_deg[::2]})
+    with pytest.raises(InputError, match="noise floor"):
+        diagnose([short], fit=lambda *a, **k: None)

@@ -682,7 +682,12 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
         eff = next(e for e in remaining if e.id == best.id)
         current_effects.append(eff)
         current_fit, current_aicc = fits[best.id], best.aicc
-        remaining = [e for e in remaining if e.id != best.id]
+        # Later rounds retest only the candidates this round supported at all
+        # (delta AICc < 0): one that cannot beat its own penalty alone is not
+        # expected to once another effect has taken up part of the residual,
+        # and each refit costs a full output-error fit.
+        supported = {t.id for t in tests if math.isfinite(t.delta_aicc) and t.delta_aicc < 0}
+        remaining = [e for e in remaining if e.id != best.id and e.id in supported]
         if best.confounded_with:
             ids = [best.id] + list(dict.fromkeys(_partner_label(p) for _, p, _ in best.confounded_with))
             pairs = ", ".join(f"{a} with {b} (r = {r:+.3f})" for a, b, r in best.confounded_with)
