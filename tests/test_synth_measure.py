@@ -2,9 +2,9 @@
 
 They read only the image and the *approximate* geometry (where to look), and measure:
 the roundel centre as the centroid of its colour (coverage by linear unmixing against a
-plane fitted to the surrounding fuselage), the tail and nose tips as the 50 % crossings
-of the intensity profile along the store's axis, and the axis line from the midpoints of
-the two body edges at stations along the cylinder.
+plane fitted to the surrounding fuselage), the tail and nose tips as the edges of the
+intensity profile along the store's axis (located by the profile's area), and the axis line
+from the midpoints of the two body edges at stations along the cylinder.
 """
 
 from __future__ import annotations
@@ -62,19 +62,27 @@ def roundel_centroid(img: np.ndarray, uv_guess, radius_px: float, iterations: in
     return cu, cv, float(2.0 * np.sqrt(s / np.pi))
 
 
-def crossing(img: np.ndarray, start, direction, *, half_len: float = 3.0, step: float = 0.02) -> float:
+def crossing(img: np.ndarray, start, direction, *, half_len: float = 3.0, step: float = 0.02,
+             method: str = "level") -> float:
     """Position (px along ``direction`` from ``start``) of the 50 % crossing of the profile.
 
     The profile runs from ``start - half_len * direction`` (one side, level taken over its
     first 1 px) to ``start + half_len * direction`` (other side, level over its last 1 px):
     close to the edge, so that the sky's and the shading's gradients hardly bias the levels
     (the rendered edge ramp is 1 px wide, 3 px once bilinearly sampled).
+    ``method="level"``: where the interpolated profile crosses 50 %, off by up to 0.09 px
+    with the edge's sub-pixel phase; ``method="area"``: the edge of the step with the same
+    integral, which is exact for an area-sampled straight edge at any phase.
     """
     d = np.asarray(direction, float) / np.linalg.norm(direction)
     s = np.arange(-half_len, half_len + step / 2, step)
     p = sample(img, start[0] + s * d[0], start[1] + s * d[1])
     lo, hi = p[s < -half_len + 1].mean(), p[s > half_len - 1].mean()
     f = (p - lo) / (hi - lo)
+    if method == "area":
+        # the edge of a step from 0 to 1 at e: the integral of (1 - f) from -L to L is e + L
+        g = 1.0 - f
+        return float(-half_len + step * (g.sum() - 0.5 * (g[0] + g[-1])))
     j = int(np.argmax(f >= 0.5))
     if j == 0:
         return float("nan")
@@ -98,14 +106,14 @@ def store_check(img: np.ndarray, tail_uv, axis_dir, length_px: float, radius_px:
     offs, along = [], []
     for frac in np.linspace(cylinder[0], cylinder[1], stations):
         c = t0 + frac * length_px * e
-        a = crossing(img, c - radius_px * n, n)         # edge on the -n side, outside -> inside
-        b = crossing(img, c + radius_px * n, -n)        # edge on the +n side
+        a = crossing(img, c - radius_px * n, n, method="area")      # edge on the -n side, outside -> inside
+        b = crossing(img, c + radius_px * n, -n, method="area")     # edge on the +n side
         offs.append(0.5 * (a - b))
         along.append(frac * length_px)
     offs, along = np.array(offs), np.array(along)
     slope, icpt = np.polyfit(along - along.mean(), offs, 1)
-    dt = crossing(img, t0, e)                           # aft of the tail -> inside the body
-    dn = crossing(img, t0 + length_px * e, -e)          # ahead of the nose -> inside
+    dt = crossing(img, t0, e, method="area")                        # aft of the tail -> inside the body
+    dn = crossing(img, t0 + length_px * e, -e, method="area")       # ahead of the nose -> inside
     return dict(lateral_px=float(offs.mean()), angle_deg=float(np.degrees(np.arctan(slope))),
                 tail_along_px=float(dt), length_err_px=float(-dn - dt),
                 tail_lateral_px=float(icpt - slope * along.mean()))
@@ -144,3 +152,5 @@ def test_crossing_on_a_sharp_edge():
         cov = np.clip(u + 0.5 - e, 0.0, 1.0)
         img = np.tile(0.7 - 0.3 * cov, (9, 1))
         assert abs(20.0 + crossing(img, (20.0, 4.0), (1.0, 0.0)) - expect) < 1e-6
+        # the area method is exact at any phase (to the integration step's rounding)
+        assert abs(20.0 + crossing(img, (20.0, 4.0), (1.0, 0.0), method="area") - e) < 1e-6

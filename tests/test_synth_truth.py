@@ -6,12 +6,12 @@ where to look): roundel centre and diameter from its colour, the store's tips as
 50 % crossings along the stated axis, the store's midline from its two edges.
 
 Tolerance: the issue's 0.3 px. Error budget of the measurement itself (see
-test_synth_measure.py's own tests): linear interpolation of a 1 px coverage ramp puts
-the 50 % crossing up to 0.09 px off depending on the edge's sub-pixel phase, the 8-bit
-quantization of a ~0.25 contrast edge moves a 50 % crossing by < 0.01 px, the
+test_synth_measure.py's own tests): the edges are located by the area of the profile
+(exact for an area-sampled straight edge at any sub-pixel phase; the 50 % crossing would be
+off by up to 0.09 px), the 8-bit quantization of a ~0.25 contrast edge moves a 50 % crossing by < 0.01 px, the
 sky's gradient across the 3 px profile window by < 0.05 px; the renderer's own error
 (signed distance to first order at the tips, cv2's 1/32 px warp grid for a moving aircraft)
-is < 0.05 px. Measured: at most 0.17 px (harsh's length), mostly < 0.06 px. So a 0.3 px
+is < 0.05 px. Measured (benchmarks/bench_synth.py, every 3rd frame of six scenarios): see the report. So a 0.3 px
 tolerance can only fail on a real convention or geometry error
 (a half-pixel offset, a wrong sign, a scale error of 0.1 %).
 """

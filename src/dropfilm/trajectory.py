@@ -167,7 +167,10 @@ def _parse_float(text: str, where: str) -> float:
 
 def parse_trajectory_csv(text: str, name: str = "trajectory.csv") -> Trajectory:
     """Parse trajectory.csv text; any malformation raises :class:`InputError` (one line)."""
-    rows = list(csv.reader(io.StringIO(text)))
+    try:
+        rows = list(csv.reader(io.StringIO(text, newline="")))
+    except csv.Error as exc:
+        raise InputError(f"{name}: not a valid CSV file ({' '.join(str(exc).split())})") from None
     if not rows:
         raise InputError(f"{name}: empty file (expected a header with {', '.join(REQUIRED_COLUMNS)})")
     header = [h.strip() for h in rows[0]]

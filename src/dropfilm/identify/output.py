@@ -75,6 +75,13 @@ INIT_NAMES = ("x0_m", "z0_m", "theta0_deg")
 FIT_INTEGRATOR = dict(rtol=1e-6, atol=1e-6, method="RK45")
 NONFINITE_RESIDUAL = 1e4   # stands for a frame the model never reached (the store tumbled)
 FD_STEP = 1e-4         # forward-difference step in scaled parameters (C_L, C_M change ~1e-4)
+# Stopping: the cost is chi^2/2 ~ N/2 (N ~ 350 residuals); ftol 1e-6 stops when a step
+# gains < ~2e-4 in chi^2/2, i.e. within ~0.02 standard deviations of the optimum along
+# any direction. Along the long curved valleys of poorly determined directions (the
+# seed's tolerance) Levenberg-Marquardt crawls; MAX_EVALUATIONS caps it (reported in info).
+FTOL = 1e-6
+XTOL = 1e-6
+MAX_EVALUATIONS = 60
 MAX_NOISE_PASSES = 4   # refits while the per-channel noise estimates change by more than 20 %
 
 
@@ -431,10 +438,10 @@ def _minimise(prob: _Problem):
     bounded = bool(np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)))
     if bounded:
         sol = least_squares(prob.fun, x0, jac=prob.jac, bounds=(lo, hi), method="trf", x_scale=1.0,
-                            ftol=1e-8, xtol=1e-8, gtol=1e-8, max_nfev=200)
+                            ftol=FTOL, xtol=XTOL, gtol=1e-10, max_nfev=MAX_EVALUATIONS)
     else:
         sol = least_squares(prob.fun, x0, jac=prob.jac, method="lm", x_scale=1.0,
-                            ftol=1e-8, xtol=1e-8, gtol=1e-8, max_nfev=200)
+                            ftol=FTOL, xtol=XTOL, gtol=1e-10, max_nfev=MAX_EVALUATIONS)
     sol.method_used = "trf" if bounded else "lm"
     return sol
 
