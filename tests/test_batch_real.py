@@ -31,9 +31,9 @@ def test_batch_cli_real_films_then_rerun_does_nothing(tmp_path_factory, tmp_path
         "drop_a": "done", "drop_b": "done", "archive/damaged": "done", "archive/broken": "failed"}
     assert "mass_kg" in rows["archive/broken"]["reason"]
     for name in ("drop_a", "drop_b"):
-        assert int(rows[name]["frames"]) == 20 and int(rows[name]["frames_used"]) >= 12
+        assert int(rows[name]["frames"]) == 12 and int(rows[name]["frames_used"]) >= 8
     dmg = read_trajectory_csv(out / "archive" / "damaged" / "trajectory.csv")
-    assert 12 not in dmg.frame and len(dmg) == 19                    # the dropped frame stays a gap
+    assert 12 not in dmg.frame and len(dmg) == 13                    # the dropped frame stays a gap
     assert dmg.reason[list(dmg.frame).index(7)] == "decode-error"   # the truncated file is reported
     assert "1 failed" in capsys.readouterr().out
 
@@ -57,7 +57,7 @@ def test_batch_killed_after_first_film_resumes_identically(tmp_path_factory, tmp
         while not [m for m in out.glob("**/manifest.json") if '"done"' in m.read_text()]:
             assert proc.poll() is None and time.monotonic() < deadline, "batch ended before the kill"
             time.sleep(0.02)
-        time.sleep(0.4)                                   # into the next film (about 1.5 s each)
+        time.sleep(0.3)                                   # into the next film (about 1 s each)
     finally:
         os.killpg(proc.pid, signal.SIGKILL)
         proc.wait()

@@ -11,6 +11,7 @@ import shutil
 from pathlib import Path
 
 FRAMES = 20
+BATCH_FRAMES = 12      # batch tests check bookkeeping, not the fit: short films
 _CACHE: dict[tuple, Path] = {}
 _BASE: list[Path] = []
 
@@ -37,11 +38,12 @@ def film_copy(tmp_path_factory, dest: Path, scenario: str, seed: int, frames: in
 
 def batch_root(tmp_path_factory, root: Path) -> Path:
     """ROOT with two clean films, the damaged film (a truncated and a dropped frame) and a
-    film whose film.toml is wrong (a key missing): the last one must fail, the others not."""
-    film_copy(tmp_path_factory, root / "drop_a", "clean-a", 1)
-    film_copy(tmp_path_factory, root / "drop_b", "clean-b", 2)
-    film_copy(tmp_path_factory, root / "archive" / "damaged", "damaged", 3)
-    broken = film_copy(tmp_path_factory, root / "archive" / "broken", "clean-c", 4)
+    film whose film.toml is wrong (a key missing): the last one must fail, the others not.
+    The damaged film has 14 frames (frame 7 truncated on disk, frame 12 dropped), the others 12."""
+    film_copy(tmp_path_factory, root / "drop_a", "clean-a", 1, BATCH_FRAMES)
+    film_copy(tmp_path_factory, root / "drop_b", "clean-b", 2, BATCH_FRAMES)
+    film_copy(tmp_path_factory, root / "archive" / "damaged", "damaged", 3, BATCH_FRAMES + 2)
+    broken = film_copy(tmp_path_factory, root / "archive" / "broken", "clean-c", 4, BATCH_FRAMES)
     toml = (broken / "film.toml").read_text()
     (broken / "film.toml").write_text("\n".join(l for l in toml.splitlines() if not l.startswith("mass_kg")))
     return root

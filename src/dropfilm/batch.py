@@ -17,9 +17,9 @@ fingerprint matches and whose trajectory.csv still has the recorded hash. A film
 that failed on bad input (:class:`~dropfilm.errors.InputError`) is not retried
 while its inputs stay unchanged; any other failure (a crash, a lost worker) is.
 
-Interruptions. A worker first removes the film's old manifest, then extracts
-(trajectory.csv is written to a temporary name and renamed), then writes the new
-manifest (also atomically). A run killed at any point therefore leaves, per film,
+Interruptions. A worker first removes the film's old manifest and output, then
+extracts (trajectory.csv is written to a temporary name and renamed), then writes
+the new manifest (also atomically). A run killed at any point therefore leaves, per film,
 either a complete output with its manifest or no manifest (redone on the next run),
 never a truncated CSV under the final name. ``batch.csv`` is written at the end.
 
@@ -189,10 +189,13 @@ def extract_one(job: FilmJob, out_root: str) -> FilmResult:
     t0 = time.perf_counter()
     out_dir = Path(job.out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    csv_path = out_dir / TRAJECTORY
+    # Manifest first, then the old output: a run killed from here on leaves no
+    # trajectory.csv that a manifest vouches for, and none from inputs that changed.
     (out_dir / MANIFEST).unlink(missing_ok=True)
+    csv_path.unlink(missing_ok=True)
     for stale in out_dir.glob(f".{TRAJECTORY}.*.part"):   # left by a killed atomic write
         stale.unlink(missing_ok=True)
-    csv_path = out_dir / TRAJECTORY
     frames = used = 0
     reason, retry = "", False
     try:
