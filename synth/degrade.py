@@ -79,25 +79,29 @@ def degrade_frame(img: np.ndarray, deg: dict, rng: np.random.Generator, i: int,
     if deg["blur_sigma_px"] > 0:
         img = cv2.GaussianBlur(img, (0, 0), sigmaX=float(deg["blur_sigma_px"]))
     gain = 1.0 + 0.01 * deg["flicker_percent"] * float(rng.standard_normal())
+    # the multiplicative effects (vignetting, flicker, grain) make one (H, W) gain map
+    factor = None
     if deg["vignetting"] > 0:
         if "vig" not in cache:
             cache["vig"] = _vignette(H, W, float(deg["vignetting"]))
-        vig = cache["vig"]
-        img = img * (vig[..., None] if img.ndim == 3 else vig)
-    if gain != 1.0:
-        img = img * np.float32(gain)
+        factor = cache["vig"] * np.float32(gain)
+    elif gain != 1.0:
+        factor = np.full((H, W), gain, np.float32)
     if deg["grain_percent"] > 0:
         g = rng.standard_normal(((H + 1) // 2, (W + 1) // 2), dtype=np.float32)
         g = cv2.resize(g, (W, H), interpolation=cv2.INTER_LINEAR)
         g *= np.float32(0.01 * deg["grain_percent"]) / (g.std() + 1e-6)
-        img = img * (1.0 + (g[..., None] if img.ndim == 3 else g))
+        g += np.float32(1.0)
+        factor = g if factor is None else cv2.multiply(factor, g)
+    if factor is not None:
+        img = cv2.multiply(img, cv2.merge([factor] * 3)) if img.ndim == 3 else cv2.multiply(img, factor)
     if deg["noise_percent"] > 0:
         n = rng.standard_normal((H, W), dtype=np.float32) * np.float32(0.01 * deg["noise_percent"])
         if img.ndim == 3:
             shifts = rng.integers(1, min(H, W) // 2, size=(2, 2))
-            n = np.dstack([n, np.roll(n, tuple(shifts[0]), axis=(0, 1)), np.roll(n, tuple(shifts[1]), axis=(0, 1))])
-        img = img + n
-    return np.clip(img, 0.0, 1.0)
+            n = cv2.merge([n, np.roll(n, tuple(shifts[0]), axis=(0, 1)), np.roll(n, tuple(shifts[1]), axis=(0, 1))])
+        img = cv2.add(img, n)
+    return np.clip(img, 0.0, 1.0, out=img)
 
 
 def to_gray(img: np.ndarray) -> np.ndarray:

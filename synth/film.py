@@ -13,6 +13,7 @@ import csv
 import io
 import json
 import logging
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -135,8 +136,11 @@ def _encode(img: np.ndarray, fmt: str, bit_depth: int, jpeg_quality: int, png_co
     params = [cv2.IMWRITE_JPEG_QUALITY, int(jpeg_quality)] if fmt == "jpg" else []
     if fmt == "png":
         params = [cv2.IMWRITE_PNG_COMPRESSION, int(png_compression)]
-        if png_compression <= 3:          # fast: one filter (the default tries them all, 3x slower)
-            params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB]
+        if png_compression <= 1:
+            # fast: one filter (the default tries them all, 3x slower) and Huffman coding only
+            # (string matching gains nothing on grainy frames); smaller and 30 % faster
+            params += [cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB,
+                       cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_HUFFMAN_ONLY]
     ok, buf = cv2.imencode(ext, q, params)
     if not ok:
         raise RuntimeError(f"cv2 could not encode a {fmt} frame")
@@ -189,16 +193,26 @@ def render_film(scenario: str | Scenario, out_dir, seed: int = 0, *, overrides: 
     written = []
     if frames:
         ext = film["format"]
-        for i, img in render_frames(sc, cfg, seed, geo, cam):
-            n = int(table["frame"][i])
-            if table["dropped"][i]:
-                continue
+
+        def write(i: int, img: np.ndarray) -> str:
             data = _encode(img, ext, int(film["bit_depth"]), int(film["jpeg_quality"]), int(film["png_compression"]))
             if table["truncated"][i]:
                 data = data[: len(data) * 2 // 5]
-            name = f"frame_{n:04d}.{ext}"
+            name = f"frame_{int(table['frame'][i]):04d}.{ext}"
             (out / name).write_bytes(data)
-            written.append(name)
+            return name
+
+        # encoding (which releases the GIL) overlaps the drawing of the next frame;
+        # each frame is encoded on its own, so the bytes do not depend on the timing
+        with ThreadPoolExecutor(max_workers=2) as pool:
+            pending: list = []
+            for i, img in render_frames(sc, cfg, seed, geo, cam):
+                if table["dropped"][i]:
+                    continue
+                pending.append(pool.submit(write, i, img))
+                if len(pending) > 2:
+                    written.append(pending.pop(0).result())
+            written.extend(f.result() for f in pending)
         for name in film["stray_files"]:
             (out / name).write_text("Drop test notes: roll 3, scanned at 1600 dpi. Frame 7 was damaged.\n",
                                     encoding="utf-8")

@@ -106,10 +106,16 @@ def render_sky(width: int, height: int, scene: dict, rng: np.random.Generator) -
 
 
 def sky_frame(sky: np.ndarray, width: int, height: int, shift_px: float) -> np.ndarray:
-    """The frame's sky: the canvas seen through the image window, shifted by ``shift_px`` along u."""
+    """The frame's sky: the canvas seen through the image window, shifted by ``shift_px`` along u.
+
+    The shift is rounded to whole pixels (a copy, no resampling) and stays inside the
+    canvas (it reflects at the canvas's ends).
+    """
     pw, ph = int(PAD_FRAC * width), int(PAD_FRAC * height)
-    M = np.array([[1.0, 0.0, -(pw + shift_px)], [0.0, 1.0, -ph]])
-    return cv2.warpAffine(sky, M, (width, height), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    span = sky.shape[1] - width
+    u0 = int(round(pw + shift_px)) % (2 * span)
+    u0 = u0 if u0 <= span else 2 * span - u0
+    return sky[ph:ph + height, u0:u0 + width].copy()
 
 
 # ---------------------------------------------------------------- aircraft
@@ -253,10 +259,15 @@ def composite_aircraft(frame: np.ndarray, layer: np.ndarray, M: np.ndarray) -> N
     H, W = frame.shape[:2]
     if np.allclose(M[:, :2], np.eye(2), atol=1e-12) and np.allclose(M[:, 2], np.round(M[:, 2]), atol=1e-9):
         u0, v0 = int(round(-M[0, 2])), int(round(-M[1, 2]))
-        out = layer[v0:v0 + H, u0:u0 + W]
+        out = np.ascontiguousarray(layer[v0:v0 + H, u0:u0 + W])
     else:
         out = cv2.warpAffine(layer, M, (W, H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
     rgb, a = out[..., :3], out[..., 3]
+    if frame.dtype == np.float32:
+        inv = cv2.merge([1.0 - a] * 3)
+        cv2.multiply(frame, inv, dst=frame)
+        cv2.add(frame, np.ascontiguousarray(rgb), dst=frame)
+        return
     frame *= 1.0 - a[..., None]
     frame += rgb
 

@@ -250,3 +250,27 @@ def test_noise_and_grain_are_what_the_scenario_states(tmp_path):
     assert noise[unclipped].std() == pytest.approx(0.02, rel=0.02)
     ratio = (imgs["grain"] / np.maximum(imgs["clean"], 1e-3) - 1.0)[inner][unclipped]
     assert ratio.std() == pytest.approx(0.05, rel=0.03)
+
+
+FIXTURE_ARGS = ["--seed", "1", "--size", "640x480", "--frames", "30", "--set", "degrade.grain_percent=0",
+                "--set", "degrade.noise_percent=0", "--set", "film.png_compression=9"]
+
+
+def test_committed_fixtures_regenerate_byte_for_byte(tmp_path):
+    """fixtures/README.md's command reproduces the committed damaged film (and clean-a's truth)."""
+    from pathlib import Path
+
+    from dropfilm.cli import main
+    root = Path(__file__).resolve().parents[1] / "fixtures"
+    assert main(["synth", str(tmp_path / "damaged"), "--scenario", "damaged", *FIXTURE_ARGS,
+                 "--set", "film.color=false"]) == 0
+    assert _film_bytes(tmp_path / "damaged") == _film_bytes(root / "damaged")
+    # the colour films: their truth (drawing 30 colour frames at PNG level 9 would take 10 s)
+    over = {"camera": {"width_px": 640, "height_px": 480}, "frames": 30, "film": {"png_compression": 9},
+            "degrade": {"grain_percent": 0, "noise_percent": 0}}
+    for name in ("clean-a", "clean-b", "clean-c"):
+        synth.render_film(name, tmp_path / name, seed=1, overrides=over, frames=False)
+        for f in ("truth.csv", "truth.json", "film.toml"):
+            assert (tmp_path / name / f).read_bytes() == (root / name / f).read_bytes(), (name, f)
+    total = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
+    assert total < 10e6
