@@ -86,12 +86,57 @@ def draw_film(out: Path, n: int, *, left=False, blur=1.0, grain=0.02, zoom=0.05,
     return np.array(truth)
 
 
-def synth_film(out: Path, n: int, scenario: str, seed=0):
+def synth_film(out: Path, n: int, scenario: str, seed=0, overrides=None):
     import synth
-    synth.render_film(scenario, out, seed=seed, overrides={"camera": {"width_px": W, "height_px": H}, "frames": n})
-    tab = np.genfromtxt(out / "truth.csv", delimiter=",", names=True, dtype=None, encoding="utf-8")
-    return np.stack([tab["roundel_u_px"], tab["roundel_v_px"], tab["tail_u_px"], tab["tail_v_px"],
-                     tab["axis_deg"], tab["length_px"], tab["roundel_diam_px"]], axis=1)
+    ov = {"camera": {"width_px": W, "height_px": H}, "frames": n}
+    for k, v in (overrides or {}).items():
+        ov[k] = {**ov.get(k, {}), **v} if isinstance(v, dict) else v
+    synth.render_film(scenario, out, seed=seed, overrides=ov)
+
+
+def synth_accuracy(film: Path):
+    """Measure a synth film frame by frame (FilmReader, to see each fit's SNR and blur) vs truth.csv."""
+    from dropfilm.config import load_config
+    from dropfilm.frames import iter_frames, list_frames, to_gray
+    from dropfilm.locate.track import FilmReader
+    from dropfilm.reduce import reduce
+    cfg = load_config(film / "film.toml")
+    reader = FilmReader(cfg)
+    res = [reader.measure(f.frame, f.image, f.path.name) if f.image is not None else None
+           for f in iter_frames(list_frames(film), convert=to_gray)]
+    ms = [r.measurement for r in res if r is not None]
+    traj = reduce(ms, cfg)
+    tab = np.genfromtxt(film / "truth.csv", delimiter=",", names=True)
+    idx = [list(tab["frame"]).index(f) for f in traj.frame]
+    T = {k: tab[k][idx] for k in tab.dtype.names}
+    ok = traj.usable
+    truth_pass = T["gate_pass"].astype(bool)
+    rms = lambda a: float(np.sqrt(np.mean(np.square(np.asarray(a)[ok])))) if ok.any() else float("nan")  # noqa: E731
+    err = dict(rc=rms(np.hypot(traj.roundel_u_px - T["roundel_u_px"], traj.roundel_v_px - T["roundel_v_px"])),
+               tl=rms(np.hypot(traj.tail_u_px - T["tail_u_px"], traj.tail_v_px - T["tail_v_px"])),
+               ax=rms(traj.axis_deg - T["axis_deg"]), ln=rms(traj.length_px - T["length_px"]))
+    # Cramer-Rao references from the fits' own SNR and blur (white-noise formulas of the issue)
+    rf = [r.roundel for r in res if r is not None and r.roundel is not None]
+    sf = [r.store for r in res if r is not None and r.store is not None]
+    se_r = np.median([f.blur for f in rf])
+    snr_r = np.median([f.snr for f in rf])
+    R = np.median([f.diameter for f in rf]) / 2
+    cr_c = np.sqrt(2) * 1.06 * np.sqrt(se_r / R) / snr_r
+    if sf:
+        se_s = np.median([f.blur for f in sf])
+        snr_s = np.median([f.snr for f in sf])
+        edge = 1.88 * np.sqrt(se_s) / snr_s
+        p = [f.pose for f in sf]
+        n_cols = np.median([q.length - q.tail_a - q.nose_a for q in p])
+        b = np.median([q.radius for q in p])
+        n_lines = 2 * np.floor(0.45 * b) + 1
+        cr_a = np.degrees(edge * np.sqrt(12.0 / n_cols**3) / np.sqrt(2.0))
+        cr_t = np.hypot(edge / np.sqrt(n_lines), edge / np.sqrt(2 * n_cols))
+        cr_l = np.sqrt(2.0) * edge / np.sqrt(n_lines)
+    else:
+        cr_a = cr_t = cr_l = float("nan")
+    return dict(n=len(traj), usable=int(ok.sum()), lost=int(np.sum(truth_pass & ~ok)),
+                gate_agree=bool(np.array_equal(ok, truth_pass)), **err, cr=(cr_c, cr_t, cr_a, cr_l))
 
 
 def have_synth() -> bool:
@@ -166,7 +211,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         film = Path(tmp) / "speed"
         if use_synth:
-            synth_film(film, args.frames, "clean-a")
+            synth_film(film, args.frames, "clean-a", overrides={"degrade": {"blur_sigma_px": 1.0,
+                                                                            "grain_percent": 3.0}})
         else:
             draw_film(film, args.frames)
         dec, ext, n = bench_speed(film)
@@ -180,21 +226,41 @@ def main() -> None:
 
         nf = 8 if args.quick else 16
         print(f"\n3. accuracy, {nf} frames each (RMS vs truth; CR = Cramer-Rao reference; ratio = RMS/CR)")
-        print("   case              usable  centre px (CR,ratio)     tail px (CR,ratio)      "
+        print("   case              usable lost  centre px (CR,ratio)     tail px (CR,ratio)      "
               "axis deg (CR,ratio)        length px (CR,ratio)")
-        cases = [("mild right", False, 1.0, 0.02), ("mild left", True, 1.0, 0.02),
-                 ("heavy right", False, 2.0, 0.05), ("heavy left", True, 2.0, 0.05)]
-        for name, left, blur, grain in cases:
-            f = Path(tmp) / name.replace(" ", "_")
-            truth = draw_film(f, nf, left=left, blur=blur, grain=grain, seed=7)
-            a = accuracy(f, truth, blur, grain, contrast=0.40)
-            cr = a["cr"]
-            print(f"   {name:16s} {a['usable']:3d}/{a['n']:<3d} "
-                  f"{a['rc']:.4f} ({cr[0]:.4f},{a['rc'] / cr[0]:4.1f})  "
-                  f"{a['tl']:.4f} ({cr[1]:.4f},{a['tl'] / cr[1]:4.1f})  "
-                  f"{a['ax']:.5f} ({cr[2]:.5f},{a['ax'] / cr[2]:4.1f})  "
-                  f"{a['ln']:.4f} ({cr[3]:.4f},{a['ln'] / cr[3]:4.1f})")
-        print("   targets: mild 0.05 px centre, 0.1 px tail, 0.02 deg axis, 0.2 px length; heavy 3x")
+        if use_synth:
+            mild = {"degrade": {"blur_sigma_px": 1.0, "grain_percent": 3.0}}
+            left = {"camera": {"flight_direction": "left", "roll_deg": 3.0, "zoom_rate_per_s": 0.08,
+                               "jitter_px": 1.0}}
+            cases = [("mild right", "clean-a", mild), ("mild left+roll", "clean-b", {**mild, **left}),
+                     ("gray16", "gray16", {}), ("heavy (harsh)", "harsh", {}),
+                     ("heavy right", "clean-c", {"degrade": {"blur_sigma_px": 1.6, "grain_percent": 6.0,
+                                                             "noise_percent": 2.0}})]
+            for name, scen, ov in cases:
+                f = Path(tmp) / name.replace(" ", "_")
+                synth_film(f, nf, scen, seed=11, overrides=ov)
+                a = synth_accuracy(f)
+                cr = a["cr"]
+                print(f"   {name:16s} {a['usable']:3d}/{a['n']:<3d} {a['lost']:3d}  "
+                      f"{a['rc']:.4f} ({cr[0]:.4f},{a['rc'] / cr[0]:4.1f})  "
+                      f"{a['tl']:.4f} ({cr[1]:.4f},{a['tl'] / cr[1]:4.1f})  "
+                      f"{a['ax']:.5f} ({cr[2]:.5f},{a['ax'] / cr[2]:4.1f})  "
+                      f"{a['ln']:.4f} ({cr[3]:.4f},{a['ln'] / cr[3]:4.1f})")
+        else:
+            cases = [("mild right", False, 1.0, 0.02), ("mild left", True, 1.0, 0.02),
+                     ("heavy right", False, 2.0, 0.05), ("heavy left", True, 2.0, 0.05)]
+            for name, left, blur, grain in cases:
+                f = Path(tmp) / name.replace(" ", "_")
+                truth = draw_film(f, nf, left=left, blur=blur, grain=grain, seed=7)
+                a = accuracy(f, truth, blur, grain, contrast=0.40)
+                cr = a["cr"]
+                print(f"   {name:16s} {a['usable']:3d}/{a['n']:<3d}  -   "
+                      f"{a['rc']:.4f} ({cr[0]:.4f},{a['rc'] / cr[0]:4.1f})  "
+                      f"{a['tl']:.4f} ({cr[1]:.4f},{a['tl'] / cr[1]:4.1f})  "
+                      f"{a['ax']:.5f} ({cr[2]:.5f},{a['ax'] / cr[2]:4.1f})  "
+                      f"{a['ln']:.4f} ({cr[3]:.4f},{a['ln'] / cr[3]:4.1f})")
+        print("   targets: mild 0.05 px centre, 0.1 px tail, 0.02 deg axis, 0.2 px length; heavy 3x;")
+        print("   lost = frames the truth says pass the gate but the reader did not measure or gated")
 
 
 if __name__ == "__main__":

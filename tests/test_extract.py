@@ -140,3 +140,17 @@ def test_cli_extract(tmp_path, capsys):
     assert "3 usable" in capsys.readouterr().out
     assert len(list((tmp_path / "qa").glob("*.png"))) == 3
     assert main(["extract", str(tmp_path / "nope"), "-o", str(tmp_path / "t.csv")]) == 2
+
+
+def test_peak_memory_independent_of_frame_count(tmp_path):
+    # the frames are streamed: tracing the extraction of 3 and of 9 frames must give the same peak
+    # (two decoded frames, the tracker's state and one row per frame of a few hundred bytes)
+    import tracemalloc
+    peaks = []
+    for n in (3, 9):
+        make_film(tmp_path / f"f{n}", n=n)
+        tracemalloc.start()
+        extract_film(tmp_path / f"f{n}", tmp_path / f"t{n}.csv")
+        peaks.append(tracemalloc.get_traced_memory()[1])
+        tracemalloc.stop()
+    assert peaks[1] < 1.15 * peaks[0]

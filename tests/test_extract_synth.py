@@ -100,3 +100,12 @@ def test_damaged_film(tmp_path_factory, tmp_path):
     assert np.isclose(t.t_s[list(t.frame).index(13)], 12 / 64.0)
     bad = list(t.frame[~t.usable])
     assert bad == [7] and t.reason[list(t.frame).index(7)] == "decode-error"
+
+
+@pytest.mark.xfail(strict=True, reason="harsh film (contrast 0.25, 8 % noise, JPEG 70, dust): the store is "
+                                       "lost in several frames; the first-frame search and cap fits need work")
+def test_harsh_film_no_frame_lost(tmp_path_factory, tmp_path):
+    film = _render(tmp_path_factory, "harsh", "harsh", {"frames": 6}, seed=11)
+    t = extract_film(film, tmp_path / "t.csv").trajectory
+    T = _truth(film, t.frame)
+    assert np.all(t.usable[T["gate_pass"].astype(bool)])
