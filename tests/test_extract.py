@@ -154,3 +154,14 @@ def test_peak_memory_independent_of_frame_count(tmp_path):
         peaks.append(tracemalloc.get_traced_memory()[1])
         tracemalloc.stop()
     assert peaks[1] < 1.15 * peaks[0]
+
+
+def test_measure_frame_single_image(tmp_path):
+    truth = make_film(tmp_path / "film", n=1, bits=16, colour=True)
+    from dropfilm.config import load_config
+    from dropfilm.extract import measure_frame
+    img = cv2.imread(str(tmp_path / "film" / "frame_0001.png"), cv2.IMREAD_UNCHANGED)
+    m = measure_frame(img, load_config(tmp_path / "film" / "film.toml"))
+    assert m.reason == ""
+    assert np.hypot(m.tail_u_px - truth["tu"][0], m.tail_v_px - truth["tv"][0]) < 0.3   # one frame: ~3 sigma
+    assert abs(m.axis_deg - truth["axis"][0]) < 0.05

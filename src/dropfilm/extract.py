@@ -48,6 +48,18 @@ class ExtractSummary:
 
 
 
+def measure_frame(image: np.ndarray, cfg, *, reader: FilmReader | None = None, frame: int = 1,
+                  file: str = "") -> FrameMeasurement:
+    """Measure one decoded frame (any dtype, grey or BGR colour) as the film reader would.
+
+    Without ``reader`` the frame is searched from scratch (a first frame); pass the same
+    :class:`~dropfilm.locate.track.FilmReader` for consecutive frames to track.
+    """
+    reader = reader if reader is not None else FilmReader(cfg)
+    gray = image if image.dtype == np.float32 and image.ndim == 2 else to_gray(image)
+    return reader.measure(frame, gray, file).measurement
+
+
 def measure_frames(film_dir: str | Path, cfg, *, template: np.ndarray | None = None,
                    overlays: Path | None = None, progress: bool = False, max_pixels: int = MAX_PIXELS):
     """Measure every frame on disk in frame order: a list of FrameMeasurement (one per file)."""
