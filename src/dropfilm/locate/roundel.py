@@ -82,7 +82,7 @@ def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), ra
     pyramid: dict[int, np.ndarray] = {}
 
     def edges_at(f: int) -> np.ndarray:
-        # each scale is searched on a reduction where the roundel is 6-12 px in radius
+        # each scale is searched on a reduction where the roundel is 5-10 px in radius
         if f not in pyramid:
             small = cv2.resize(gray, (W // f, H // f), interpolation=cv2.INTER_AREA) if f > 1 else gray
             pyramid[f] = _edge_image(small)
@@ -95,7 +95,7 @@ def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), ra
     best = (-2.0, 0.0, 0.0, 0.0)
     r = radius_range[0]
     while r <= radius_range[1] * 1.0001:
-        f = int(2 ** np.clip(np.floor(np.log2(max(r / 6.0, 1.0))), 0, 4))
+        f = int(2 ** np.clip(np.floor(np.log2(max(r / 5.0, 1.0))), 0, 4))
         edges = edges_at(f)
         rs = r / f
         if user is not None:
