@@ -61,9 +61,9 @@ def main() -> None:
                 out = tmp / f"out_w{workers}_r{r}"
                 runs.append(timed_batch(tmp / "root", out, workers)[0])
             times[workers] = min(runs)
-        same = all((tmp / "out_w1_r0" / f"film_{i:02d}" / "trajectory.csv").read_bytes()
-                   == (tmp / "out_w2_r0" / f"film_{i:02d}" / "trajectory.csv").read_bytes()
-                   for i in range(args.films))
+        differ = [f"film_{i:02d}" for i in range(args.films)
+                  if (tmp / "out_w1_r0" / f"film_{i:02d}" / "trajectory.csv").read_bytes()
+                  != (tmp / "out_w2_r0" / f"film_{i:02d}" / "trajectory.csv").read_bytes()]
         load1 = os.getloadavg()
         speedup = times[1] / times[2]
         print(f"# dropfilm batch speed-up; {args.films} films x {args.frames} frames (1600x1200 PNG); "
@@ -72,7 +72,8 @@ def main() -> None:
         print(f"{'workers':>8s} {'wall_s':>8s} {'s_per_film':>10s} {'speedup':>8s}")
         for w in (1, 2):
             print(f"{w:>8d} {times[w]:>8.2f} {times[w] / args.films:>10.2f} {times[1] / times[w]:>8.2f}")
-        print(f"# outputs identical with 1 and 2 workers: {same}")
+        print(f"# outputs identical with 1 and 2 workers: {not differ}"
+              + (f" (differ: {', '.join(differ)}; was the source edited during the run?)" if differ else ""))
         print(f"# target: speed-up >= 1.70 with 2 workers: {'met' if speedup >= 1.7 else 'NOT met'} "
               f"({speedup:.2f})")
     finally:
