@@ -27,6 +27,8 @@ Parallelism. Local worker processes by default (``spawn`` start method, one
 thread each so that N workers use N cores); with ``scheduler`` the same tasks go
 to a Dask distributed cluster (``tcp://host:port``), whose workers must see ROOT
 and OUT at the same paths (a shared file system) and have dropfilm installed.
+A script that calls :func:`batch_command` with local workers must do so under
+``if __name__ == "__main__":`` (the ``spawn`` start method re-imports the script).
 """
 
 from __future__ import annotations
