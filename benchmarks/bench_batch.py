@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import resource
 import shutil
 import tempfile
 import time
@@ -33,14 +34,20 @@ def render(root: Path, n_films: int, frames: int) -> float:
     return time.perf_counter() - t0
 
 
-def timed_batch(root: Path, out: Path, workers: int) -> tuple[float, str]:
+def _children_cpu_s() -> float:
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def timed_batch(root: Path, out: Path, workers: int) -> tuple[float, float]:
+    """(wall seconds, CPU seconds of the worker processes) of one batch run."""
     from dropfilm.batch import batch_command
-    t0 = time.perf_counter()
+    c0, t0 = _children_cpu_s(), time.perf_counter()
     text, n_failed = batch_command(root, out, workers=workers, progress=False)
-    dt = time.perf_counter() - t0
+    dt, cpu = time.perf_counter() - t0, _children_cpu_s() - c0
     if n_failed:
         raise SystemExit(f"benchmark films failed:\n{text}")
-    return dt, text
+    return dt, cpu
 
 
 def main() -> None:
@@ -54,13 +61,13 @@ def main() -> None:
     try:
         load0 = os.getloadavg()
         t_render = render(tmp / "root", args.films, args.frames)
-        times = {}
+        times, cpus = {}, {}
         for workers in (1, 2):
             runs = []
             for r in range(args.repeat):
                 out = tmp / f"out_w{workers}_r{r}"
-                runs.append(timed_batch(tmp / "root", out, workers)[0])
-            times[workers] = min(runs)
+                runs.append(timed_batch(tmp / "root", out, workers))
+            times[workers], cpus[workers] = min(runs)
         differ = [f"film_{i:02d}" for i in range(args.films)
                   if (tmp / "out_w1_r0" / f"film_{i:02d}" / "trajectory.csv").read_bytes()
                   != (tmp / "out_w2_r0" / f"film_{i:02d}" / "trajectory.csv").read_bytes()]
@@ -69,9 +76,12 @@ def main() -> None:
         print(f"# dropfilm batch speed-up; {args.films} films x {args.frames} frames (1600x1200 PNG); "
               f"{os.cpu_count()} CPUs; load average before {load0[0]:.2f}, after {load1[0]:.2f}")
         print(f"# rendering the films took {t_render:.1f} s (not timed below)")
-        print(f"{'workers':>8s} {'wall_s':>8s} {'s_per_film':>10s} {'speedup':>8s}")
+        print("# cores_used = worker CPU seconds / wall seconds (2.0 is the most 2 workers can get)")
+        print(f"{'workers':>8s} {'wall_s':>8s} {'s_per_film':>10s} {'worker_cpu_s':>12s} {'cores_used':>10s} "
+              f"{'speedup':>8s}")
         for w in (1, 2):
-            print(f"{w:>8d} {times[w]:>8.2f} {times[w] / args.films:>10.2f} {times[1] / times[w]:>8.2f}")
+            print(f"{w:>8d} {times[w]:>8.2f} {times[w] / args.films:>10.2f} {cpus[w]:>12.2f} "
+                  f"{cpus[w] / times[w]:>10.2f} {times[1] / times[w]:>8.2f}")
         print(f"# outputs identical with 1 and 2 workers: {not differ}"
               + (f" (differ: {', '.join(differ)}; was the source edited during the run?)" if differ else ""))
         print(f"# target: speed-up >= 1.70 with 2 workers: {'met' if speedup >= 1.7 else 'NOT met'} "
