@@ -184,10 +184,22 @@ class _Model:
         t_all = np.unique(np.concatenate(t_true))
         if t_all[0] < 0:
             t_all = t_all.clip(0.0)   # a camera model that puts a frame before release: the state at release
-        sim = simulate(store, flight, terms, y0, t_all, **integrator)
+        try:
+            # a trial step far from the data can make the model blow up: that is a
+            # frame the model never reached (a large residual), not an error
+            with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+                sim = simulate(store, flight, terms, y0, t_all, **integrator)
+        except RuntimeError as exc:
+            log.debug("output-error: integration failed at a trial point (%s)", exc)
+            sim = None
         for row, i in enumerate(idx):
             d = members[i][0]
             pos = np.searchsorted(t_all, np.clip(t_true[row], 0.0, None))
+            if sim is None:
+                nan = np.full(pos.size, np.nan)
+                out[i] = {k: nan for k in ("x_m", "z_m", "theta_deg", "t_true", "alpha_deg", "alpha_dot",
+                                           "CL", "CD", "CM")}
+                continue
             x, z, th = sim.x_m[row, pos], sim.z_m[row, pos], sim.theta_deg[row, pos]
             t_nom = self.drops[d].t_s
             for e, eff in enumerate(self.effects):
@@ -208,8 +220,9 @@ class _Model:
         return np.stack([sim["x_m"] - drop.x_m, sim["z_m"] - drop.z_m, sim["theta_deg"] - drop.theta_deg])
 
     def residual(self, d: int, sim: dict) -> np.ndarray:
-        r = (self.raw_residual(d, sim) / self.sigma[d]).ravel()
-        return np.where(np.isfinite(r), r, NONFINITE_RESIDUAL)
+        with np.errstate(over="ignore", invalid="ignore"):
+            r = (self.raw_residual(d, sim) / self.sigma[d]).ravel()
+        return np.where(np.isfinite(r) & (np.abs(r) < NONFINITE_RESIDUAL), r, NONFINITE_RESIDUAL)
 
     def affects(self, i: int, d: int) -> bool:
         p = self.params[i]
