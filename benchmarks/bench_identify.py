@@ -101,7 +101,7 @@ def main(argv=None) -> int:
         print(f"  CLI wall time median of {args.speed_runs}: {s['cli_median_s']:.2f} s  (target < 2 s)  "
               f"runs: {', '.join(f'{t:.2f}' for t in s['cli_all_s'])}")
         print(f"  in-process fit median: {s['fit_median_s']:.2f} s; python + imports: {s['import_s']:.2f} s")
-    for level in args.levels.split(","):
+    for level in [l for l in args.levels.split(",") if l]:
         a = accuracy(level, range(args.seeds))
         print(f"\naccuracy at '{level}' noise ({LEVELS[level]}), {a['n']} seeds, "
               f"output-error converged in {a['converged']}/{a['n']}, median fit {a['median_fit_s']:.2f} s")

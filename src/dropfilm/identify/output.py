@@ -296,7 +296,7 @@ class _Problem:
         return self._evaluate(s)[2]
 
 
-def _start_vector(model: _Model, drops, start, ee) -> np.ndarray:
+def _start_vector(model: _Model, drops, start, ee, smooths) -> np.ndarray:
     theta = np.zeros(len(model.params))
     for i, p in enumerate(model.params):
         if p.kind == "effect":
@@ -304,7 +304,7 @@ def _start_vector(model: _Model, drops, start, ee) -> np.ndarray:
     if ee is not None:
         theta[:13] = ee.estimate[:13]
     for d, drop in enumerate(drops):
-        init = release_state(drop, smooth_drop(drop))
+        init = release_state(drop, smooths[d])
         ii = model._init_index(d)
         theta[ii] = [init.x_m, init.z_m, init.theta_deg]
     if start is not None:
@@ -376,14 +376,14 @@ def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start
     unknown = [n for n in fix if n not in model.names]
     if unknown:
         raise ValueError(f"output_error: fix names unknown parameters {unknown}; known: {model.names}")
-    theta = _start_vector(model, drops, start, ee)
+    sm = [smooth_drop(d) for d in drops]
+    theta = _start_vector(model, drops, start, ee, sm)
     free = np.ones(len(theta), bool)
     for n, v in fix.items():
         theta[model.names.index(n)] = float(v)
         free[model.names.index(n)] = False
     rel = [_relative_weights(d) for d in drops]
     # starting noise: the smoothing residuals per drop and channel (x, z in m, theta in deg)
-    sm = [smooth_drop(d) for d in drops]
     l_of = [d.cfg.store.length_m for d in drops]
     model.sigma = [np.array([[s["xi"].sigma * l], [s["zeta"].sigma * l], [np.degrees(s["theta"].sigma)]])
                    * r for s, l, r in zip(sm, l_of, rel)]
