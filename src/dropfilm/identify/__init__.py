@@ -24,6 +24,7 @@ Public API
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Sequence
 
@@ -77,7 +78,6 @@ def identify_command(csv_paths: Sequence[Path], *, config: Path | None = None, m
     ident = identify(drops, method)
     d = ident.to_dict()
     d["sources"] = [dr.source for dr in drops]
-    import json
     atomic_write_text(per_frame, ident.per_frame_csv())
     atomic_write_text(output, json.dumps(d, indent=2, allow_nan=False) + "\n")
     return summary_text(ident, output)

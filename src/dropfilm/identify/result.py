@@ -152,9 +152,14 @@ def collinearity(alpha_deg, alpha_dot, *, warn: bool = True, label: str = "") ->
             warnings.append(f"{what}: regressor condition number {d['condition_number']:.0f}")
         for s in d["strong"]:
             warnings.append(f"{what}: {s['terms'][0]} and {s['terms'][1]} correlated (r = {s['r']:+.3f})")
-    for w in warnings:
-        if warn:
-            log.warning("%scollinear regressors: %s", f"{label}: " if label else "", w)
+    if warn:
+        for part, what in (("cl", "C_L (Eq. 9)"), ("cm", "C_M (Eq. 11)")):
+            d = out[part]
+            pairs = ", ".join(f"{s['terms'][0]}~{s['terms'][1]} ({s['r']:+.2f})" for s in d["strong"])
+            if d["condition_number"] > ILL_CONDITIONED or pairs:
+                log.warning("%scollinear regressors in %s: condition number %.0f%s; the data cannot "
+                            "separate these terms well", f"{label}: " if label else "", what,
+                            d["condition_number"], f"; correlated: {pairs}" if pairs else "")
     out["warnings"] = warnings
     return out
 
