@@ -182,7 +182,7 @@ def render_film(scenario: str | Scenario, out_dir, seed: int = 0, *, overrides: 
     FilmTruth
     """
     if isinstance(scenario, Scenario):
-        sc = load_scenario(scenario.source, overrides) if overrides else scenario
+        sc = scenario.with_overrides(overrides) if overrides else scenario
     else:
         sc = load_scenario(scenario, overrides)
     cfg = physics.film_config(sc)

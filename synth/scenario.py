@@ -97,8 +97,12 @@ class Scenario:
     def description(self) -> str:
         return str(self.data["description"])
 
-    def section(self, key: str) -> dict:
-        return self.data[key]
+    def with_overrides(self, overrides: dict) -> "Scenario":
+        """This scenario with a nested mapping of overrides merged over it (checked like a file)."""
+        _check(overrides, DEFAULTS, "overrides:")
+        data = _merge(self.data, overrides)
+        _validate(data, f"{self.name}:")
+        return Scenario(name=self.name, data=data, source=self.source)
 
 
 def _scenario_files() -> dict[str, Path]:

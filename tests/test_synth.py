@@ -274,3 +274,19 @@ def test_committed_fixtures_regenerate_byte_for_byte(tmp_path):
             assert (tmp_path / name / f).read_bytes() == (root / name / f).read_bytes(), (name, f)
     total = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
     assert total < 10e6
+
+
+def test_a_loaded_scenario_takes_overrides(tmp_path):
+    sc = synth.load_scenario("clean-b")
+    tr = synth.render_film(sc, tmp_path / "o", seed=1, overrides={"frames": 5}, frames=False)
+    assert tr.n_frames == 5 and sc.data["frames"] == 40
+    with pytest.raises(InputError, match="nope"):
+        sc.with_overrides({"nope": 1})
+
+
+def test_cli_synth_bad_options_exit_2(tmp_path, capsys):
+    from dropfilm.cli import main
+    for extra in (["--size", "640"], ["--set", "frames.x=1"], ["--set", "degrade.noise=1"], ["--set", "oops"]):
+        assert main(["synth", str(tmp_path / "x"), "--scenario", "clean-a", *extra]) == 2, extra
+        err = capsys.readouterr().err
+        assert err.count("\n") == 1, err

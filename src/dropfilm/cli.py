@@ -109,6 +109,8 @@ def _cmd_synth(args) -> int:
         node = overrides
         for part in path:
             node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise InputError(f"synth --set {key}: {part} is not a table of the scenario")
         node[last] = parsed
     truth = synth.render_film(args.scenario, Path(args.output), seed=args.seed, overrides=overrides or None)
     print(f"rendered {truth.n_frames} frames of scenario {args.scenario!r} (seed {args.seed}) to {args.output}")
