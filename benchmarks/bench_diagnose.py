@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import time
 import warnings
@@ -24,15 +25,18 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from diagnose_scenarios import KEY, SCENARIOS, coefficient_errors, key_estimate, make_scenario  # noqa: E402
+from diagnose_scenarios import KEY, SCENARIOS, coefficient_errors, key_estimate, make_scenario, quick_fit  # noqa: E402
 
 from dropfilm.diagnose import CHANNELS, diagnose  # noqa: E402
 
 
-def _row(name: str, seed: int) -> dict:
+FIT = {"product": None, "quick": quick_fit}
+
+
+def _row(name: str, seed: int, fitter: str = "product") -> dict:
     sc = make_scenario(name, seed)
     t0 = time.perf_counter()
-    dg = diagnose(sc.drops)
+    dg = diagnose(sc.drops, fit=FIT[fitter])
     dt = time.perf_counter() - t0
     key = KEY.get(name)
     est = key_estimate(dg, name) if key else float("nan")
@@ -59,6 +63,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--scenarios", default=",".join(SCENARIOS))
+    ap.add_argument("--seed0", type=int, default=0, help="first seed")
+    ap.add_argument("--fitter", choices=tuple(FIT), default="product",
+                    help="product: dropfilm.identify.output_error (default); quick: the tests' reference fitter")
     ap.add_argument("--speed-only", action="store_true")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
@@ -69,8 +76,8 @@ def main(argv=None) -> int:
               "C_L err before -> after | C_M err before -> after | time s | pass |")
         print("|---|---|---|---|---|---|---|---|---|---|")
         for name in args.scenarios.split(","):
-            for seed in range(args.seeds):
-                r = _row(name, seed)
+            for seed in range(args.seed0, args.seed0 + args.seeds):
+                r = _row(name, seed, args.fitter)
                 rows.append(r)
                 kv = f"{r['est']:.4g} / {r['true']:.4g}" if np.isfinite(r["true"]) else "-"
                 print(f"| {name} | {seed} | {r['selected']} | {r['confounded']} | {kv} | {r['ratio']:.2f} | "
@@ -84,9 +91,9 @@ def main(argv=None) -> int:
     # speed: one 40-frame film, all candidates
     sc = make_scenario("drag", 0, thetas_deg=(2.25,))
     t0 = time.perf_counter()
-    dg = diagnose(sc.drops)
+    dg = diagnose(sc.drops, fit=FIT[args.fitter])
     dt = time.perf_counter() - t0
-    print(f"\nspeed: one 40-frame film (drag concealed), all {len(dg.candidates)} candidates, "
+    print(f"\nspeed ({args.fitter} fitter, load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores): one 40-frame film (drag concealed), all {len(dg.candidates)} candidates, "
           f"{sum(len(r) for r in dg.rounds) + 1} fits: {dt:.1f} s (target < 30 s); selected {list(dg.selected)}")
     return 0
 

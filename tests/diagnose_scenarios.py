@@ -135,3 +135,163 @@ def key_estimate(diag, name: str) -> float:
     params = est["parameters"] if "parameters" in est else est
     vals = [v for k, v in params.items() if k.split("@")[0] == key]
     return float(np.mean(vals)) if vals else float("nan")
+
+
+# ----------------------------------------------------------------- a compact reference fitter
+@dataclass(frozen=True)
+class _Resim:
+    frame: np.ndarray
+    t_s: np.ndarray
+    measured: dict
+    simulated: dict
+
+
+@dataclass(frozen=True)
+class QuickFit:
+    """The attributes of an Identification that the diagnosis reads."""
+
+    param_names: tuple
+    estimate: np.ndarray
+    covariance: np.ndarray
+    free: np.ndarray
+    resim: tuple
+
+    @property
+    def std(self):
+        return np.sqrt(np.clip(np.diag(self.covariance), 0, None))
+
+    @property
+    def correlation(self):
+        s = self.std
+        with np.errstate(invalid="ignore", divide="ignore"):
+            r = self.covariance / np.outer(s, s)
+        r = np.where(np.isfinite(r), r, 0.0)
+        np.fill_diagonal(r, 1.0)
+        return r
+
+    @property
+    def coefficients(self):
+        from dropfilm.aero import COEFF_NAMES
+        return {k: float(v) for k, v in zip(COEFF_NAMES, self.estimate[:13])}
+
+    @property
+    def std_errors(self):
+        from dropfilm.aero import COEFF_NAMES
+        return {k: float(v) for k, v in zip(COEFF_NAMES, self.std[:13])}
+
+
+def quick_fit(drops, *, effects=(), start=None):
+    """Output-error fit through the effects' hooks (a test stand-in for identify.output_error).
+
+    Same parametrisation as dropfilm.identify.output_error (13 coefficients, each
+    drop's x0, z0, theta0, effect parameters ``<id>.<name>[@drop]``), weighted by
+    the known noise (1 mm, 0.05 deg), Levenberg-Marquardt with a batched
+    forward-difference Jacobian. Started from ``start`` (a fit) or the seed's model.
+    """
+    from scipy.optimize import least_squares
+
+    from dropfilm.aero import COEFF_NAMES, PolynomialAero
+    effects = list(effects)
+    names = list(COEFF_NAMES)
+    for d in drops:
+        names += [f"x0_m@{d.name}", f"z0_m@{d.name}", f"theta0_deg@{d.name}"]
+    owner = {}
+    for e in effects:
+        for i, n in enumerate(e.param_names):
+            if e.shared:
+                names.append(f"{e.id}.{n}")
+            else:
+                names += [f"{e.id}.{n}@{d.name}" for d in drops]
+    idx = {n: i for i, n in enumerate(names)}
+    theta = np.zeros(len(names))
+    theta[:13] = SEED_TRUTH.vector()
+    for d in drops:
+        theta[idx[f"theta0_deg@{d.name}"]] = d.theta_deg[0]
+    lo = np.full(len(names), -np.inf)
+    hi = np.full(len(names), np.inf)
+    for e in effects:
+        for i, n in enumerate(e.param_names):
+            keys = [f"{e.id}.{n}"] if e.shared else [f"{e.id}.{n}@{d.name}" for d in drops]
+            for k in keys:
+                theta[idx[k]], lo[idx[k]], hi[idx[k]] = e.guess[i], e.lower[i], e.upper[i]
+    if start is not None:
+        for n, v in zip(start.param_names, start.estimate):
+            if n in idx:
+                theta[idx[n]] = v
+    scale = np.ones(len(names))
+    scale[:13] = np.maximum(np.abs(SEED_TRUTH.vector()), 1e-3)
+    for e in effects:
+        for i, n in enumerate(e.param_names):
+            for k in ([f"{e.id}.{n}"] if e.shared else [f"{e.id}.{n}@{d.name}" for d in drops]):
+                scale[idx[k]] = max(abs(e.upper[i] - e.lower[i]) / 20.0, 1e-3)
+    U = CONFIG.flight.airspeed_m_s
+    sig = np.array([SIGMA_POS_M, SIGMA_POS_M, SIGMA_THETA_DEG])[:, None]
+
+    def sim_drop(k, TH):
+        """TH (P, n_params) -> (P, 3, n) measured-model channels of drop k."""
+        d = drops[k]
+        P = TH.shape[0]
+        y0 = np.zeros((P, 6))
+        y0[:, 0] = TH[:, idx[f"x0_m@{d.name}"]]
+        y0[:, 1] = TH[:, idx[f"z0_m@{d.name}"]]
+        y0[:, 2] = U
+        y0[:, 4] = np.radians(TH[:, idx[f"theta0_deg@{d.name}"]])
+        effp = []
+        for e in effects:
+            cols = [idx[f"{e.id}.{n}" if e.shared else f"{e.id}.{n}@{d.name}"] for n in e.param_names]
+            effp.append(TH[:, cols])
+        for e, p in zip(effects, effp):
+            y0 = e.initial(y0, p)
+        terms = [PolynomialAero(TH[:, :6], TH[:, 6:13])]
+        for e, p in zip(effects, effp):
+            terms += e.terms(p)
+        tt = np.broadcast_to(d.t_s, (P, d.t_s.size)).copy()
+        for e, p in zip(effects, effp):
+            if type(e).time_map is not type(e).__mro__[-2].time_map:
+                tt = np.asarray(e.time_map(d.t_s, p), float)
+        t_all = np.unique(np.clip(tt, 0, None))
+        s = simulate(CONFIG.store, CONFIG.flight, terms, y0, t_all, rtol=1e-7, atol=1e-7, method="RK45")
+        pos = np.searchsorted(t_all, np.clip(tt, 0, None))
+        rows = np.arange(P)[:, None]
+        x, z, th = s.x_m[rows, pos], s.z_m[rows, pos], s.theta_deg[rows, pos]
+        for e, p in zip(effects, effp):
+            x, z, th = e.measure(d.t_s, tt, x, z, th, p, U)
+        return np.stack([x, z, th], axis=1)
+
+    def resid(TH):
+        out = []
+        for k, d in enumerate(drops):
+            m = sim_drop(k, TH)
+            r = (m - np.stack([d.x_m, d.z_m, d.theta_deg])[None]) / sig[None]
+            out.append(np.where(np.isfinite(r), r, 1e4).reshape(TH.shape[0], -1))
+        return np.concatenate(out, axis=1)
+
+    h = 1e-5
+
+    def fun(s):
+        return resid((theta0 + s * scale)[None])[0]
+
+    def jac(s):
+        base = theta0 + s * scale
+        TH = np.repeat(base[None], len(names) + 1, axis=0)
+        TH[1:] += np.diag(h * scale)
+        R = resid(TH)
+        return ((R[1:] - R[0]) / h).T
+
+    theta0 = theta.copy()
+    sol = least_squares(fun, np.zeros(len(names)), jac=jac, method="trf",
+                        bounds=((lo - theta0) / scale, (hi - theta0) / scale), x_scale=1.0, max_nfev=40,
+                        ftol=1e-8, xtol=1e-8)
+    est = theta0 + sol.x * scale
+    J = jac(sol.x) / scale[None, :]
+    r = sol.fun
+    s2 = float(r @ r) / max(r.size - len(names), 1)
+    cov = np.linalg.pinv(J.T @ J, rcond=1e-12, hermitian=True) * s2
+    resim = []
+    for k, d in enumerate(drops):
+        m = sim_drop(k, est[None])[0]
+        resim.append(_Resim(frame=d.frame, t_s=d.t_s,
+                            measured={"x_m": d.x_m, "z_m": d.z_m, "theta_deg": d.theta_deg},
+                            simulated={"x_m": m[0], "z_m": m[1], "theta_deg": m[2]}))
+    return QuickFit(param_names=tuple(names), estimate=est, covariance=cov,
+                    free=np.ones(len(names), bool), resim=tuple(resim))
