@@ -35,6 +35,7 @@ class EdgeLine:
     u_span: tuple[float, float]
     quality: float
     blur: float = 1.0
+    half: int = 6        # half-width (px) of the profiles that fitted: a thin painted stripe needs a small one
 
     @property
     def angle_deg(self) -> float:
@@ -114,7 +115,7 @@ def refine_reference_edge(gray: np.ndarray, v_mid: float, slope: float, *, half:
     return EdgeLine(u_mid=u_mid, v_mid=float(line.at(u_mid)), slope=line.slope,
                     sigma_angle_deg=float(np.degrees(sig_slope / (1 + line.slope**2))), sign=float(sgn),
                     n_points=int(np.count_nonzero(line.inliers)), u_span=(float(uk.min()), float(uk.max())),
-                    quality=float(np.clip(q, 0, 1)), blur=float(np.median(fit.s[ok])))
+                    quality=float(np.clip(q, 0, 1)), blur=float(np.median(fit.s[ok])), half=int(half))
 
 
 def locate_reference_edge(gray: np.ndarray, *, exclude=None, max_roll_deg: float = 6.0):
@@ -123,7 +124,14 @@ def locate_reference_edge(gray: np.ndarray, *, exclude=None, max_roll_deg: float
     if not found:
         return found
     v_mid, slope = found
-    first = refine_reference_edge(gray, v_mid, slope, half=8)
-    if not first:
-        return first
-    return refine_reference_edge(gray, first.v_mid, first.slope, sign=first.sign)
+    # The reference edge may be one side of a painted stripe only a few pixels wide on a
+    # small scan: a profile window spanning both sides of the stripe cannot fit one step,
+    # so narrower windows are tried in turn.
+    for half in (8, 5, 3):
+        first = refine_reference_edge(gray, v_mid, slope, half=half)
+        if not first:
+            continue
+        second = refine_reference_edge(gray, first.v_mid, first.slope, sign=first.sign, half=min(half, 6))
+        if second:
+            return second
+    return EdgeFailure("no-aircraft-edge")

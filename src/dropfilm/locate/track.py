@@ -104,7 +104,7 @@ class FilmReader:
         if e is not None:
             v_pred = e.v_mid + shift[1] - e.slope * shift[0]
             fit = axis_mod.refine_reference_edge(gray, v_pred, e.slope, sign=e.sign,
-                                                 half=int(np.clip(np.ceil(3 * e.blur), 6, 10)))
+                                                 half=min(int(np.clip(np.ceil(3 * e.blur), 6, 10)), e.half))
             if fit and abs(fit.v_mid - v_pred) < 4.0:
                 return fit
         return axis_mod.locate_reference_edge(gray, exclude=exclude)
