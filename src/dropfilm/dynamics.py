@@ -174,6 +174,10 @@ class _Rhs:
         return du, dw, dq, ad, cl, cd, cm
 
     def __call__(self, t, yflat):
+        self.evaluations += 1
+        if self.max_evaluations is not None and self.evaluations > self.max_evaluations:
+            raise RuntimeError(f"integration needed more than {self.max_evaluations} evaluations "
+                               "(a stiff or exploding model)")
         y = yflat.reshape(6, -1)
         tt = np.full(y.shape[1], t)
         du, dw, dq, *_ = self.derived(tt, y)
@@ -182,7 +186,7 @@ class _Rhs:
 
 def simulate(store: Store, flight: Flight, terms: Sequence[CoefficientTerm], initial,
              t_eval, *, gravity_m_s2: float = G, rtol: float = 1e-9, atol: float = 1e-9,
-             method: str = "DOP853") -> SimResult:
+             method: str = "DOP853", max_evaluations: int | None = None) -> SimResult:
     """Integrate Eq. 5 from release (t = 0) and sample it at ``t_eval`` (s, >= 0).
 
     Parameters
@@ -192,6 +196,9 @@ def simulate(store: Store, flight: Flight, terms: Sequence[CoefficientTerm], ini
     initial : :class:`InitialState`, or an array of shape (6,) or (P, 6) of
         [x, z, u, w, theta_rad, q].
     t_eval : times at which to report the state, nondecreasing, >= 0.
+    max_evaluations : raise RuntimeError when the integration needs more right-hand
+        side evaluations than this (None: no limit). A fit uses it to give up quickly
+        on a trial model that makes the motion stiff.
 
     Returns
     -------
@@ -207,6 +214,7 @@ def simulate(store: Store, flight: Flight, terms: Sequence[CoefficientTerm], ini
     single = y0.ndim == 1
     Y0 = np.atleast_2d(y0).T.copy()                     # (6, P)
     rhs = _Rhs(store, flight, terms, x0=Y0[0], z0=Y0[1], gravity=gravity_m_s2)
+    rhs.evaluations, rhs.max_evaluations = 0, max_evaluations
     t_end = float(t_eval[-1])
     if t_end > 0:
         def tumble(t, yflat):

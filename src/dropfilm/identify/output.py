@@ -72,9 +72,11 @@ INIT_NAMES = ("x0_m", "z0_m", "theta0_deg")
 # Integration inside the fit: RK45 at rtol 1e-6 errs by < 1e-6 m in z and < 3e-4 deg in
 # theta over 40 frames of these drops (checked against rtol 1e-12), under 1 % of any
 # film's noise (the re-simulation reported uses the same integration as the fit).
-FIT_INTEGRATOR = dict(rtol=1e-6, atol=1e-6, method="RK45")
+# A trial model that needs more evaluations than this (a normal one needs 80-300) makes
+# the motion stiff or explode: it counts as not reaching the frames (a large residual).
+FIT_INTEGRATOR = dict(rtol=1e-6, atol=1e-6, method="RK45", max_evaluations=3000)
 NONFINITE_RESIDUAL = 1e4   # stands for a frame the model never reached (the store tumbled)
-FD_STEP = 1e-4         # forward-difference step in scaled parameters (C_L, C_M change ~1e-4)
+FD_STEP = 1e-3         # forward-difference step in scaled parameters (C_L ~1e-4, C_M ~1e-5)
 # Stopping: the cost is chi^2/2 ~ N/2 (N ~ 350 residuals); ftol 1e-6 stops when a step
 # gains < ~2e-4 in chi^2/2, i.e. within ~0.02 standard deviations of the optimum along
 # any direction. Along the long curved valleys of poorly determined directions (the
@@ -109,9 +111,11 @@ class _Model:
         self.effects = list(effects)
         params: list[_Param] = []
         for j, n in enumerate(COEFF_NAMES):
-            # scale: 1 / RMS of the regressor at the visited points, so that a unit
-            # change of a scaled coefficient changes C_L or C_M by about 1 there
-            params.append(_Param(n, "coef", None, j, scale=1.0 / max(visited_rms[j], 1e-12)))
+            # scale: a unit change of a scaled coefficient changes C_L by about 0.1 or C_M by
+            # about 0.01 at the visited points (each moves the trajectory by centimetres or
+            # about a degree over a drop), so that the minimiser's first steps stay physical
+            unit = 0.1 if j < 6 else 0.01
+            params.append(_Param(n, "coef", None, j, scale=unit / max(visited_rms[j], 1e-12)))
         for d, drop in enumerate(drops):
             for k, n in enumerate(INIT_NAMES):
                 params.append(_Param(f"{n}@{drop.name}", "init", d, k, scale=(0.1, 0.1, 1.0)[k]))
@@ -459,8 +463,22 @@ def _minimise(prob: _Problem):
     return sol
 
 
+def _start_cost(model: _Model, theta: np.ndarray) -> float:
+    """chi^2 of the base models alone (no perturbations); inf if a drop is not reached."""
+    sims = model.simulate([(d, theta) for d in range(len(model.drops))])
+    if not all(np.all(np.isfinite(sim["z_m"])) for sim in sims):
+        return np.inf
+    r = np.concatenate([model.residual(d, sim) for d, sim in enumerate(sims)])
+    return float(r @ r)
+
+
 def _safe_start(model: _Model, theta: np.ndarray, free: np.ndarray, fix) -> _Problem:
-    """A problem at the start, or at a tamer start if the start's model tumbles."""
+    """A problem at the best of three starts: the given one, its linear part alone, zero.
+
+    The equation-error estimate of the cubic terms can be wild (it differentiates noisy
+    data twice) and put the start beyond a cliff where the model tumbles; the linear
+    part of it or no aerodynamics at all can be far better places to start.
+    """
     candidates = [theta]
     tame = theta.copy()
     for j, n in enumerate(COEFF_NAMES):
@@ -472,20 +490,12 @@ def _safe_start(model: _Model, theta: np.ndarray, free: np.ndarray, fix) -> _Pro
         if n not in fix:
             zero[j] = 0.0
     candidates.append(zero)
-    best, best_cost = None, np.inf
-    x0 = np.zeros(int(free.sum()))
-    for k, cand in enumerate(candidates):
-        prob = _Problem(model, cand, free)
-        sims = prob.sims(x0)
-        reached = all(np.all(np.isfinite(sim["z_m"])) for sim in sims)
-        if k == 0 and reached:
-            return prob
-        r = prob.fun(x0)
-        cost = float(r @ r) if reached else np.inf
-        if cost < best_cost:
-            best, best_cost = prob, cost
-    if best is None:
+    costs = [_start_cost(model, c) for c in candidates]
+    k = int(np.argmin(costs))
+    if not np.isfinite(costs[k]):
         raise InputError("output-error: no starting model keeps the store within the model's range "
                          "(|alpha| < 90 deg) over these frames")
-    log.info("output-error: the equation-error start leaves the model's range; starting from a tamer model")
-    return best
+    if k:
+        log.info("output-error: starting from %s (chi^2 %.3g instead of %.3g)",
+                 ("", "the linear part of the start", "zero aerodynamic coefficients")[k], costs[k], costs[0])
+    return _Problem(model, candidates[k], free)
