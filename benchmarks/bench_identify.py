@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -68,12 +69,15 @@ def accuracy(level: str, seeds) -> dict:
 def speed(runs: int) -> dict:
     csvs = sorted(str(p) for p in (ROOT / "fixtures" / "trajectories").glob("drop*/trajectory.csv"))
     exe = [sys.executable, "-m", "dropfilm", "identify", *csvs, "-q", "-o"]
-    wall = []
+    wall, cpu = [], []
     with tempfile.TemporaryDirectory() as d:
         for k in range(runs):
             t0 = time.perf_counter()
+            c0 = resource.getrusage(resource.RUSAGE_CHILDREN)
             subprocess.run(exe + [os.path.join(d, f"id{k}.json")], check=True, capture_output=True)
+            c1 = resource.getrusage(resource.RUSAGE_CHILDREN)
             wall.append(time.perf_counter() - t0)
+            cpu.append(c1.ru_utime - c0.ru_utime + c1.ru_stime - c0.ru_stime)
     drops = load_drops(csvs)
     fit = []
     for _ in range(runs):
@@ -83,7 +87,7 @@ def speed(runs: int) -> dict:
     t0 = time.perf_counter()
     subprocess.run([sys.executable, "-c", "import dropfilm.identify, scipy.optimize"], check=True)
     imports = time.perf_counter() - t0
-    return {"cli_median_s": statistics.median(wall), "cli_all_s": wall, "fit_median_s": statistics.median(fit),
+    return {"cli_median_s": statistics.median(wall), "cli_all_s": wall, "cli_cpu_median_s": statistics.median(cpu), "fit_median_s": statistics.median(fit),
             "import_s": imports, "frames": [len(d) for d in drops]}
 
 
@@ -100,6 +104,8 @@ def main(argv=None) -> int:
         print(f"\nspeed: dropfilm identify, output-error, pooled, 3 drops of {s['frames']} frames")
         print(f"  CLI wall time median of {args.speed_runs}: {s['cli_median_s']:.2f} s  (target < 2 s)  "
               f"runs: {', '.join(f'{t:.2f}' for t in s['cli_all_s'])}")
+        print(f"  CLI CPU time (user + sys) median: {s['cli_cpu_median_s']:.2f} s  (what the wall time is on an idle "
+              f"machine; wall exceeds it when other processes share the 2 cores)")
         print(f"  in-process fit median: {s['fit_median_s']:.2f} s; python + imports: {s['import_s']:.2f} s")
     for level in [l for l in args.levels.split(",") if l]:
         a = accuracy(level, range(args.seeds))
