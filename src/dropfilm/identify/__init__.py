@@ -32,7 +32,7 @@ from dropfilm.errors import InputError
 from dropfilm.identify.drops import MIN_FRAMES_PER_DROP, MIN_FRAMES_TOTAL, Drop, check_drops, load_drops
 from dropfilm.identify.equation import equation_error
 from dropfilm.identify.output import output_error
-from dropfilm.identify.result import CHANNELS, Identification, ResimCheck, collinearity
+from dropfilm.identify.result import CHANNELS, Identification, ResimCheck, collinearity, json_safe
 from dropfilm.trajectory import atomic_write_text
 
 METHODS = ("output-error", "equation-error")
@@ -79,7 +79,7 @@ def identify_command(csv_paths: Sequence[Path], *, config: Path | None = None, m
     d = ident.to_dict()
     d["sources"] = [dr.source for dr in drops]
     atomic_write_text(per_frame, ident.per_frame_csv())
-    atomic_write_text(output, json.dumps(d, indent=2, allow_nan=False) + "\n")
+    atomic_write_text(output, json.dumps(json_safe(d), indent=2, allow_nan=False) + "\n")
     return summary_text(ident, output)
 
 

@@ -424,6 +424,10 @@ def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start
     cov_c[np.ix_(fi, fi)] = D @ _coloured_covariance(J, r, rows, M_inv) @ D
 
     final = model.simulate([(d, theta) for d in range(len(drops))], full=True)
+    for dr, sim in zip(drops, final):
+        if not np.all(np.isfinite(sim["z_m"])):
+            log.warning("output-error: %s: the identified model does not reach every frame "
+                        "(it tumbles or stiffens); the fit is not trustworthy", dr.name)
     resim = tuple(resim_check(dr, s["x_m"], s["z_m"], s["theta_deg"], s["alpha_deg"], s["alpha_dot"],
                               s["CL"], s["CD"], s["CM"]) for dr, s in zip(drops, final))
     per_frame = tuple({"frame": dr.frame, "t_s": dr.t_s, "alpha_deg": s["alpha_deg"], "alpha_dot": s["alpha_dot"],

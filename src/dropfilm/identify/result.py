@@ -28,6 +28,19 @@ STRONG_CORRELATION = 0.9
 ILL_CONDITIONED = 100.0
 
 
+def json_safe(obj):
+    """A copy of ``obj`` (dicts, lists, numbers) with NaN/inf replaced by None (strict JSON)."""
+    if isinstance(obj, dict):
+        return {k: json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [json_safe(v) for v in obj]
+    if isinstance(obj, (float, np.floating)):
+        return _num(obj)
+    if isinstance(obj, np.integer):
+        return int(obj)
+    return obj
+
+
 def _num(v):
     """A JSON-safe float (None for NaN/inf)."""
     v = float(v)
@@ -115,6 +128,8 @@ def resim_check(drop, x_m, z_m, theta_deg, alpha_deg, alpha_dot, CL, CD, CM) -> 
 
 
 def _collinearity_of(X: np.ndarray, terms: tuple[str, ...]) -> dict:
+    if X.shape[0] < 2:
+        return {"condition_number": math.nan, "correlations": {}, "strong": []}
     norms = np.linalg.norm(X, axis=0)
     norms[norms == 0] = 1.0
     cond = float(np.linalg.cond(X / norms))
@@ -156,7 +171,7 @@ def collinearity(alpha_deg, alpha_dot, *, warn: bool = True, label: str = "") ->
         for part, what in (("cl", "C_L (Eq. 9)"), ("cm", "C_M (Eq. 11)")):
             d = out[part]
             pairs = ", ".join(f"{s['terms'][0]}~{s['terms'][1]} ({s['r']:+.2f})" for s in d["strong"])
-            if d["condition_number"] > ILL_CONDITIONED or pairs:
+            if (d["condition_number"] > ILL_CONDITIONED) or pairs:
                 log.warning("%scollinear regressors in %s: condition number %.0f%s; the data cannot "
                             "separate these terms well", f"{label}: " if label else "", what,
                             d["condition_number"], f"; correlated: {pairs}" if pairs else "")
@@ -316,7 +331,7 @@ class Identification:
         return d
 
     def to_json(self) -> str:
-        return json.dumps(self.to_dict(), indent=2, allow_nan=False) + "\n"
+        return json.dumps(json_safe(self.to_dict()), indent=2, allow_nan=False) + "\n"
 
     def per_frame_csv(self) -> str:
         """The per-frame table: film, frame, t_s, alpha_deg, alpha_dot_rad_s, CL, CD, CM."""
