@@ -245,6 +245,11 @@ def run_command(films: Sequence[Path], out: Path, progress: bool = True, diagnos
 
 
 # ------------------------------------------------------------------ the summary
+def _clip(line: str, width: int = 118) -> str:
+    """One terminal line: the whole text is in diagnosis.json and report.html."""
+    return line if len(line) <= width else line[:width - 3] + "..."
+
+
 def _fmt(v, digits: int = 4) -> str:
     return "n/a" if v is None or (isinstance(v, float) and not math.isfinite(v)) else f"{v:.{digits}g}"
 
@@ -273,11 +278,9 @@ def summary_text(out: Path, films: Sequence[FilmOutput], ident: dict, diag: dict
     else:
         sel = diag.get("selected") or []
         lines.append(f"diagnosis: selected {', '.join(sel) if sel else 'nothing (the seed model suffices)'}")
-        if diag.get("finding"):
-            lines.append(f"  {diag['finding']}")
         for m in (diag.get("mismatches") or [])[:3]:
-            lines.append(f"  mismatch {m.get('channel')} frames {m.get('frames')}: {m.get('text')}")
+            lines.append(_clip(f"  mismatch {m.get('channel')} frames {m.get('frames')}: {m.get('text')}"))
         for c in (diag.get("confounded") or [])[:3]:
-            lines.append(f"  cannot separate {' / '.join(c.get('ids', []))}: {c.get('text')}")
+            lines.append(_clip(f"  cannot separate {' / '.join(c.get('ids', []))}: {c.get('text')}"))
     lines.append(f"report: {out / 'report.html'}")
     return "\n".join(lines)
