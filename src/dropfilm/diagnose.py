@@ -472,7 +472,9 @@ FitFunction = Callable[..., object]
 
 def _default_fit(drops, *, effects=(), start=None):
     from dropfilm.identify import output_error
-    return output_error(drops, effects=tuple(effects), start=start)
+    # The refits' collinearity and rank notes are in each result; the identification
+    # has already warned once about the same regressors.
+    return output_error(drops, effects=tuple(effects), start=start, quiet=True)
 
 
 def _effect_param_names(fit, effect: Effect) -> list[tuple[str, str]]:

@@ -223,8 +223,11 @@ def simulate(store: Store, flight: Flight, terms: Sequence[CoefficientTerm], ini
             y = yflat.reshape(6, -1)
             return TUMBLE_LIMIT_RAD - np.max(np.abs(np.arctan2(y[3], y[2]) - y[4]))
         tumble.terminal = True
-        sol = solve_ivp(rhs, (0.0, t_end), Y0.ravel(), method=method, t_eval=t_eval,
-                        rtol=rtol, atol=atol, events=tumble)
+        # A trial model in a fit may blow up (cubic terms at large alpha): overflow is
+        # expected there and shows as a tumble or a non-finite sample, not as a warning.
+        with np.errstate(over="ignore", invalid="ignore"):
+            sol = solve_ivp(rhs, (0.0, t_end), Y0.ravel(), method=method, t_eval=t_eval,
+                            rtol=rtol, atol=atol, events=tumble)
         if sol.status < 0:
             raise RuntimeError(f"integration failed: {sol.message}")
         Y = np.full((6, Y0.shape[1], t_eval.size), np.nan)
@@ -237,7 +240,7 @@ def simulate(store: Store, flight: Flight, terms: Sequence[CoefficientTerm], ini
     # along the last axis exactly as it does inside the integration.
     tt = np.broadcast_to(t_eval[:, None], (T, P))
     YT = np.transpose(Y, (0, 2, 1))                                  # (6, T, P)
-    with np.errstate(invalid="ignore"):
+    with np.errstate(over="ignore", invalid="ignore"):
         _, _, _, ad, cl, cd, cm = rhs.derived(tt, YT)
     gamma = np.arctan2(YT[3], YT[2])
     alpha = np.degrees(gamma - YT[4])

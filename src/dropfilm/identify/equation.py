@@ -84,7 +84,7 @@ def _regress(X_blocks: list[np.ndarray], y_blocks: list[np.ndarray]):
 
 
 def equation_error(drops: Sequence[Drop], *, cl0: float | None = None, criterion: str = "aicc",
-                   resimulate: bool = True) -> Identification:
+                   resimulate: bool = True, quiet: bool = False) -> Identification:
     """The seed's identification, pooled over drops.
 
     Parameters
@@ -123,7 +123,7 @@ def equation_error(drops: Sequence[Drop], *, cl0: float | None = None, criterion
     estimate = np.concatenate([bl, bm])
     alpha = np.concatenate([f["alpha_deg"] for f in frames])
     alpha_dot = np.concatenate([f["alpha_dot"] for f in frames])
-    coll = collinearity(alpha, alpha_dot, label="equation-error")
+    coll = collinearity(alpha, alpha_dot, label="equation-error", warn=not quiet)
     model = PolynomialAero.from_vector(estimate)
     resim = tuple(_resimulate(d, s, model) for d, s in zip(drops, smooths)) if resimulate else ()
     per_frame = tuple({"frame": d.frame, "t_s": d.t_s, "alpha_deg": f["alpha_deg"],

@@ -354,7 +354,7 @@ def _coloured_covariance(J: np.ndarray, r: np.ndarray, rows: np.ndarray, M_inv: 
 
 
 def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start=None,
-                 fix: Mapping[str, float] | None = None) -> Identification:
+                 fix: Mapping[str, float] | None = None, quiet: bool = False) -> Identification:
     """Output-error identification pooled over drops (see the module docstring).
 
     Returns
@@ -368,7 +368,7 @@ def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start
     fix = dict(fix or {})
     ee = None
     if start is None or not isinstance(start, Identification):
-        ee = equation_error(drops, resimulate=False)
+        ee = equation_error(drops, resimulate=False, quiet=True)   # a start only: its notes are not news
     # visited (alpha, alpha-dot): the equation-error estimate of them (the start's scale)
     a = np.concatenate([pf["alpha_deg"] for pf in ee.per_frame]) if ee is not None else \
         np.concatenate([pf["alpha_deg"] for pf in start.per_frame])
@@ -413,8 +413,9 @@ def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start
     M_inv = np.linalg.pinv(M, rcond=1e-12, hermitian=True)
     rank = np.linalg.matrix_rank(M, hermitian=True)
     if rank < M.shape[0]:
-        log.warning("output-error: the information matrix has rank %d of %d; some parameters are "
-                    "not identifiable from these drops (their bounds are meaningless)", rank, M.shape[0])
+        log.log(logging.DEBUG if quiet else logging.WARNING,
+                "output-error: the information matrix has rank %d of %d; some parameters are "
+                "not identifiable from these drops (their bounds are meaningless)", rank, M.shape[0])
     rows = np.cumsum([0] + [3 * len(dr) for dr in drops])
     D = np.diag(prob.scale)
     fi = np.flatnonzero(free)
@@ -434,7 +435,7 @@ def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start
                        "CL": s["CL"], "CD": s["CD"], "CM": s["CM"]} for dr, s in zip(drops, final))
     a = np.concatenate([s["alpha_deg"] for s in final])
     q = np.concatenate([s["alpha_dot"] for s in final])
-    coll = collinearity(a, q, label="output-error")
+    coll = collinearity(a, q, label="output-error", warn=not quiet)
     noise = {dr.name: {c: float(np.mean(s[k])) for k, c in enumerate(CHANNELS)}
              for dr, s in zip(drops, model.sigma)}
     info = {"success": bool(sol.success), "message": str(sol.message), "integrations": int(n_sim),
