@@ -242,7 +242,7 @@ def _film_section(f: FilmRecords) -> str:
                 ("air density rho", f"{fl.air_density_kg_m3:g} kg/m^3"),
                 ("frame rate N", f"{fm.frame_rate_hz:g} frames/s"), ("release frame", f"{fm.release_frame}"),
                 ("flight direction", fm.flight_direction),
-                ("length gate", f"+-{fm.length_tolerance_mm:g} mm on the print")]
+                ("length gate", _gate_text(fm))]
         parts.append(_table(("quantity", "value"), [(_e(a), _e(b)) for a, b in rows], "kv"))
     return "\n".join(parts)
 
@@ -373,3 +373,14 @@ def report_command(out: Path) -> str:
     """``dropfilm report OUT``: rewrite the figures and report.html; returns one line."""
     path, figures = write_report(Path(out))
     return f"wrote {path} with {len(figures)} figures"
+
+
+def _gate_text(film) -> str:
+    """The length gate as reduce.length_tolerance_px applies it."""
+    from dropfilm.reduce import ASSUMED_PRINT_STORE_LENGTH_MM
+    if film.print_px_per_mm is not None:
+        return (f"+-{film.length_tolerance_mm:g} mm on the print "
+                f"({film.length_tolerance_mm * film.print_px_per_mm:.3g} px at {film.print_px_per_mm:g} px/mm)")
+    pct = 100.0 * film.length_tolerance_mm / ASSUMED_PRINT_STORE_LENGTH_MM
+    return (f"+-{pct:.2g} % of the apparent length (no print_px_per_mm: a print with the store "
+            f"{ASSUMED_PRINT_STORE_LENGTH_MM:g} mm long is assumed)")
