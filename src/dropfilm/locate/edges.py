@@ -41,33 +41,12 @@ class EdgeFit:
     ramp: np.ndarray | None = None
 
 
-def _solve_spd(A: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Solve many small symmetric positive systems A x = b ((E, n, n), (E, n)) by elimination.
+def _solve_lists(A: list, b: list) -> list:
+    """Gaussian elimination of n x n systems given as nested lists of (E,) arrays.
 
     Vectorised over E (much faster than a batched LAPACK call for n = 4); a
     singular system gives non-finite entries, which the callers reject.
     """
-    n = A.shape[1]
-    M = [[A[:, i, j].copy() for j in range(n)] for i in range(n)]
-    x = [b[:, i].copy() for i in range(n)]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        for k in range(n):
-            inv = 1.0 / M[k][k]
-            for i in range(k + 1, n):
-                f = M[i][k] * inv
-                for j in range(k + 1, n):
-                    M[i][j] -= f * M[k][j]
-                x[i] -= f * x[k]
-        for k in range(n - 1, -1, -1):
-            acc = x[k]
-            for j in range(k + 1, n):
-                acc = acc - M[k][j] * x[j]
-            x[k] = acc / M[k][k]
-    return np.stack(x, axis=1)
-
-
-def _solve_lists(A: list, b: list) -> list:
-    """Gaussian elimination of n x n systems given as nested lists of (E,) arrays."""
     n = len(b)
     M = [[A[i][j].copy() for j in range(n)] for i in range(n)]
     x = [b[i].copy() for i in range(n)]
