@@ -52,7 +52,7 @@ from typing import Iterator, Sequence
 from dropfilm import __version__
 from dropfilm.errors import InputError
 from dropfilm.progress import ProgressBar
-from dropfilm.trajectory import atomic_write_text
+from dropfilm.trajectory import atomic_write_text, ensure_writable_dir
 
 log = logging.getLogger(__name__)
 
@@ -271,16 +271,6 @@ def _run_dask(jobs: list[FilmJob], out_root: Path, address: str, timeout_s: floa
 
 
 # ------------------------------------------------------------------ the command
-def _check_output(out: Path) -> None:
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / f".dropfilm-write-test-{os.getpid()}"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        raise InputError(f"{out}: output folder is not writable ({exc.strerror or exc.__class__.__name__})") from None
-
-
 def batch_csv_text(results: Sequence[FilmResult]) -> str:
     """OUT/batch.csv: one row per film, in name order (columns :data:`BATCH_COLUMNS`)."""
     buf = io.StringIO()
@@ -329,7 +319,7 @@ def batch_command(root: Path, out: Path, *, workers: int | None = None, schedule
     if workers is not None and workers < 1:
         raise InputError(f"--workers must be at least 1, got {workers}")
     jobs = plan_jobs(root, out, extractor)   # bad input is reported before anything is written
-    _check_output(out)
+    ensure_writable_dir(out)
     out_root = out.resolve()
     results: list[FilmResult] = []
     todo = []

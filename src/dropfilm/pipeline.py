@@ -29,7 +29,6 @@ import io
 import json
 import logging
 import math
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -37,7 +36,7 @@ from typing import Sequence
 from dropfilm import __version__
 from dropfilm.config import load_config
 from dropfilm.errors import InputError
-from dropfilm.trajectory import atomic_write_text
+from dropfilm.trajectory import atomic_write_text, ensure_writable_dir
 
 log = logging.getLogger(__name__)
 
@@ -88,13 +87,7 @@ def check_output(out: Path) -> bool:
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: output exists and is not a folder")
     created = not out.exists()
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        probe = out / f".dropfilm-write-test-{os.getpid()}"
-        probe.write_bytes(b"")
-        probe.unlink()
-    except OSError as exc:
-        raise InputError(f"{out}: output folder is not writable ({exc.strerror or type(exc).__name__})") from None
+    ensure_writable_dir(out)
     return created
 
 

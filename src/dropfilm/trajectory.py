@@ -140,6 +140,18 @@ def atomic_write_text(path: str | Path, text: str) -> None:
         raise
 
 
+def ensure_writable_dir(out: str | Path) -> None:
+    """Create folder ``out`` if needed and prove it writable, or raise InputError (one line)."""
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        probe = out / f".dropfilm-write-test-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise InputError(f"{out}: output folder is not writable ({exc.strerror or type(exc).__name__})") from None
+
+
 def trajectory_to_csv_text(traj: Trajectory) -> str:
     cols = REQUIRED_COLUMNS + EXTRA_COLUMNS
     buf = io.StringIO()
