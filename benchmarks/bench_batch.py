@@ -6,6 +6,13 @@ nothing is skipped. Target (issue 5): 2 workers at least 1.7x faster than 1 on 8
 
     .venv/bin/python benchmarks/bench_batch.py [--films 8] [--frames 40] [--repeat 1]
 
+A batch worker is one process on one core (dropfilm.batch._init_worker turns off
+OpenCV's threads and the reader's decode-ahead thread): the films are the
+parallel work. A third line times the fastest one-process alternative, the
+films extracted one after another in this process with decode-ahead on (what
+`dropfilm extract` does, ~1.4 cores), and the 2-worker speed-up over it is
+printed too, so that neither baseline flatters the other.
+
 The ratio is only meaningful on an otherwise idle machine with at least 2 cores:
 the script prints the load average before and after so that a low ratio caused by
 other work on the machine can be recognised.
@@ -50,6 +57,19 @@ def timed_batch(root: Path, out: Path, workers: int) -> tuple[float, float]:
     return dt, cpu
 
 
+def timed_sequential(root: Path, out: Path, n_films: int) -> tuple[float, float]:
+    """(wall s, CPU s of this process) extracting the films one by one here, decode-ahead on."""
+    from dropfilm.extract import extract_film
+    r0 = resource.getrusage(resource.RUSAGE_SELF)
+    t0 = time.perf_counter()
+    for i in range(n_films):
+        (out / f"film_{i:02d}").mkdir(parents=True, exist_ok=True)
+        extract_film(root / f"film_{i:02d}", out / f"film_{i:02d}" / "trajectory.csv", progress=False)
+    dt = time.perf_counter() - t0
+    r1 = resource.getrusage(resource.RUSAGE_SELF)
+    return dt, (r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--films", type=int, default=8)
@@ -68,9 +88,10 @@ def main() -> None:
                 out = tmp / f"out_w{workers}_r{r}"
                 runs.append(timed_batch(tmp / "root", out, workers))
             times[workers], cpus[workers] = min(runs)
+        seq = min(timed_sequential(tmp / "root", tmp / f"out_seq_r{r}", args.films) for r in range(args.repeat))
         differ = [f"film_{i:02d}" for i in range(args.films)
-                  if (tmp / "out_w1_r0" / f"film_{i:02d}" / "trajectory.csv").read_bytes()
-                  != (tmp / "out_w2_r0" / f"film_{i:02d}" / "trajectory.csv").read_bytes()]
+                  if len({(tmp / o / f"film_{i:02d}" / "trajectory.csv").read_bytes()
+                          for o in ("out_w1_r0", "out_w2_r0", "out_seq_r0")}) != 1]
         load1 = os.getloadavg()
         speedup = times[1] / times[2]
         print(f"# dropfilm batch speed-up; {args.films} films x {args.frames} frames (1600x1200 PNG); "
@@ -82,10 +103,13 @@ def main() -> None:
         for w in (1, 2):
             print(f"{w:>8d} {times[w]:>8.2f} {times[w] / args.films:>10.2f} {cpus[w]:>12.2f} "
                   f"{cpus[w] / times[w]:>10.2f} {times[1] / times[w]:>8.2f}")
-        print(f"# outputs identical with 1 and 2 workers: {not differ}"
+        print(f"{'seq':>8s} {seq[0]:>8.2f} {seq[0] / args.films:>10.2f} {seq[1]:>12.2f} "
+              f"{seq[1] / seq[0]:>10.2f} {seq[0] / times[2]:>8.2f}   <- one process, decode-ahead on; "
+              "speedup column = its time / 2-worker time")
+        print(f"# outputs identical with 1 worker, 2 workers and one process: {not differ}"
               + (f" (differ: {', '.join(differ)}; was the source edited during the run?)" if differ else ""))
         print(f"# target: speed-up >= 1.70 with 2 workers: {'met' if speedup >= 1.7 else 'NOT met'} "
-              f"({speedup:.2f})")
+              f"({speedup:.2f}); over one process with decode-ahead: {seq[0] / times[2]:.2f}")
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

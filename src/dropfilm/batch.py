@@ -178,7 +178,14 @@ def _one_line(exc: BaseException) -> str:
 
 
 def _init_worker() -> None:
-    """One thread per worker process: N workers use N cores, not N x (all cores)."""
+    """One thread per worker process: N workers use N cores, not N x (all cores).
+
+    The films are the parallel work: OpenCV's thread pool and the frame reader's
+    decode-ahead thread (:data:`dropfilm.frames.DECODE_AHEAD`) are turned off, so
+    that workers do not compete for the cores the other workers run on.
+    """
+    from dropfilm import frames
+    frames.DECODE_AHEAD = False
     try:
         import cv2
         cv2.setNumThreads(1)
@@ -259,6 +266,7 @@ def _run_dask(jobs: list[FilmJob], out_root: Path, address: str, timeout_s: floa
     except (OSError, TimeoutError, ValueError) as exc:
         raise InputError(f"--scheduler {address}: cannot connect ({_one_line(exc)})") from None
     with client:
+        client.run(_init_worker)   # one core per worker thread there too (see _init_worker)
         futures = client.map(extract_one, jobs, out_root=str(out_root), pure=False,
                              key=[f"dropfilm-extract-{j.name}-{os.getpid()}-{time.time_ns()}" for j in jobs])
         names = {f.key: j for f, j in zip(futures, jobs)}

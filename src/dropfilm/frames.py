@@ -197,13 +197,20 @@ def read_frame(path: str | Path, *, max_pixels: int = MAX_PIXELS) -> np.ndarray:
     return img
 
 
-def iter_frames(files: list[FrameFile], *, max_pixels: int = MAX_PIXELS, prefetch: bool = True,
+# Decode the next frame in a background thread while the current one is measured
+# (one film in one process: ~1.4 cores). A batch worker process turns this off
+# (dropfilm.batch): there the films are the parallel work, one core per worker.
+DECODE_AHEAD = True
+
+
+def iter_frames(files: list[FrameFile], *, max_pixels: int = MAX_PIXELS, prefetch: bool | None = None,
                 convert=None) -> Iterator[Frame]:
     """Decode the frames one by one (a generator: at most two decoded frames alive).
 
-    With ``prefetch`` the next file is decoded in a background thread while the
-    caller works on the current one (OpenCV releases the GIL while decoding).
-    ``convert`` (e.g. :func:`to_gray`) is applied to each image in that thread too.
+    With ``prefetch`` (default: the module's ``DECODE_AHEAD``) the next file is
+    decoded in a background thread while the caller works on the current one
+    (OpenCV releases the GIL while decoding). ``convert`` (e.g. :func:`to_gray`)
+    is applied to each image in that thread too.
     """
     def load(ff: FrameFile) -> Frame:
         try:
@@ -212,6 +219,8 @@ def iter_frames(files: list[FrameFile], *, max_pixels: int = MAX_PIXELS, prefetc
         except (ValueError, OSError) as exc:
             return Frame(ff.frame, ff.path, None, str(exc))
 
+    if prefetch is None:
+        prefetch = DECODE_AHEAD
     if not prefetch:
         for ff in files:
             yield load(ff)
