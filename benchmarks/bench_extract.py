@@ -104,7 +104,7 @@ def synth_accuracy(film: Path):
     reader = FilmReader(cfg)
     res = [reader.measure(f.frame, f.image, f.path.name) if f.image is not None else None
            for f in iter_frames(list_frames(film), convert=to_gray)]
-    ms = [r.measurement for r in res if r is not None]
+    ms = reader.finish([r.measurement for r in res if r is not None])
     traj = reduce(ms, cfg)
     tab = np.genfromtxt(film / "truth.csv", delimiter=",", names=True)
     idx = [list(tab["frame"]).index(f) for f in traj.frame]

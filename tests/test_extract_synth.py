@@ -2,10 +2,10 @@
 
 Few frames per film to stay fast; the full study (more frames, heavy degradation,
 Cramer-Rao ratios) is benchmarks/bench_extract.py. Tolerances: the issue's targets
-where this reader meets them on synth film (roundel centre 0.05 px, axis 0.02 deg on
-grey 16-bit, the gate, the damaged film); where it does not yet (tail 0.1 px and
-length 0.2 px under 3 % grain of ~1.5 px grains), the measured level is asserted and
-the target is kept as a strict xfail, so that reaching it is noticed.
+where this reader meets them on synth film (roundel centre 0.05 px, length 0.2 px,
+axis 0.02 deg on grey 16-bit, the gate, the damaged film); where it does not yet (tail
+0.1 px under 3 % grain of ~1.5 px grains), the measured level is asserted and the
+target is kept as a strict xfail, so that reaching it is noticed.
 """
 
 from __future__ import annotations
@@ -64,11 +64,13 @@ def test_mild_film_accuracy(mild_films, tmp_path, which):
     assert e["centre"] < 0.05          # target; measured ~0.015
     assert e["psi"] < 0.005            # ~900 fuselage edge points: ~0.001 deg
     assert e["axis"] < 0.03            # target 0.02; measured 0.013-0.022 over 6 frames
-    assert e["tail"] < 0.25            # measured 0.14-0.17 (target 0.1, see the xfail below)
-    assert e["length"] < 0.4           # measured 0.18-0.29 (target 0.2)
+    assert e["tail"] < 0.16            # measured 0.117-0.127 (target 0.1, see the xfail below)
+    assert e["length"] < 0.2           # the target; measured 0.14-0.15 (caps refitted with the film's shape)
 
 
-@pytest.mark.xfail(strict=True, reason="tail 0.1 px / length 0.2 px not yet reached under 3 % coarse grain")
+@pytest.mark.xfail(strict=True, reason="tail 0.1 px not reached under 3 % coarse grain: the Cramer-Rao bound "
+                                       "of the along-axis vertex alone is ~0.08 px with the cap shape known "
+                                       "(~0.10 px with it free), benchmarks/bench_extract.py")
 def test_mild_film_meets_issue_targets(mild_films, tmp_path):
     _, e = _errors(mild_films[0], tmp_path)
     assert e["tail"] < 0.1 and e["length"] < 0.2

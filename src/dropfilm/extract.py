@@ -79,7 +79,7 @@ def measure_frames(film_dir: str | Path, cfg, *, template: np.ndarray | None = N
                 if overlays is not None:
                     cv2.imwrite(str(Path(overlays) / f"overlay_{fr.frame:05d}.png"), draw_overlay(fr.image, res))
             bar.update()
-    return out
+    return reader.finish(out)
 
 
 def extract_film(film_dir: str | Path, out_csv: str | Path, *, overlays: str | Path | None = None,

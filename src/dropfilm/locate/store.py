@@ -8,12 +8,18 @@ In the image its silhouette is a capsule whose two long edges are parallel lines
    Huber/rejection line fit (robust to the pylon, a fin, scratches). Only columns where
    the silhouette's width equals the cylinder's are used, so that the caps do not bend
    the lines. The axis is the mid-line; its slope gives the axis angle.
-2. Caps: lines parallel to the axis at offsets n across it are sampled (bicubic) and the
-   silhouette's end located on each by an erf fit; the end positions s(n) are fitted by
-   the ellipse s(n) = s_c -+ a sqrt(1 - n^2 / b^2) (b the cylinder radius; - at the tail), and the
-   vertex s_c -+ a is the aftmost (tail) or foremost (nose) point. A blurred convex
-   outline's half-contrast contour lies sigma_e^2 kappa / 2 inside the true one
-   (kappa = a / b^2 at the vertex), which is added back.
+2. Caps: lines parallel to the axis at offsets n across it (out to 0.55 b at the tail, short
+   of where a fin rooted on the cone is met; 0.9 b at the nose) are sampled (bicubic) and the
+   silhouette's end located on each by an erf fit whose width (and window) is stretched by
+   1 / cos(beta) where the outline meets the line obliquely; the end positions s(n) are fitted
+   by the ellipse s(n) = s_c -+ a sqrt(1 - n^2 / b^2) (b the cylinder radius; - at the tail),
+   and the vertex s_c -+ a is the aftmost (tail) or foremost (nose) point. A blurred convex
+   outline's half-contrast contour lies sigma_e^2 kappa / 2 inside the true one (kappa its
+   curvature), which is added back. One frame's lines see the semi-axis a only weakly and
+   the vertex is correlated with it: once the film is read, every frame's crossings are
+   refitted with a fixed at the film's median fraction of the length (the store is rigid;
+   :func:`refit_caps`), which is what brings the tail point and the length near the
+   Cramer-Rao bound of a known cap shape.
 3. Apparent length: nose vertex minus tail vertex along the axis.
 
 Search (first frame, recovery): an outline template of the capsule at the expected
@@ -29,6 +35,9 @@ import cv2
 import numpy as np
 
 from dropfilm.locate.edges import EdgeFit, column_profiles, fit_erf_edges, robust_line
+
+
+TAIL_EXTENT, NOSE_EXTENT = 0.55, 0.9    # cap lines out to |n| <= extent b (see _cap_vertex)
 
 
 @dataclass(frozen=True)
@@ -64,6 +73,10 @@ class StoreFit:
     blur: float
     snr: float
     n_edge_points: int
+    axis_pose: StorePose | None = None       # the fitted axis (s measured from its tail point)
+    tail_lines: CapLines | None = None
+    nose_lines: CapLines | None = None
+    var_across: float = float("nan")        # px^2: the mid-line's variance across the axis at the tail
 
 
 @dataclass(frozen=True)
@@ -203,8 +216,8 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
     nose = _cap_vertex(gray, axis_pose, s_nose0, pose.nose_a, +1.0, half_cap, blur, fixed_caps)
     if tail is None or nose is None:
         return StoreFailure("no-store")
-    s_tail, sig_st, a_t = tail
-    s_nose, sig_sn, a_n = nose
+    s_tail, sig_st, a_t, tail_lines = tail
+    s_nose, sig_sn, a_n, nose_lines = nose
     tail_pt = axis_pose.point(s_tail)
     new = StorePose(tail_u=float(tail_pt[0]), tail_v=float(tail_pt[1]), phi_deg=float(phi),
                     length=float(s_nose - s_tail), radius=float(radius), tail_a=float(a_t), nose_a=float(a_n))
@@ -220,7 +233,37 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
     return StoreFit(pose=new, sigma_tail=sigma_tail,
                     sigma_phi_deg=float(np.degrees(np.sqrt(var_m) / (1 + m * m))),
                     sigma_length=float(np.hypot(sig_st, sig_sn)), quality=quality, blur=blur, snr=snr,
-                    n_edge_points=n_pts)
+                    n_edge_points=n_pts, axis_pose=axis_pose, tail_lines=tail_lines, nose_lines=nose_lines,
+                    var_across=float(var_across))
+
+
+def refit_caps(fit: StoreFit, tail_ratio: float, nose_ratio: float) -> StoreFit:
+    """The same frame's fit with the caps' semi-axes known: a = ratio x apparent length.
+
+    The store is rigid, so its caps' semi-axes are a fixed fraction of its length (both
+    foreshortened alike by out-of-plane yaw, both scaled alike by zoom); from the film's
+    frames together (:meth:`dropfilm.locate.track.FilmReader.finish`) that fraction is
+    known far better than one frame's near-vertex lines see it, and with a known the
+    vertex is no longer correlated with it. Refits the stored crossings; no image needed.
+    """
+    if fit.tail_lines is None or fit.nose_lines is None or fit.axis_pose is None:
+        return fit
+    s_t0 = float(np.dot(np.array([fit.pose.tail_u, fit.pose.tail_v]) - fit.axis_pose.point(0.0), fit.axis_pose.e))
+    L = fit.pose.length
+    for _ in range(2):
+        tail = _fit_cap(fit.tail_lines, tail_ratio * L, fixed_a=True)
+        nose = _fit_cap(fit.nose_lines, nose_ratio * L, fixed_a=True)
+        if tail is None or nose is None:
+            return fit
+        L = nose[0] - tail[0]
+    (s_tail, sig_st, a_t), (s_nose, sig_sn, a_n) = tail, nose
+    if abs(s_tail - s_t0) > 3.0 * max(fit.sigma_tail, 0.1) + 0.5:
+        return fit                                 # the free fit is far off: keep it
+    tail_pt = fit.axis_pose.point(s_tail)
+    pose = replace(fit.pose, tail_u=float(tail_pt[0]), tail_v=float(tail_pt[1]), length=float(L),
+                   tail_a=float(a_t), nose_a=float(a_n))
+    return replace(fit, pose=pose, sigma_tail=float(np.sqrt(0.5 * (sig_st**2 + fit.var_across))),
+                   sigma_length=float(np.hypot(sig_st, sig_sn)))
 
 
 def _coarse_end(gray, pose: StorePose, s_end: float, direction: float, span: float) -> float:
@@ -246,24 +289,35 @@ def _coarse_end(gray, pose: StorePose, s_end: float, direction: float, span: flo
     return float(s[min(i, len(s) - 1)])
 
 
-def _cap_vertex(gray, pose: StorePose, s_end: float, a_guess: float, direction: float, half: int, blur: float,
-                fixed_a: bool = False):
-    """The cap's vertex along the axis (s, px from the pose's tail) by an ellipse fit of its outline.
+@dataclass(frozen=True)
+class CapLines:
+    """One cap's outline crossings: lines at offsets n (px) across the axis, crossing s (px along
+    the axis, curvature correction not yet applied), their standard errors and use mask."""
 
-    ``direction`` -1 for the tail (the outline is at s < s_end), +1 for the nose.
-    ``fixed_a``: take ``a_guess`` as the cap's known semi-axis and fit the vertex only.
-    Returns (s_vertex, sigma_s, semi-axis a) or None.
-    """
+    direction: float
+    n: np.ndarray
+    s_obs: np.ndarray
+    sig: np.ndarray
+    ok: np.ndarray
+    radius: float
+    blur: float
+
+
+def _cap_lines(gray, pose: StorePose, s_end: float, a_guess: float, direction: float, half: int, blur: float,
+               extent: float | None = None) -> CapLines | None:
+    """Sample one cap's outline (see :func:`_cap_vertex`): the crossings of lines parallel to the axis."""
     b = pose.radius
-    # lines within 0.45 b of the axis: farther out, a tail fin rooted on the cone would be met
-    # before the body's outline
-    n = np.arange(-np.floor(0.45 * b), np.floor(0.45 * b) + 1)
-    g = np.sqrt(np.clip(1 - (n / b) ** 2, 0, 1))
-    a_guess = float(np.clip(a_guess, 0.5, 4 * b)) if np.isfinite(a_guess) else b
-    # where each line should meet the outline: s_end for the vertex, moving in by a (1 - g)
-    s_pred = s_end - direction * a_guess * (1 - g)
-    ds = np.arange(-half - 2, half + 3, dtype=float)
-    S = s_pred[:, None] + ds[None, :]                       # (lines, samples), scanning in +s
+    if extent is None:
+        extent = TAIL_EXTENT if direction < 0 else NOSE_EXTENT
+    n = np.arange(-np.floor(extent * b), np.floor(extent * b) + 1)
+    g = np.sqrt(np.clip(1 - (n / b) ** 2, 1e-6, 1))
+    a = float(np.clip(a_guess, 0.3 * b, 6 * b)) if np.isfinite(a_guess) else b
+    cosb = 1.0 / np.sqrt(1.0 + (a * n / (b * b * g)) ** 2)
+    stretch = 1.0 / np.maximum(cosb, 0.25)
+    s_pred = s_end - direction * a * (1 - g)
+    k = np.arange(-half - 2, half + 3, dtype=float)
+    ds = k[None, :] * stretch[:, None]                      # (lines, samples), scanning in +s
+    S = s_pred[:, None] + ds
     e = pose.e
     nv = np.array([-e[1], e[0]])
     mu = pose.tail_u + S * e[0] + n[:, None] * nv[0]
@@ -271,21 +325,38 @@ def _cap_vertex(gray, pose: StorePose, s_end: float, a_guess: float, direction: 
     prof = cv2.remap(gray, mu.astype(np.float32), mv.astype(np.float32), cv2.INTER_CUBIC,
                      borderMode=cv2.BORDER_REPLICATE)
     # the blur is known from the cylinder's edges: fit position and levels only
-    fit = fit_erf_edges(prof.astype(float), ds, s0=blur, fix_s=True)
-    ok = fit.ok
+    fit = fit_erf_edges(prof.astype(float), ds, s0=blur * stretch, fix_s=True)
+    ok = fit.ok.copy()
     if np.count_nonzero(ok) < 5:
         return None
-    s_obs = s_pred + fit.x0
-    sig = np.maximum(fit.sigma_x0, 1e-3)
-    # s(n) = s_v + direction * a * (g(n) - 1), s_v the vertex: linear in (s_v, a); with the
-    # cap's semi-axis known (``fixed_a``, from earlier frames) every line measures s_v directly
-    a = a_guess
+    return CapLines(direction=float(direction), n=n, s_obs=s_pred + fit.x0, sig=np.maximum(fit.sigma_x0, 1e-3),
+                    ok=ok, radius=float(b), blur=float(blur))
+
+
+def _fit_cap(lines: CapLines, a_guess: float, fixed_a: bool = False):
+    """Fit the ellipse s(n) = s_v - direction a (1 - sqrt(1 - n^2 / b^2)) to a cap's crossings.
+
+    Returns (s_vertex, sigma_s, semi-axis a) or None.
+    """
+    b, blur, direction, n = lines.radius, lines.blur, lines.direction, lines.n
+    ok, sig, s_obs = lines.ok, lines.sig, lines.s_obs
+    g = np.sqrt(np.clip(1 - (n / b) ** 2, 1e-6, 1))
+    a = float(np.clip(a_guess, 0.3 * b, 6 * b)) if np.isfinite(a_guess) else b
     A = np.stack([np.ones_like(g), direction * (g - 1.0)], axis=1)
     if fixed_a:
         A = A[:, :1]
     w = ok / sig**2
     corr = np.zeros_like(g)
-    for _ in range(2):
+    p = cov = y = None
+    t = np.arcsin(np.clip(n / b, -1, 1))
+    for it in range(3):
+        if it:
+            # the blurred outline lies sigma^2 kappa / 2 inside, along its normal; along s that is
+            # sigma^2 kappa / (2 cos beta), with the ellipse's curvature kappa and normal angle beta
+            q = a**2 * np.sin(t) ** 2 + b**2 * np.cos(t) ** 2
+            kappa = a * b / q**1.5
+            cb = np.abs(b * np.cos(t)) / np.sqrt(q)
+            corr = direction * blur**2 * kappa / (2.0 * np.maximum(cb, 0.25))
         known = 0.0 if not fixed_a else direction * a * (g - 1.0)
         y = s_obs + corr - known
         for _ in range(3):
@@ -297,23 +368,47 @@ def _cap_vertex(gray, pose: StorePose, s_end: float, a_guess: float, direction: 
             p = cov @ (Aw.T @ y)
             r = (y - A @ p) / sig
             scale = max(1.4826 * float(np.median(np.abs(r[ok]))), 1.0)
-            w = ok * (np.abs(r) < 4.0 * scale) * np.where(np.abs(r) < 2 * scale, 1.0, 2 * scale / np.abs(r)) / sig**2
-        s_v = float(p[0])
+            w = ok * (np.abs(r) < 4.0 * scale) * np.where(np.abs(r) < 2 * scale, 1.0,
+                                                          2 * scale / np.maximum(np.abs(r), 1e-12)) / sig**2
         if not fixed_a:
-            a = float(p[1])
-        if not np.isfinite(a):
+            # near the vertex the lines barely see the cap's length: keep it in a sane range
+            a = float(np.clip(p[1], 0.3 * b, 6 * b)) if np.isfinite(p[1]) else np.nan
+        if not (np.isfinite(a) and np.isfinite(p[0])):
             return None
-        # near the vertex the lines barely see the cap's length: keep it in a sane range
-        a = float(np.clip(a, 0.3 * b, 6 * b))
-        # the blurred outline lies sigma^2 kappa / 2 inside, along its normal; along s that is
-        # sigma^2 kappa / (2 cos beta), with the ellipse's curvature kappa and normal angle beta
-        t = np.arcsin(np.clip(n / b, -1, 1))
-        kappa = a * b / (a**2 * np.sin(t) ** 2 + b**2 * np.cos(t) ** 2) ** 1.5
-        cosb = np.abs(b * np.cos(t)) / np.sqrt(a**2 * np.sin(t) ** 2 + b**2 * np.cos(t) ** 2)
-        corr = direction * blur**2 * kappa / (2.0 * np.maximum(cosb, 0.3))
+    s_v = float(p[0])
     chi2 = float(np.sum(w * (y - A @ p) ** 2) / max(np.count_nonzero(w) - A.shape[1], 1))
     var_v = cov[0, 0] * max(chi2, 1.0)
     return s_v, float(np.sqrt(max(var_v, 0.0))), a
+
+
+def _cap_vertex(gray, pose: StorePose, s_end: float, a_guess: float, direction: float, half: int, blur: float,
+                fixed_a: bool = False, extent: float | None = None):
+    """The cap's vertex along the axis (s, px from the pose's tail) by an ellipse fit of its outline.
+
+    Lines parallel to the axis at offsets n (1 px apart) are sampled (bicubic) across the
+    predicted outline (vertex ``s_end``, semi-axes ``a_guess`` along the axis and the
+    cylinder's radius b across). Along such a line the body's shading is constant (it
+    depends on n only), so each crossing is a clean step; where the outline meets the
+    line at an angle beta from its normal, the step is blurred to sigma / cos(beta) along
+    the line, and the window and the erf fit's (known) width are stretched to match.
+    The crossings s(n) are fitted by s(n) = s_v - direction a (1 - sqrt(1 - n^2 / b^2)),
+    linear in (s_v, a), with Huber weights and rejection of gross outliers. A blurred
+    convex outline's half-contrast contour lies sigma^2 kappa / 2 inside the true one
+    along its normal (kappa its curvature), sigma^2 kappa / (2 cos beta) along the line,
+    which is added back.
+
+    ``direction`` -1 for the tail (the outline is at s > s_v), +1 for the nose.
+    ``extent``: lines out to |n| <= extent b (default TAIL_EXTENT: farther out a fin
+    rooted on the cone would be met before the body's outline; NOSE_EXTENT at the nose).
+    The far lines fix the cap's semi-axis a, which the near ones see only weakly.
+    ``fixed_a``: take ``a_guess`` as the cap's known semi-axis and fit the vertex only.
+    Returns (s_vertex, sigma_s, semi-axis a, CapLines) or None.
+    """
+    lines = _cap_lines(gray, pose, s_end, a_guess, direction, half, blur, extent)
+    if lines is None:
+        return None
+    out = _fit_cap(lines, a_guess, fixed_a)
+    return None if out is None else (*out, lines)
 
 
 def capsule_outline(length: float, radius: float, phi_deg: float, cap_a: float) -> np.ndarray:

@@ -25,6 +25,9 @@ from dropfilm.trajectory import FrameMeasurement
 log = logging.getLogger(__name__)
 
 
+MIN_FRAMES_FOR_CAPS = 4      # frames measured before the film's cap shape is trusted over one frame's
+
+
 def _wrap_deg(a: float) -> float:
     return (a + 180.0) % 360.0 - 180.0
 
@@ -62,6 +65,7 @@ class FilmReader:
         self.roundel_ref: float | None = None                # roundel diameter px when store_size was taken
         self.roundel_patch = None
         self._hann = None
+        self.store_fits: dict[int, store_mod.StoreFit] = {}   # frame -> fit, for finish() (small: no pixels)
 
     # ------------------------------------------------------------------ roundel
     def _roundel(self, gray: np.ndarray):
@@ -211,7 +215,42 @@ class FilmReader:
                              sigma_axis_deg=float(np.hypot(sfit.sigma_phi_deg, efit.sigma_angle_deg)),
                              sigma_length_px=sfit.sigma_length,
                              quality=float(min(rfit.quality, efit.quality, sfit.quality)), **base)
+        self.store_fits[frame] = sfit
         return FrameResult(m, rfit, efit, sfit)
+
+    # ------------------------------------------------------------------ the film's frames together
+    def cap_ratios(self) -> tuple[float, float] | None:
+        """The caps' semi-axes as fractions of the store's apparent length (median over the frames)."""
+        fits = list(self.store_fits.values())
+        if len(fits) < MIN_FRAMES_FOR_CAPS:
+            return None
+        rt = float(np.median([f.pose.tail_a / f.pose.length for f in fits]))
+        rn = float(np.median([f.pose.nose_a / f.pose.length for f in fits]))
+        return rt, rn
+
+    def finish(self, measurements: list[FrameMeasurement]) -> list[FrameMeasurement]:
+        """Refit every measured frame's tail and nose with the film's cap shape (the store is rigid).
+
+        One frame's near-vertex outline sees its cap's semi-axis only weakly, and the vertex
+        estimate is correlated with it; with the semi-axes fixed at their median fraction of
+        the length over the film (:func:`dropfilm.locate.store.refit_caps`) the tail point and
+        the length are markedly more precise. Uses the crossings kept from each frame's fit
+        (no pixels are kept). Measurements of frames not measured by this reader pass through.
+        """
+        ratios = self.cap_ratios()
+        if ratios is None:
+            return list(measurements)
+        out = []
+        for m in measurements:
+            fit = self.store_fits.get(m.frame)
+            if fit is None or m.reason or not np.isfinite(m.tail_u_px):
+                out.append(m)
+                continue
+            new = store_mod.refit_caps(fit, *ratios)
+            p = new.pose
+            out.append(replace(m, tail_u_px=p.tail_u, tail_v_px=p.tail_v, length_px=p.length,
+                               sigma_tail_px=new.sigma_tail, sigma_length_px=new.sigma_length))
+        return out
 
 
 def draw_overlay(image_gray: np.ndarray, result: FrameResult) -> np.ndarray:
