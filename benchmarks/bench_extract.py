@@ -139,6 +139,50 @@ def synth_accuracy(film: Path):
                 gate_agree=bool(np.array_equal(ok, truth_pass)), **err, cr=(cr_c, cr_t, cr_a, cr_l))
 
 
+def tail_vertex_cr(blur: float, grain_pct: float, noise_pct: float, *, b=21.0, a=105.0, extent=0.55,
+                   sky=0.59, body=0.38):
+    """Cramer-Rao bound (px) of the tail's vertex along the axis for synth's image model and noise.
+
+    The tail cap of the default synth store at 1600 px (b = 21, a = 105 px), drawn with the
+    renderer's analytic coverage and shading (synth.render), blurred; noise as synth.degrade
+    makes it: multiplicative grain, white at half resolution and enlarged bilinearly (so
+    strongly correlated over 2 px), plus white scan noise. Pixels within |n| < extent b (short
+    of the fins) and 60 px of the vertex; levels and axis known. Returns (bound with the cap's
+    semi-axis a known, bound with a free).
+    """
+    from synth.render import coverage_from_sd, sd_box, sd_ellipse, store_highlight, store_shade
+    Hh, Ww = 64, 160
+
+    def model(sv, aa):
+        v, u = np.mgrid[0:Hh, 0:Ww].astype(float)
+        s, n = u - 20.0 - sv, v - Hh / 2 + 0.3
+        sd = np.minimum(sd_ellipse(s - aa, n, aa, b), sd_box(s, n, aa, aa + 80.0, -b, b))
+        cov = coverage_from_sd(sd)
+        level = body / 0.85 * (store_shade(n / b) + store_highlight(n / b) / 0.6)
+        img = sky * (1 - cov) + level * cov
+        return cv2.GaussianBlur(img, (0, 0), blur) if blur > 0 else img
+
+    h = 0.01
+    v, u = np.mgrid[0:Hh, 0:Ww]
+    sel = ((np.abs(v - Hh / 2) < extent * b) & (u < 80)).ravel()
+    J = np.stack([((model(h, a) - model(-h, a)) / (2 * h)).ravel()[sel],
+                  ((model(0, a + h) - model(0, a - h)) / (2 * h)).ravel()[sel]], 1)
+    hh, ww = (Hh + 1) // 2, (Ww + 1) // 2
+    B = np.zeros((int(sel.sum()), hh * ww))
+    full_var = np.zeros(Hh * Ww)
+    for k in range(hh * ww):
+        e = np.zeros(hh * ww, np.float32)
+        e[k] = 1
+        col = cv2.resize(e.reshape(hh, ww), (Ww, Hh), interpolation=cv2.INTER_LINEAR).ravel().astype(float)
+        full_var += col**2
+        B[:, k] = col[sel]
+    B /= np.sqrt(np.mean(full_var))
+    B *= (model(0, a).ravel()[sel] * 0.01 * grain_pct)[:, None]
+    C = B @ B.T + (0.01 * noise_pct) ** 2 * np.eye(len(B))
+    F = J.T @ np.linalg.solve(C, J)
+    return float(1 / np.sqrt(F[0, 0])), float(np.sqrt(np.linalg.inv(F)[0, 0]))
+
+
 def have_synth() -> bool:
     try:
         import synth
@@ -261,6 +305,13 @@ def main() -> None:
                       f"{a['ln']:.4f} ({cr[3]:.4f},{a['ln'] / cr[3]:4.1f})")
         print("   targets: mild 0.05 px centre, 0.1 px tail, 0.02 deg axis, 0.2 px length; heavy 3x;")
         print("   lost = frames the truth says pass the gate but the reader did not measure or gated")
+        if use_synth:
+            print("\n4. Cramer-Rao bound of the tail vertex along the axis with synth's correlated grain")
+            print("   (the CR columns above are white-noise formulas; grain is ~2 px correlated)")
+            for name, bl, gr, no in (("mild", 1.0, 3.0, 0.3), ("heavy", 1.6, 6.0, 2.0)):
+                known, free = tail_vertex_cr(bl, gr, no)
+                print(f"   {name:6s} blur {bl} grain {gr} % noise {no} %: {known:.3f} px (cap shape known), "
+                      f"{free:.3f} px (free)")
 
 
 if __name__ == "__main__":
