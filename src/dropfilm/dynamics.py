@@ -38,6 +38,7 @@ import numpy as np
 from scipy.integrate import solve_ivp
 
 from dropfilm import G
+from dropfilm.aero import PolynomialAero
 from dropfilm.config import Flight, Store
 
 
@@ -100,7 +101,29 @@ class SimResult:
 TUMBLE_LIMIT_RAD = np.radians(90.0)
 
 
+class SingularAlphaDot(RuntimeError):
+    """The implicit alpha-dot equation has (nearly) lost its root: see ``simulate(singular_margin=)``."""
+
+
+def _is_plain_polynomial(term) -> bool:
+    """A :class:`PolynomialAero` whose evaluation is the stock one (so its closed form applies)."""
+    return (isinstance(term, PolynomialAero) and type(term).__call__ is PolynomialAero.__call__
+            and type(term).cl_of is PolynomialAero.cl_of and type(term).cm_of is PolynomialAero.cm_of)
+
+
 class _Rhs:
+    """Right-hand side of Eq. 5 for a batch of P trajectories.
+
+    A fit evaluates it ~10^5 times on arrays of ~20 members, where numpy's per-call
+    overhead, not arithmetic, is the price. So the quantities that depend on the
+    state alone (V, gamma, alpha, x_rel, separation) are computed once per call and
+    only alpha-dot varies inside the implicit solve; and polynomial terms
+    (:class:`~dropfilm.aero.PolynomialAero`, summed into one coefficient set) are
+    evaluated in closed form: their C_L is a known cubic in alpha-dot, so the solve
+    iterates on it with its exact derivative and calls the other terms only as
+    often as their own dependence on alpha-dot requires (see :meth:`solve`).
+    """
+
     def __init__(self, store: Store, flight: Flight, terms: Sequence[CoefficientTerm],
                  x0: np.ndarray, z0: np.ndarray, gravity: float):
         self.m = store.mass_kg
@@ -112,66 +135,160 @@ class _Rhs:
         self.terms = tuple(terms)
         self.x0, self.z0 = x0, z0
         self.g = gravity
+        poly = [t for t in self.terms if _is_plain_polynomial(t)]
+        self.others = tuple(t for t in self.terms if not _is_plain_polynomial(t))
+        # the polynomials' coefficients, index first: (6,) / (7,) or (6, P) / (7, P)
+        self.pcl = sum(np.asarray(t.cl, float).T for t in poly) if poly else None
+        self.pcm = sum(np.asarray(t.cm, float).T for t in poly) if poly else None
+        self.margin = None              # set by simulate (singular_margin) for the integration only
+
+    # ------------------------------------------------------------ coefficients
+    def _input(self, t, x, z, u, w, theta, q, V, gamma, alpha_deg) -> dict:
+        """The fields of :class:`AeroInput` except alpha-dot."""
+        x_rel = x - self.U * t
+        return dict(t=t, x=x, z=z, u=u, w=w, theta=theta, q=q, V=V, gamma=gamma, alpha_deg=alpha_deg,
+                    x_rel=x_rel, separation_m=np.hypot(x_rel - self.x0, z - self.z0))
+
+    def _others(self, st: dict | None, alpha_dot):
+        """Sum of the non-polynomial terms' (C_L, C_D, C_M); 0.0 each when there are none."""
+        cl = cd = cm = 0.0
+        if self.others:
+            s = AeroInput(alpha_dot=alpha_dot, **st)
+            for term in self.others:
+                dcl, dcd, dcm = term(s)
+                cl = cl + dcl
+                cd = cd + dcd
+                cm = cm + dcm
+        return cl, cd, cm
+
+    def _poly_cl(self, a, ad):
+        """Polynomial C_L (Eq. 9) at alpha a (deg) and alpha-dot ad (as PolynomialAero.cl_of)."""
+        c = self.pcl
+        a2, ad2 = a * a, ad * ad
+        return c[0] + a * (c[1] + c[3] * a2) + ad * (c[2] + c[4] * ad2 + c[5] * a2)
+
+    def _poly_cm(self, a, ad):
+        """Polynomial C_M (Eq. 11) (as PolynomialAero.cm_of)."""
+        c = self.pcm
+        a2, ad2 = a * a, ad * ad
+        return c[0] + a * (c[1] + c[3] * a2 + c[6] * ad2) + ad * (c[2] + c[4] * ad2 + c[5] * a2)
 
     def coefficients(self, t, x, z, u, w, theta, q, alpha_dot):
-        V = np.hypot(u, w)
+        """(C_L, C_D, C_M) summed over all terms at a given alpha-dot, each of the shape of t."""
         gamma = np.arctan2(w, u)
-        x_rel = x - self.U * t
-        s = AeroInput(t=t, x=x, z=z, u=u, w=w, theta=theta, q=q, V=V, gamma=gamma,
-                      alpha_deg=np.degrees(gamma - theta), alpha_dot=alpha_dot, x_rel=x_rel,
-                      separation_m=np.hypot(x_rel - (self.x0 - 0.0), z - self.z0))
-        cl = cd = cm = 0.0
-        for term in self.terms:
-            dcl, dcd, dcm = term(s)
-            cl = cl + dcl
-            cd = cd + dcd
-            cm = cm + dcm
+        a = np.degrees(gamma - theta)
+        st = self._input(t, x, z, u, w, theta, q, np.hypot(u, w), gamma, a) if self.others else None
+        cl, cd, cm = self._others(st, alpha_dot)
+        if self.pcl is not None:
+            cl = cl + self._poly_cl(a, alpha_dot)
+            cm = cm + self._poly_cm(a, alpha_dot)
         shape = np.shape(t)
         return (np.broadcast_to(cl, shape), np.broadcast_to(cd, shape), np.broadcast_to(cm, shape))
 
-    def solve_alpha_dot(self, t, x, z, u, w, theta, q):
-        """Newton on f(ad) = ad - gamma_dot(C_L(ad)) + q = 0 (see module doc)."""
-        V2 = u * u + w * w
-        V = np.sqrt(V2)
-        k = 0.5 * self.rho * V * self.S / self.m    # qbar S / (m V)
-        base = self.g * u / V2 - q
+    def solve(self, base, k, a, st):
+        """alpha-dot, and (C_L, C_D, C_M) there: the root of f(ad) = ad - base + k C_L(ad).
 
-        def f(ad):
-            cl = self.coefficients(t, x, z, u, w, theta, q, ad)[0]
-            return ad - base + k * cl
+        base = g u / V^2 - q and k = qbar S / (m V) (module doc); a = alpha (deg);
+        st the other terms' input (None without other terms). C_L = P(ad) + O(ad):
+        P the polynomial part, a cubic c + A1 ad + A3 ad^3 (A1 = a2 + a5 alpha^2,
+        A3 = a4) solved in closed form by Newton's method with its exact
+        derivative; O the other terms (black boxes), first held at their value at
+        ad_0 = base. Then O is evaluated at that root: when its C_L has not changed
+        (drag and the flow field do not depend on alpha-dot) the root is exact and
+        the same evaluation gives C_D and C_M. Otherwise Newton continues with a
+        secant slope for O, one evaluation of O a step.
 
-        # Newton's first step with a difference slope, then secant steps (one
-        # evaluation of the terms each); f is nearly linear, so 3-4 evaluations do.
-        ad = base.copy()
-        h = 1e-6
-        f0 = f(ad)
-        slope = (f(ad + h) - f0) / h
-        for _ in range(8):
-            slope = np.where(np.abs(slope) < 1e-3, 1.0, slope)
-            step = f0 / slope
-            ad_new = ad - step
-            if np.all(np.abs(step) < 1e-11):      # rad/s: C_L changes by ~1e-11
-                return ad_new
-            f_new = f(ad_new)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                secant = (f_new - f0) / (ad_new - ad)
-            slope = np.where(np.isfinite(secant) & (ad_new != ad), secant, slope)
-            ad, f0 = ad_new, f_new
-        return ad
+        f is nearly linear (f' = 1 + k dC_L/d(ad) with k dC_L/d(ad) ~ -0.03 here),
+        so Newton from the linear root converges in two or three steps. Stopping:
+        |step| < 1e-11 rad/s (C_L then moves by ~1e-11, far below anything the
+        integrator resolves).
+        """
+        poly = self.pcl is not None
+        ad0 = base
+        ocl0, ocd, ocm = self._others(st, ad0) if st is not None else (0.0, 0.0, 0.0)
+        if poly:
+            c = self.pcl
+            a2 = a * a
+            # f(ad) = B + K1 ad + K3 ad^3
+            B = k * (c[0] + a * (c[1] + c[3] * a2) + ocl0) - base
+            K1 = K1_raw = 1.0 + k * (c[2] + c[5] * a2)
+            K3 = k * c[4]
+            if (np.abs(K1) < 1e-3).any():
+                K1 = np.where(np.abs(K1) < 1e-3, 1.0, K1)
+            ad = -B / K1
+            for _ in range(30):
+                ad2 = ad * ad
+                slope = K1 + 3.0 * K3 * ad2
+                if (np.abs(slope) < 1e-3).any():
+                    slope = np.where(np.abs(slope) < 1e-3, 1.0, slope)
+                step = (B + ad * (K1 + K3 * ad2)) / slope
+                ad = ad - step
+                if (np.abs(step) < 1e-11).all():
+                    break
+        else:
+            ad = base - k * ocl0          # f is linear
+        o_slope = 0.0
+        if st is not None:
+            ocl, ocd, ocm = self._others(st, ad)
+            shape = np.shape(ad)
+            if not np.array_equal(np.broadcast_to(ocl, shape), np.broadcast_to(ocl0, shape), equal_nan=True):
+                # O depends on alpha-dot: Newton steps on P + O with a secant slope for O
+                ad_prev, ocl_prev, o_slope = ad0, ocl0, 0.0
+                for _ in range(8):
+                    with np.errstate(invalid="ignore", divide="ignore"):
+                        sec = (ocl - ocl_prev) / (ad - ad_prev)
+                    o_slope = np.where(np.isfinite(sec) & (ad != ad_prev), sec, o_slope)
+                    if poly:
+                        c = self.pcl
+                        pcl = self._poly_cl(a, ad)
+                        pd = c[2] + 3.0 * c[4] * ad * ad + c[5] * a * a
+                    else:
+                        pcl, pd = 0.0, 0.0
+                    slope = 1.0 + k * (pd + o_slope)
+                    slope = np.where(np.abs(slope) < 1e-3, 1.0, slope)
+                    step = (ad - base + k * (pcl + ocl)) / slope
+                    ad_prev, ocl_prev = ad, ocl
+                    ad = ad - step
+                    if (np.abs(step) < 1e-11).all():
+                        break
+                    ocl, ocd, ocm = self._others(st, ad)
+            ocl0 = ocl
+        cl, cd, cm = ocl0, ocd, ocm
+        if poly:
+            cl = cl + self._poly_cl(a, ad)
+            cm = cm + self._poly_cm(a, ad)
+        if self.margin is not None:
+            # f'(ad) at the root (the other terms' part from their secant slope)
+            fp = (K1_raw + 3.0 * K3 * ad * ad if poly else 1.0) + k * o_slope
+            if not np.all(fp > self.margin):
+                raise SingularAlphaDot(
+                    f"the implicit alpha-dot equation became singular (f' = 1 + k dC_L/d(alpha-dot) = "
+                    f"{np.nanmin(fp):.3g} <= {self.margin:g}): a model outside any store's range")
+        return ad, cl, cd, cm
 
     def derived(self, t, y):
-        """Accelerations and coefficients for states y of shape (6, P)."""
+        """Accelerations, alpha-dot and coefficients for states y of shape (6, ...)."""
         x, z, u, w, theta, q = y
-        ad = self.solve_alpha_dot(t, x, z, u, w, theta, q)
-        cl, cd, cm = self.coefficients(t, x, z, u, w, theta, q, ad)
         V2 = u * u + w * w
         V = np.sqrt(V2)
-        qS = 0.5 * self.rho * V2 * self.S
+        gamma = np.arctan2(w, u)
+        a = np.degrees(gamma - theta)
+        st = self._input(t, x, z, u, w, theta, q, V, gamma, a) if self.others else None
+        k = (0.5 * self.rho * self.S / self.m) * V         # qbar S / (m V)
+        base = self.g * u / V2 - q
+        ad, cl, cd, cm = self.solve(base, k, a, st)
+        shape = np.shape(t)
+        cl, cd, cm = (c if np.shape(c) == shape else np.broadcast_to(c, shape) for c in (cl, cd, cm))
+        kV = k * V                                       # qbar S / m
         sg, cg = w / V, u / V
-        du = qS * (cl * sg - cd * cg) / self.m                      # Eq. 5a
-        dw = self.g - qS * (cl * cg + cd * sg) / self.m            # Eq. 5b
-        dq = -qS * self.l * cm / self.I                            # Eq. 5c
+        du = kV * (cl * sg - cd * cg)                               # Eq. 5a
+        dw = self.g - kV * (cl * cg + cd * sg)                      # Eq. 5b
+        dq = (-0.5 * self.rho * self.S * self.l / self.I) * V2 * cm  # Eq. 5c
         return du, dw, dq, ad, cl, cd, cm
+
+    def solve_alpha_dot(self, t, x, z, u, w, theta, q):
+        """The implicit alpha-dot (see :meth:`solve`)."""
+        return self.derived(t, np.array([x, z, u, w, theta, q]))[3]
 
     def __call__(self, t, yflat):
         self.evaluations += 1
@@ -186,7 +303,8 @@ class _Rhs:
 
 def simulate(store: Store, flight: Flight, terms: Sequence[CoefficientTerm], initial,
              t_eval, *, gravity_m_s2: float = G, rtol: float = 1e-9, atol: float = 1e-9,
-             method: str = "DOP853", max_evaluations: int | None = None) -> SimResult:
+             method: str = "DOP853", max_evaluations: int | None = None,
+             singular_margin: float | None = None) -> SimResult:
     """Integrate Eq. 5 from release (t = 0) and sample it at ``t_eval`` (s, >= 0).
 
     Parameters
@@ -199,6 +317,13 @@ def simulate(store: Store, flight: Flight, terms: Sequence[CoefficientTerm], ini
     max_evaluations : raise RuntimeError when the integration needs more right-hand
         side evaluations than this (None: no limit). A fit uses it to give up quickly
         on a trial model that makes the motion stiff.
+    singular_margin : raise :class:`SingularAlphaDot` (a RuntimeError) when, during the
+        integration, f'(alpha-dot) = 1 + (qbar S / m V) dC_L/d(alpha-dot) of the implicit
+        equation (module doc) is not above this value for some member (None: no check).
+        At f' = 0 the equation's root folds away and alpha-dot is undefined; near it
+        the motion is stiff and the integrator crawls. For the seed's model f' is
+        about 0.97; a fit uses 0.1 to give up at once on a trial model far outside
+        any store's range (dC_L/d(alpha-dot) < -40 per rad/s here).
 
     Returns
     -------
@@ -215,6 +340,7 @@ def simulate(store: Store, flight: Flight, terms: Sequence[CoefficientTerm], ini
     Y0 = np.atleast_2d(y0).T.copy()                     # (6, P)
     rhs = _Rhs(store, flight, terms, x0=Y0[0], z0=Y0[1], gravity=gravity_m_s2)
     rhs.evaluations, rhs.max_evaluations = 0, max_evaluations
+    rhs.margin = singular_margin
     t_end = float(t_eval[-1])
     if t_end > 0:
         def tumble(t, yflat):
@@ -240,6 +366,7 @@ def simulate(store: Store, flight: Flight, terms: Sequence[CoefficientTerm], ini
     # along the last axis exactly as it does inside the integration.
     tt = np.broadcast_to(t_eval[:, None], (T, P))
     YT = np.transpose(Y, (0, 2, 1))                                  # (6, T, P)
+    rhs.margin = None            # frames after a tumble are NaN here: no check
     with np.errstate(over="ignore", invalid="ignore"):
         _, _, _, ad, cl, cd, cm = rhs.derived(tt, YT)
     gamma = np.arctan2(YT[3], YT[2])
