@@ -39,6 +39,7 @@ class EdgeFit:
     noise: np.ndarray
     ok: np.ndarray
     ramp: np.ndarray | None = None
+    curve: np.ndarray | None = None
 
 
 def _solve_lists(A: list, b: list) -> list:
@@ -67,7 +68,8 @@ def _solve_lists(A: list, b: list) -> list:
 
 
 def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, iterations: int = 4,
-                  s_bounds: tuple[float, float] = (0.25, 6.0), ramp=False, fix_s: bool = False) -> EdgeFit:
+                  s_bounds: tuple[float, float] = (0.25, 6.0), ramp=False, fix_s: bool = False,
+                  curve=None) -> EdgeFit:
     """Fit an erf step to each row of ``profiles`` (E, J) sampled at ``x`` (J,) or (E, J).
 
     The initial edge is the centroid of the absolute finite-difference gradient,
@@ -81,6 +83,10 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
     of known slopes d (e.g. the median along an edge), which keeps 4 free parameters.
     ``fix_s``: the blur is known (``s0``, scalar or (E,)), not fitted: at low contrast
     this removes the parameter most correlated with the levels.
+    ``curve``: the far side is a parabola, not a line: + q ((x - x0)^2 / 2) (the same blurred,
+    q/2 [((x - x0)^2 + s^2) Phi(z) + (x - x0) s phi(z)]). ``True``: q is fitted (needs
+    ``ramp=True``); an array (E,): q known (with known slopes ``ramp``). A limb-shaded body
+    of a few px radius curves within the window, and a straight ramp then biases the edge.
     """
     # layout (J, E): the sums over a profile's samples run over contiguous rows (fast)
     P = np.ascontiguousarray(np.asarray(profiles, float).T)
@@ -98,13 +104,25 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
     fixed_d = not isinstance(ramp, bool)
     free_d = ramp is True
     d = np.asarray(ramp, float) * np.ones(E) if fixed_d else np.zeros(E)
-    names = ["a", "c", "x0"] + ([] if fix_s else ["s"]) + (["d"] if free_d else [])
+    free_q = curve is True
+    use_q = curve is not None and curve is not False
+    qc = np.asarray(curve, float) * np.ones(E) if (use_q and not free_q) else np.zeros(E)
+    names = (["a", "c", "x0"] + ([] if fix_s else ["s"]) + (["d"] if free_d else [])
+             + (["q"] if free_q else []))
     npar = len(names)
     for it in range(iterations + 1):
         z = (X - x0) / s
         phi = 0.5 * (1.0 + erf(z * (1.0 / _SQRT2)))
         dens = _INV_SQRT2PI * np.exp(-0.5 * z * z)
-        if free_d or fixed_d:
+        if use_q:
+            y = X - x0
+            rampc = y * phi + s * dens
+            parab = 0.5 * ((y * y + s * s) * phi + y * s * dens)
+            r = P - (a + c * phi + d * rampc + qc * parab)
+            # d/dx0 of the blurred parabola is minus the blurred ramp; d/ds of a blurred f is s (f'' blurred)
+            jac = {"c": phi, "x0": dens * (-c / s) - d * phi - qc * rampc,
+                   "s": dens * (-c / s) * z + d * dens + qc * s * phi, "d": rampc, "q": parab}
+        elif free_d or fixed_d:
             rampc = (X - x0) * phi + s * dens
             r = P - (a + c * phi + d * rampc)
             jac = {"c": phi, "x0": dens * (-c / s) - d * phi, "s": dens * (-c / s) * z + d * dens, "d": rampc}
@@ -133,6 +151,8 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
             s = np.clip(s + np.clip(step["s"], -0.5 * s, 0.5 * s), *s_bounds)
         if free_d:
             d = d + step["d"]
+        if free_q:
+            qc = qc + step["q"]
         if np.max(np.abs(dx)) < 1e-3:
             iterations = it + 1
     dof = max(J - npar, 1)
@@ -149,7 +169,8 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
         sig = np.sqrt(np.maximum(cov_x0, 0.0)) * np.maximum(pooled, 1e-12)
     ok = (np.isfinite(x0) & (x0 > lo + 0.5) & (x0 < hi - 0.5) & np.isfinite(sig)
           & (np.abs(c) > 2.5 * np.maximum(pooled, 1e-12)) & (s < s_bounds[1] * 0.999))
-    return EdgeFit(x0=x0, sigma_x0=sig, s=s, contrast=c, noise=noise, ok=ok, ramp=d)
+    return EdgeFit(x0=x0, sigma_x0=sig, s=s, contrast=c, noise=noise, ok=ok, ramp=d,
+                   curve=qc if use_q else None)
 
 
 def column_profiles(img: np.ndarray, cols: np.ndarray, centre_rows: np.ndarray, half: int):
@@ -244,3 +265,69 @@ def robust_line(u: np.ndarray, v: np.ndarray, sigma: np.ndarray, *, huber: float
     inliers = np.zeros(len(good), bool)
     inliers[np.flatnonzero(good)] = keep          # indexed like the caller's points
     return LineFit(a_, b_, uref, cov, inliers, float(np.sqrt(chi2)))
+
+
+def fit_edges_shared_shape(profiles: np.ndarray, x: np.ndarray, groups: np.ndarray, *, ramp0: np.ndarray,
+                           usable: np.ndarray, rounds: int = 3) -> EdgeFit:
+    """Erf steps onto a far side whose shape (slope d, curvature q) is shared within each group.
+
+    Every profile has its own levels, edge and blur (a, c, x0, s); the far side's slope and
+    curvature (see ``ramp`` and ``curve`` of :func:`fit_erf_edges`) are one pair per group
+    (an edge of a body whose shading is the same all along it). The pair is estimated
+    jointly from every usable profile of the group: each round refits the profiles with
+    the pair fixed, then takes the Gauss-Newton step of the pair with the profiles' own
+    parameters projected out (the Schur complement of the joint normal equations). A
+    profile alone cannot tell a steep curved limb from a shifted edge; the group's many
+    subpixel phases can. ``ramp0`` (E,): starting slopes; ``usable`` (E,): profiles that
+    enter the shape estimate. Returns the last round's fits (``ramp``, ``curve`` set).
+    """
+    P = np.asarray(profiles, float)
+    E, J = P.shape
+    X = np.broadcast_to(np.asarray(x, float), (E, J)) if np.ndim(x) == 1 else np.asarray(x, float)
+    d = np.asarray(ramp0, float).copy()
+    q = np.zeros(E)
+    fit = fit_erf_edges(P, x, ramp=d, curve=q)
+    for _ in range(rounds):
+        y = X - fit.x0[:, None]
+        s = fit.s[:, None]
+        z = y / s
+        phi = 0.5 * (1.0 + erf(z / _SQRT2))
+        dens = _INV_SQRT2PI * np.exp(-0.5 * z * z)
+        rampc = y * phi + s * dens
+        parab = 0.5 * ((y * y + s * s) * phi + y * s * dens)
+        c = fit.contrast[:, None]
+        qq, dd = q[:, None], d[:, None]
+        # the profiles' levels a follow from the model: a = mean(P - the rest)
+        rest = c * phi + dd * rampc + qq * parab
+        a = np.mean(P - rest, axis=1, keepdims=True)
+        r = P - a - rest
+        Jp = np.stack([np.ones_like(phi), phi, dens * (-c / s) - dd * phi - qq * rampc,
+                       dens * (-c / s) * z + dd * dens + qq * s * phi], axis=2)       # (E, J, 4)
+        G = np.stack([rampc, parab], axis=2)                                          # (E, J, 2)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            try:
+                Ainv = np.linalg.pinv(np.einsum("eji,ejk->eik", Jp, Jp))
+            except np.linalg.LinAlgError:
+                break
+            # M = I - Jp Ainv Jp^T applied to G and r
+            JG = np.einsum("eji,ejk->eik", Jp, G)
+            Jr = np.einsum("eji,ej->ei", Jp, r)
+            GMG = np.einsum("eji,ejk->eik", G, G) - np.einsum("eij,eik,ekl->ejl", JG, Ainv, JG)
+            GMr = np.einsum("eji,ej->ei", G, r) - np.einsum("eij,eik,ek->ej", JG, Ainv, Jr)
+        moved = False
+        for gk in np.unique(groups):
+            m = (groups == gk) & usable & np.all(np.isfinite(GMG), axis=(1, 2)) & np.all(np.isfinite(GMr), axis=1)
+            if np.count_nonzero(m) < 10:
+                continue
+            try:
+                step = np.linalg.solve(GMG[m].sum(axis=0), GMr[m].sum(axis=0))
+            except np.linalg.LinAlgError:
+                continue
+            sel = groups == gk
+            d[sel] = d[sel][0] + step[0]
+            q[sel] = q[sel][0] + step[1]
+            moved |= bool(np.any(np.abs(step) > 1e-4))
+        fit = fit_erf_edges(P, x, ramp=d, curve=q)
+        if not moved:
+            break
+    return fit

@@ -34,9 +34,13 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 
-from dropfilm.locate.edges import EdgeFit, column_profiles, fit_erf_edges, robust_line
+from dropfilm.locate.edges import EdgeFit, column_profiles, fit_edges_shared_shape, fit_erf_edges, robust_line
 
 
+# below this cylinder radius (px) the limb's shading curves appreciably within the edge fit's
+# few body-side pixels (its curvature in px^-2 goes as 1 / b^2), and each edge's shading is
+# fitted as a shared parabola (fit_edges_shared_shape); above it the straight ramp is kept
+SHARED_SHAPE_MAX_RADIUS_PX = 15.0
 TAIL_EXTENT, NOSE_EXTENT = 0.55, 0.9    # cap lines out to |n| <= extent b (see _cap_vertex)
 
 
@@ -126,14 +130,22 @@ def _silhouette_edges(gray, cols, centre_rows, sides, search: int, out: int = 6,
     # the shading is the same all along the cylinder: refit with each edge's median slope,
     # which restores the precision of a 4-parameter fit
     fit = fit_erf_edges(win, x, ramp=ramp)
-    pos_scan = lo + fit.x0                           # along the scan from the sky
-    rows = np.where(below, first + 2 * search - pos_scan, first + pos_scan)
-    return rows, fit, fit.ok & inside
+
+    def rows_of(f):
+        pos_scan = lo + f.x0                           # along the scan from the sky
+        return np.where(below, first + 2 * search - pos_scan, first + pos_scan), f, f.ok & inside
+
+    def refit(usable):
+        """The same edges with each side's far-side shape (slope and curvature) estimated
+        jointly over the ``usable`` profiles (the cylinder's: :func:`fit_edges_shared_shape`)."""
+        return rows_of(fit_edges_shared_shape(win, x, sides, ramp0=ramp, usable=fit.ok & usable))
+
+    return (*rows_of(fit), refit)
 
 
 def _take(fit: EdgeFit, m) -> EdgeFit:
     return EdgeFit(**{k: (getattr(fit, k)[m] if getattr(fit, k) is not None else None)
-                      for k in ("x0", "sigma_x0", "s", "contrast", "noise", "ok", "ramp")})
+                      for k in ("x0", "sigma_x0", "s", "contrast", "noise", "ok", "ramp", "curve")})
 
 
 def _edges_of_store(gray, pose: StorePose, half: int, s_lo: float, s_hi: float, step: int, blur: float = 1.0):
@@ -148,12 +160,53 @@ def _edges_of_store(gray, pose: StorePose, half: int, s_lo: float, s_hi: float, 
     off = pose.radius * np.sqrt(1 + slope * slope)
     n = len(cols)
     sides = np.concatenate([np.full(n, -1.0), np.full(n, 1.0)])
-    rows, fit, ok = _silhouette_edges(gray, np.concatenate([cols, cols]),
-                                      np.concatenate([v_axis - off, v_axis + off]), sides, max(half, int(np.ceil(3 * blur)) + 2),
-                                      out=max(6, int(np.ceil(3 * blur))), inn=max(4, int(np.ceil(2 * blur))))
+    rows, fit, ok, refit = _silhouette_edges(gray, np.concatenate([cols, cols]),
+                                             np.concatenate([v_axis - off, v_axis + off]), sides,
+                                             max(half, int(np.ceil(3 * blur)) + 2),
+                                             out=max(6, int(np.ceil(3 * blur))), inn=max(4, int(np.ceil(2 * blur))))
     top, bot = slice(0, n), slice(n, 2 * n)
-    return [(cols.astype(float), rows[top], _take(fit, top), ok[top]),
-            (cols.astype(float), rows[bot], _take(fit, bot), ok[bot])]
+
+    def split(rows, fit, ok):
+        return [(cols.astype(float), rows[top], _take(fit, top), ok[top]),
+                (cols.astype(float), rows[bot], _take(fit, bot), ok[bot])]
+
+    def refit_sides(use_top, use_bottom):
+        return split(*refit(np.concatenate([use_top, use_bottom])))
+
+    return split(rows, fit, ok), refit_sides
+
+
+def cylinder_width(widths: np.ndarray, tol: float, expected: float, min_count: int = 15) -> float:
+    """The silhouette's width over its cylinder, from the widths measured column by column.
+
+    The widths cluster where both edges are the cylinder's; the caps give a spread of
+    smaller widths, a fin a few larger ones, and where the store still touches the pylon
+    at release the top edge found is a shading step inside the body, a second cluster
+    (as well populated as the cylinder's when the pylon covers half the store). The
+    clusters (+-``tol``, at least ``min_count`` columns) are weighed by their size and by
+    a prior on the width (``expected``, from the store's size seen so far or from the
+    roundel, trusted to about 10 %); the median of the best cluster is returned.
+    Without any such cluster the median of all widths (the previous rule) is returned.
+    """
+    w = np.sort(np.asarray(widths, float))
+    if len(w) == 0:
+        return float("nan")
+    left = np.searchsorted(w, w - tol, side="left")
+    right = np.searchsorted(w, w + tol, side="right")
+    count = right - left
+    best, best_score = float(np.median(w)), -1.0
+    taken = np.zeros(len(w), bool)
+    for i in np.argsort(-count, kind="stable"):
+        if taken[i] or count[i] < min_count:
+            continue
+        members = w[left[i]:right[i]]
+        c = float(np.median(members))
+        taken[left[i]:right[i]] = True
+        prior = np.exp(-0.5 * ((c - expected) / (0.1 * expected)) ** 2) if np.isfinite(expected) else 1.0
+        score = count[i] * prior
+        if score > best_score:
+            best, best_score = c, score
+    return best
 
 
 def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half: int = 5, step: int | None = None,
@@ -177,14 +230,21 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
     L = pose.length
     if step is None:
         step = max(1, int(round(L * abs(pose.e[0]) / 400.0)))
-    (u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b) = _edges_of_store(gray, pose, half, 0.04 * L, 0.96 * L, step, blur)
+    sides, refit = _edges_of_store(gray, pose, half, 0.04 * L, 0.96 * L, step, blur)
+    (u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b) = sides
+    if pose.radius < SHARED_SHAPE_MAX_RADIUS_PX:
+        # each edge's limb shading (slope and curvature) estimated jointly over its columns,
+        # then the edges refitted with it: a straight ramp fitted to a limb of a few px radius
+        # leaves a bias of up to a third of a pixel on the steeply shaded (lit) side
+        (u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b) = refit(ok_t, ok_b)
     both = ok_t & ok_b & (np.sign(f_t.contrast) == np.sign(f_b.contrast))
     if np.count_nonzero(both) < 20:
         return StoreFailure("no-store")
     width = v_b - v_t
-    wm = float(np.median(width[both]))
-    # the cylinder: columns whose width is the cylinder's (caps are narrower)
+    # the cylinder: columns whose width is the cylinder's (caps are narrower; where the store
+    # still touches the pylon the top edge found is a shading step inside the body)
     tol = max(0.35, 4.0 * float(np.median(np.hypot(f_t.sigma_x0[both], f_b.sigma_x0[both]))))
+    wm = cylinder_width(width[both], tol, 2.0 * pose.radius / abs(pose.e[0]))
     cyl = both & (np.abs(width - wm) < tol)
     if np.count_nonzero(cyl) < 15:
         return StoreFailure("no-store")
