@@ -61,10 +61,11 @@ def measure_frame(image: np.ndarray, cfg, *, reader: FilmReader | None = None, f
 
 
 def measure_frames(film_dir: str | Path, cfg, *, template: np.ndarray | None = None,
-                   overlays: Path | None = None, progress: bool = False, max_pixels: int = MAX_PIXELS):
+                   overlays: Path | None = None, progress: bool = False, max_pixels: int = MAX_PIXELS,
+                   template_from_first_frame: bool = False):
     """Measure every frame on disk in frame order: a list of FrameMeasurement (one per file)."""
     files = list_frames(film_dir)
-    reader = FilmReader(cfg, template=template)
+    reader = FilmReader(cfg, template=template, template_from_first_frame=template_from_first_frame)
     out: list[FrameMeasurement] = []
     if overlays is not None:
         Path(overlays).mkdir(parents=True, exist_ok=True)
@@ -83,7 +84,8 @@ def measure_frames(film_dir: str | Path, cfg, *, template: np.ndarray | None = N
 
 
 def extract_film(film_dir: str | Path, out_csv: str | Path, *, overlays: str | Path | None = None,
-                 template: str | Path | None = None, progress: bool = False) -> ExtractSummary:
+                 template: str | Path | None = None, progress: bool = False,
+                 template_from_first_frame: bool = False) -> ExtractSummary:
     """Measure a film folder (film.toml + frames) and write trajectory.csv.
 
     Parameters
@@ -96,6 +98,9 @@ def extract_film(film_dir: str | Path, out_csv: str | Path, *, overlays: str | P
         Folder for QA images (one PNG per frame with the detections drawn).
     template : path, optional
         A roundel template image, cropped to the roundel's outer ring.
+    template_from_first_frame : bool
+        Cut the roundel template from the first frame where the roundel is found (after
+        a search with ``template`` or the ring model) and use it for the later searches.
     progress : bool
         Show a progress bar on a terminal.
     """
@@ -108,7 +113,7 @@ def extract_film(film_dir: str | Path, out_csv: str | Path, *, overlays: str | P
         except (ValueError, OSError) as exc:
             raise InputError(f"{template}: cannot read the roundel template ({exc})") from None
     ms = measure_frames(film_dir, cfg, template=tmpl, overlays=Path(overlays) if overlays else None,
-                        progress=progress)
+                        progress=progress, template_from_first_frame=template_from_first_frame)
     traj = reduce(ms, cfg, name=film_dir.name)
     write_trajectory_csv(out_csv, traj)
     reasons = Counter(str(r) for r, u in zip(traj.reason, traj.usable) if not u)

@@ -287,6 +287,27 @@ def _fit_concentric(P, S, ring, cu, cv_, radii, iterations: int = 8, huber: floa
     return theta[0], theta[1], list(theta[2:]), cov, keep, chi2
 
 
+def cut_template(gray: np.ndarray, fit: RoundelFit, *, margin: float = 1.0) -> np.ndarray | None:
+    """A roundel template cut from a frame where the roundel was found (e.g. the film's first).
+
+    The square of side ``margin`` x the fitted outer diameter (rounded to an odd number of
+    pixels), centred on the subpixel centre (bilinear), in the user-template convention of
+    :func:`search_roundel` (cropped to the outer ring: its outer radius is half its width).
+    Such a template carries the roundel as this film shows it (ring contrasts, blur, any
+    paint or print detail) into the later searches. None when the square leaves the frame.
+    """
+    size = 2 * int(round((margin * fit.diameter - 1) / 2)) + 1      # the nearest odd width
+    H, W = gray.shape
+    h = size / 2.0
+    if fit.u - h < 0 or fit.v - h < 0 or fit.u + h > W - 1 or fit.v + h > H - 1 or size < 9:
+        return None
+    patch = cv2.getRectSubPix(np.ascontiguousarray(gray, np.float32), (size, size), (float(fit.u), float(fit.v)))
+    if margin != 1.0:                 # back to the convention: the width is the outer diameter
+        side = 2 * int(round((fit.diameter - 1) / 2)) + 1
+        patch = cv2.resize(patch, (side, side), interpolation=cv2.INTER_AREA)
+    return patch
+
+
 def locate_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), radius_range=(10.0, 200.0),
                    template: np.ndarray | None = None):
     """Whole-frame search, then refinement with the ring edges seen about the found centre.

@@ -51,12 +51,18 @@ class FilmReader:
         The film's configuration (flight direction, store size, roundel size).
     template : ndarray, optional
         A grey roundel template (cropped to the outer ring).
+    template_from_first_frame : bool
+        Cut the roundel template from the first frame where the roundel is found
+        (:func:`dropfilm.locate.roundel.cut_template`) and search the later frames
+        (recovery) with it; the first search uses ``template`` or the ring model.
     """
 
-    def __init__(self, cfg: FilmConfig, *, template: np.ndarray | None = None):
+    def __init__(self, cfg: FilmConfig, *, template: np.ndarray | None = None,
+                 template_from_first_frame: bool = False):
         self.cfg = cfg
         self.flying_left = cfg.film.flight_direction == "left"
         self.template = template
+        self.cut_template = bool(template_from_first_frame)
         self.fractions: tuple[float, ...] | None = None
         self.roundel: roundel_mod.RoundelFit | None = None
         self.edge: axis_mod.EdgeLine | None = None
@@ -88,6 +94,10 @@ class FilmReader:
             fit2 = roundel_mod.refine_roundel(gray, fit.u, fit.v, fit.diameter / 2.0, fractions, half=half)
             fit = fit2 if fit2 else fit
             self.fractions = tuple(r / fit.radii[0] for r in fit.radii)
+            if self.cut_template:
+                cut = roundel_mod.cut_template(gray, fit)
+                if cut is not None:
+                    self.template, self.cut_template = cut, False
         return fit
 
     def _keep_roundel_patch(self, gray: np.ndarray, fit) -> None:
