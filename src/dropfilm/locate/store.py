@@ -37,10 +37,10 @@ import numpy as np
 from dropfilm.locate.edges import EdgeFit, column_profiles, fit_edges_shared_shape, fit_erf_edges, robust_line
 
 
-# below this cylinder radius (px) the limb's shading curves appreciably within the edge fit's
+# below this cylinder radius (px; measured: it helps at 8.4 px, the 640 x 480 fixtures, not at 10.5 px) the limb's shading curves appreciably within the edge fit's
 # few body-side pixels (its curvature in px^-2 goes as 1 / b^2), and each edge's shading is
 # fitted as a shared parabola (fit_edges_shared_shape); above it the straight ramp is kept
-SHARED_SHAPE_MAX_RADIUS_PX = 15.0
+SHARED_SHAPE_MAX_RADIUS_PX = 10.0
 TAIL_EXTENT, NOSE_EXTENT = 0.55, 0.9    # cap lines out to |n| <= extent b (see _cap_vertex)
 
 
@@ -236,7 +236,11 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
         # each edge's limb shading (slope and curvature) estimated jointly over its columns,
         # then the edges refitted with it: a straight ramp fitted to a limb of a few px radius
         # leaves a bias of up to a third of a pixel on the steeply shaded (lit) side
-        (u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b) = refit(ok_t, ok_b)
+        # (kept only if it keeps the edges: a store leaving the pylon can mislead the shape)
+        new = refit(ok_t, ok_b)
+        if (np.count_nonzero(new[0][3] & new[1][3]) >= 0.9 * np.count_nonzero(ok_t & ok_b)
+                and np.all(np.isfinite(new[0][2].curve)) and np.all(np.isfinite(new[1][2].curve))):
+            (u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b) = new
     both = ok_t & ok_b & (np.sign(f_t.contrast) == np.sign(f_b.contrast))
     if np.count_nonzero(both) < 20:
         return StoreFailure("no-store")
