@@ -1,0 +1,147 @@
+"""End to end on rendered film: a campaign of three drops, extracted then identified.
+
+For each seed the clean-a/b/c scenarios (release at 1.8, 2.25, 2.75 deg) are rendered
+by ``synth`` at the given size, read by :func:`dropfilm.extract.extract_film`, loaded by
+:func:`dropfilm.identify.load_drops` (the reader's per-frame sigmas become the fit's
+relative weights) and identified by :func:`dropfilm.identify.output_error`. The
+coefficient-function error is the RMS over the visited (alpha, alpha-dot) of truth.csv
+of the identified C_L and C_M minus the true ones (truth.json "coefficients"); the
+bounds are the RMS over the same points of the C_L, C_M standard deviation the
+identification reports, from ``covariance`` (Cramer-Rao, white residuals with the
+reader's per-frame sigmas as relative weights, scaled by the residual noise) and from
+``covariance_alt`` (corrected for coloured residuals). The ratio is pooled over seeds
+as sqrt(mean err^2) / sqrt(mean bound^2), as tests/test_identify.py does.
+
+    .venv/bin/python benchmarks/bench_reader_identify.py --seeds 4 --size 1600x1200
+
+Also reports the reader's per-frame tail sigma against its actual error (the
+optimism factor of the weights) and the timing with the load average.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+import synth
+from dropfilm.aero import PolynomialAero, cl_regressors, cm_regressors
+from dropfilm.extract import extract_film
+from dropfilm.identify import load_drops, output_error
+
+SCENARIOS = ("clean-a", "clean-b", "clean-c")
+
+
+def _truth(film: Path, frames) -> dict:
+    tab = np.genfromtxt(film / "truth.csv", delimiter=",", names=True)
+    idx = [list(tab["frame"]).index(f) for f in frames]
+    return {k: tab[k][idx] for k in tab.dtype.names}
+
+
+def campaign(workdir: Path, seed: int, *, width: int = 800, height: int = 600, frames: int = 40,
+             degrade: dict | None = None) -> dict:
+    """Render, extract and identify one campaign; errors, bounds and reader diagnostics."""
+    workdir = Path(workdir)
+    csvs, truths, reader = [], [], []
+    for k, name in enumerate(SCENARIOS):
+        film = workdir / f"{name}-{seed}"
+        ov = {"camera": {"width_px": width, "height_px": height}, "frames": frames}
+        if degrade:
+            ov["degrade"] = dict(degrade)
+        synth.render_film(name, film, seed=1000 * seed + k, overrides=ov)
+        out = film / "trajectory.csv"
+        s = extract_film(film, out)
+        t = s.trajectory
+        T = _truth(film, t.frame)
+        u = t.usable
+        err_tail = np.hypot(t.tail_u_px - T["tail_u_px"], t.tail_v_px - T["tail_v_px"])[u]
+        # sigma_tail_px is per coordinate: the 2-D error's expected square is 2 sigma^2
+        reader.append(dict(film=name, n_usable=int(u.sum()), n_frames=len(t),
+                           tail_rms=float(np.sqrt(np.mean(err_tail**2))),
+                           tail_sigma_rms=float(np.sqrt(np.mean(2 * t.sigma_tail_px[u] ** 2))),
+                           axis_rms=float(np.sqrt(np.mean((t.axis_deg - T["axis_deg"])[u] ** 2))),
+                           axis_sigma_rms=float(np.sqrt(np.mean(t.sigma_axis_deg[u] ** 2)))))
+        csvs.append(out)
+        truths.append(T)
+    drops = load_drops(csvs)
+    ident = output_error(drops, quiet=True)
+    coeffs = json.loads((workdir / f"{SCENARIOS[0]}-{seed}" / "truth.json").read_text())["coefficients"]
+    true_model = PolynomialAero.from_dict(coeffs)
+    # the visited (alpha, alpha-dot): the truth at the frames the identification used
+    a, q = [], []
+    for d, T in zip(drops, truths):
+        sel = np.isin(T["frame"], d.frame)
+        a.append(T["alpha_deg"][sel])
+        q.append(T["alpha_dot_rad_s"][sel])
+    a, q = np.concatenate(a), np.concatenate(q)
+    m = ident.model
+    el = m.cl_of(a, q) - true_model.cl_of(a, q)
+    em = m.cm_of(a, q) - true_model.cm_of(a, q)
+    Xl, Xm = cl_regressors(a, q), cm_regressors(a, q)
+
+    def fstd(C):
+        sl = np.sqrt(np.einsum("...i,ij,...j->...", Xl, C[:6, :6], Xl))
+        sm = np.sqrt(np.einsum("...i,ij,...j->...", Xm, C[6:13, 6:13], Xm))
+        return sl, sm
+
+    rms = lambda v: float(np.sqrt(np.mean(np.square(v))))
+    wl, wm = fstd(ident.covariance)
+    cl_, cm_ = fstd(ident.covariance_alt)
+    spread = {"cl": float(np.std(true_model.cl_of(a, q))), "cm": float(np.std(true_model.cm_of(a, q)))}
+    return dict(seed=seed, cl_rms=rms(el), cm_rms=rms(em), cl_white=rms(wl), cm_white=rms(wm),
+                cl_coloured=rms(cl_), cm_coloured=rms(cm_), spread=spread, reader=reader,
+                success=bool(ident.info["success"]), chi2=ident.info["chi2_per_dof"],
+                noise=ident.noise)
+
+
+def pooled(runs: list[dict]) -> dict:
+    """Pooled ratios sqrt(mean err^2) / sqrt(mean bound^2) for both bounds."""
+    out = {}
+    for f in ("cl", "cm"):
+        err = np.sqrt(np.mean([r[f + "_rms"] ** 2 for r in runs]))
+        for b in ("white", "coloured"):
+            bound = np.sqrt(np.mean([r[f + "_" + b] ** 2 for r in runs]))
+            out[f"{f}_{b}"] = float(err / bound)
+        out[f + "_err"] = float(err)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=3)
+    ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--size", default="800x600")
+    ap.add_argument("--frames", type=int, default=40)
+    args = ap.parse_args(argv)
+    w, h = (int(x) for x in args.size.lower().split("x"))
+    runs = []
+    print(f"campaign {SCENARIOS} at {w}x{h}, {args.frames} frames, seeds "
+          f"{args.first_seed}..{args.first_seed + args.seeds - 1}; load {os.getloadavg()}")
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
+        t0 = time.perf_counter()
+        with tempfile.TemporaryDirectory() as tmp:
+            r = campaign(Path(tmp), seed, width=w, height=h, frames=args.frames)
+        runs.append(r)
+        rd = "; ".join(f"{x['film']} {x['n_usable']}/{x['n_frames']} tail {x['tail_rms']:.3f} "
+                       f"(sigma {x['tail_sigma_rms']:.3f}) axis {x['axis_rms']:.4f} (sigma {x['axis_sigma_rms']:.4f})"
+                       for x in r["reader"])
+        print(f"seed {seed}: C_L err {r['cl_rms']:.4f} bound white {r['cl_white']:.4f} coloured "
+              f"{r['cl_coloured']:.4f}; C_M err {r['cm_rms']:.5f} bound white {r['cm_white']:.5f} coloured "
+              f"{r['cm_coloured']:.5f}; ok={r['success']} chi2/dof {r['chi2']:.2f}  "
+              f"[{time.perf_counter() - t0:.0f} s, load {os.getloadavg()[0]:.2f}]")
+        print(f"   reader: {rd}")
+        sys.stdout.flush()
+    p = pooled(runs)
+    print(f"pooled over {len(runs)} seeds: C_L err/bound white {p['cl_white']:.2f} coloured {p['cl_coloured']:.2f}; "
+          f"C_M err/bound white {p['cm_white']:.2f} coloured {p['cm_coloured']:.2f} (target <= 1.5)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
