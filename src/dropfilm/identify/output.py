@@ -1,6 +1,7 @@
 """Output-error identification: integrate Eq. 5 and fit the measured x, z, theta directly.
 
-    output_error(drops, *, effects=(), start=None, fix=None) -> Identification
+    output_error(drops, *, effects=(), start=None, fix=None, quiet=False,
+                 noise=None, refine_noise=True) -> Identification
 
 Parameters fitted (names as in :class:`~dropfilm.identify.result.Identification`):
 
@@ -27,7 +28,21 @@ factor per drop and channel estimated from the residuals (so a reader that is
 optimistic about its precision does not make the bounds optimistic); without
 per-frame values, one sigma per drop and channel is estimated from the
 residuals (started from the smoothing residuals of :mod:`dropfilm.smooth`).
-The fit is refined until those noise estimates settle.
+The fit is refined until those noise estimates settle (each refinement is a
+further minimisation, from the previous solution).
+
+``noise``: the starting noise per drop and channel instead of the smoothing
+residuals, as a mapping film name -> {"x_m": m, "z_m": m, "theta_deg": deg} (the
+form of :attr:`Identification.noise`) or an :class:`Identification` (its
+``noise``); drops it does not name start from their smoothing residuals. With
+per-frame sigmas it is the mean sigma (the relative weights still apply). A
+caller refitting a model it has fitted before (the diagnosis: each candidate
+effect from the same baseline) passes that fit's noise, and the refinement
+usually stops after one minimisation instead of two to four; it converges to
+the same self-consistent noise either way (to the 20 % of MAX_NOISE_PASSES).
+``refine_noise=False`` holds the noise at its starting values (one
+minimisation; the standard errors are then those of that noise): for a caller
+that knows the noise, e.g. from the frames themselves.
 
 Minimiser: :func:`scipy.optimize.least_squares` (trust-region reflective, so
 effect bounds are honoured) on scaled parameters. The Jacobian is by forward
@@ -74,7 +89,10 @@ INIT_NAMES = ("x0_m", "z0_m", "theta0_deg")
 # film's noise (the re-simulation reported uses the same integration as the fit).
 # A trial model that needs more evaluations than this (a normal one needs 80-300) makes
 # the motion stiff or explode: it counts as not reaching the frames (a large residual).
-FIT_INTEGRATOR = dict(rtol=1e-6, atol=1e-6, method="RK45", max_evaluations=3000)
+# So does one whose implicit alpha-dot equation comes within 0.1 of singular (f' = 1 +
+# k dC_L/d(alpha-dot), 0.97 for the seed's model; see dynamics.simulate): such trial
+# steps of the minimiser (e.g. a4 ~ -350) used to run into the evaluation cap, at ~1 s each.
+FIT_INTEGRATOR = dict(rtol=1e-6, atol=1e-6, method="RK45", max_evaluations=3000, singular_margin=0.1)
 NONFINITE_RESIDUAL = 1e4   # stands for a frame the model never reached (the store tumbled)
 FD_STEP = 1e-3         # forward-difference step in scaled parameters (C_L ~1e-4, C_M ~1e-5)
 # Stopping: the cost is chi^2/2 ~ N/2 (N ~ 350 residuals); ftol 1e-6 stops when a step
@@ -332,6 +350,24 @@ def _noise_from_residuals(model: _Model, sims, rel: list[np.ndarray], n_free: in
     return out
 
 
+def _given_noise(noise, drops, default: list[np.ndarray], rel: list[np.ndarray]) -> list[np.ndarray]:
+    """Starting sigma (3, n) per drop from a caller's noise per film and channel (see module doc)."""
+    table = noise.noise if isinstance(noise, Identification) else noise
+    unknown = [n for n in table if n not in {d.name for d in drops}]
+    if unknown:
+        raise ValueError(f"output_error: noise names unknown films {unknown}")
+    out = []
+    for d, drop in enumerate(drops):
+        if drop.name not in table:
+            out.append(default[d])
+            continue
+        level = np.array([float(table[drop.name][c]) for c in CHANNELS])
+        if not np.all(np.isfinite(level) & (level > 0)):
+            raise ValueError(f"output_error: the noise of {drop.name} must be positive and finite, got {level}")
+        out.append(level[:, None] * rel[d])
+    return out
+
+
 def _relative_weights(drop: Drop) -> np.ndarray:
     rel = np.ones((3, len(drop)))
     for c, s in enumerate((drop.sigma_x_m, drop.sigma_z_m, drop.sigma_theta_deg)):
@@ -354,8 +390,13 @@ def _coloured_covariance(J: np.ndarray, r: np.ndarray, rows: np.ndarray, M_inv: 
 
 
 def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start=None,
-                 fix: Mapping[str, float] | None = None, quiet: bool = False) -> Identification:
+                 fix: Mapping[str, float] | None = None, quiet: bool = False,
+                 noise: "Mapping[str, Mapping[str, float]] | Identification | None" = None,
+                 refine_noise: bool = True) -> Identification:
     """Output-error identification pooled over drops (see the module docstring).
+
+    ``noise`` (starting noise per drop and channel) and ``refine_noise`` are
+    described there; the defaults (None, True) are the smoothing residuals, refined.
 
     Returns
     -------
@@ -391,6 +432,8 @@ def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start
     l_of = [d.cfg.store.length_m for d in drops]
     model.sigma = [np.array([[s["xi"].sigma * l], [s["zeta"].sigma * l], [np.degrees(s["theta"].sigma)]])
                    * r for s, l, r in zip(sm, l_of, rel)]
+    if noise is not None:
+        model.sigma = _given_noise(noise, drops, model.sigma, rel)
     prob = _safe_start(model, theta, free, fix)
 
     n_sim = 0
@@ -399,7 +442,7 @@ def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start
         n_sim += prob.n_sim
         theta = prob.theta(sol.x)
         r_old, J, sims = prob._evaluate(sol.x)
-        new_sigma = _noise_from_residuals(model, sims, rel, int(free.sum()))
+        new_sigma = _noise_from_residuals(model, sims, rel, int(free.sum())) if refine_noise else model.sigma
         ratio = np.concatenate([(ns[:, 0] / os[:, 0]) for ns, os in zip(new_sigma, model.sigma)])
         # the Jacobian and residuals at the solution, re-weighted by the new noise estimate
         w = np.concatenate([(os / ns).ravel() for os, ns in zip(model.sigma, new_sigma)])
