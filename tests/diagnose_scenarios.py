@@ -186,7 +186,8 @@ def quick_fit(drops, *, effects=(), start=None):
     Same parametrisation as dropfilm.identify.output_error (13 coefficients, each
     drop's x0, z0, theta0, effect parameters ``<id>.<name>[@drop]``), weighted by
     the known noise (1 mm, 0.05 deg), Levenberg-Marquardt with a batched
-    forward-difference Jacobian. Started from ``start`` (a fit) or the seed's model.
+    forward-difference Jacobian. Started from ``start`` (a fit, or a dict name -> value)
+    or the seed's model.
     """
     from scipy.optimize import least_squares
 
@@ -215,7 +216,8 @@ def quick_fit(drops, *, effects=(), start=None):
             for k in keys:
                 theta[idx[k]], lo[idx[k]], hi[idx[k]] = e.guess[i], e.lower[i], e.upper[i]
     if start is not None:
-        for n, v in zip(start.param_names, start.estimate):
+        pairs = start.items() if isinstance(start, dict) else zip(start.param_names, start.estimate)
+        for n, v in pairs:
             if n in idx:
                 theta[idx[n]] = v
     scale = np.ones(len(names))
@@ -250,7 +252,11 @@ def quick_fit(drops, *, effects=(), start=None):
             if type(e).time_map is not type(e).__mro__[-2].time_map:
                 tt = np.asarray(e.time_map(d.t_s, p), float)
         t_all = np.unique(np.clip(tt, 0, None))
-        s = simulate(CONFIG.store, CONFIG.flight, terms, y0, t_all, rtol=1e-7, atol=1e-7, method="RK45")
+        try:
+            s = simulate(CONFIG.store, CONFIG.flight, terms, y0, t_all, rtol=1e-7, atol=1e-7, method="RK45",
+                         max_evaluations=3000, singular_margin=0.1)
+        except RuntimeError:                      # a trial model outside any store's range: not reached
+            return np.full((P, 3, d.t_s.size), np.nan)
         pos = np.searchsorted(t_all, np.clip(tt, 0, None))
         rows = np.arange(P)[:, None]
         x, z, th = s.x_m[rows, pos], s.z_m[rows, pos], s.theta_deg[rows, pos]

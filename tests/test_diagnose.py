@@ -2,8 +2,8 @@
 
 Data: tests/diagnose_scenarios.py (three drops pooled, 40 frames, 1 mm /
 0.05 deg noise, each effect implemented there independently of
-dropfilm.effects), fitted with the reference fitter of that module (the same
-parametrisation as dropfilm.identify.output_error, through the effects' hooks).
+dropfilm.effects), diagnosed with the product's output-error fitter and the
+whole catalog (one check with the reference fitter of that module).
 One seed per scenario here (the full study, >= 5 seeds per
 effect, is benchmarks/bench_diagnose.py). Tolerances:
 
@@ -47,18 +47,19 @@ def _check_contract(d: dict) -> None:
     assert set(d["final"]) >= {"rms", "aicc"}
 
 
-def _run(name, seed, ids):
-    """Diagnose a scenario with the candidates ``ids`` (the catalog's objects), reference fitter."""
+def _run(name, seed, ids=None, fit=None):
+    """Diagnose a scenario with the candidates ``ids`` (default: the whole catalog), product fitter."""
     sc = make_scenario(name, seed)
     cat = catalog(sc.drops[0].cfg)
-    return sc, diagnose(sc.drops, candidates=[cat[i] for i in ids], fit=quick_fit)
+    cands = None if ids is None else [cat[i] for i in ids]
+    return sc, diagnose(sc.drops, candidates=cands, fit=fit)
 
 
-# The fits dominate the time (~5-10 s each on an idle core), so each test here
-# diagnoses with the concealed effect and one wrong candidate; the full
-# catalog over >= 5 seeds per effect is in benchmarks/bench_diagnose.py.
+# The product's output-error fitter, all candidates (a few seconds a diagnosis);
+# the study over >= 5 seeds per effect is in benchmarks/bench_diagnose.py, and on
+# rendered film in benchmarks/bench_diagnose_film.py.
 def test_drag_is_selected_first_and_the_fit_improves():
-    sc, dg = _run("drag", 1, ("drag", "aircraft-motion"))
+    sc, dg = _run("drag", 1)
     d = json.loads(dg.to_json())
     _check_contract(d)
     assert d["selected"] and d["selected"][0] == "drag", dg.finding
@@ -74,8 +75,31 @@ def test_drag_is_selected_first_and_the_fit_improves():
     assert "drag" in dg.finding and "delta AICc" in dg.finding
 
 
+def test_the_reference_fitter_agrees_on_drag():
+    # The tests' independent reference fitter (tests/diagnose_scenarios.py) through the
+    # same effect hooks finds the same effect: a check on the product's fitter.
+    sc, dg = _run("drag", 1, ("drag", "ejection"), fit=quick_fit)
+    assert dg.selected and dg.selected[0] == "drag", dg.finding
+    assert key_estimate(dg, "drag") == pytest.approx(sc.truth["CD0"], rel=0.20)
+
+
 def test_clean_data_selects_nothing():
-    sc, dg = _run("clean", 3, ("drag", "ejection"))
+    sc, dg = _run("clean", 3)
     assert dg.selected == () and not dg.confounded, dg.finding
     assert not any(c.significant for c in dg.candidates)
     assert math.isfinite(dg.baseline_aicc)
+
+
+def test_a_pair_built_to_be_confounded_is_reported_so():
+    # A constant aircraft acceleration az shows in z exactly as a constant extra lift
+    # does (dCL0 = m az / (qbar S) = -0.84 for az = -2 m/s^2 here): the fit with
+    # aircraft-motion has az correlated with CL0 beyond CONFOUNDED_R, so the
+    # diagnosis must report the pair and not claim aircraft-motion.
+    sc, dg = _run("aircraft-motion", 2)
+    d = json.loads(dg.to_json())
+    _check_contract(d)
+    groups = [c["ids"] for c in d["confounded"]]
+    assert any(g[0] == "aircraft-motion" and "CL0" in g for g in groups), (groups, dg.finding)
+    assert "aircraft-motion" not in d["selected"]
+    assert d["selected"] == []                      # never a wrong effect claimed
+    assert "cannot" in dg.finding                   # said in plain words

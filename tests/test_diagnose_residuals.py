@@ -131,3 +131,38 @@ def test_too_few_frames_for_a_noise_floor_is_an_input_error():
                                "z_m": d.z_m[::2], "theta_deg": d.theta_deg[::2]})
     with pytest.raises(InputError, match="noise floor"):
         diagnose([short], fit=lambda *a, **k: None)
+
+
+def _with_length(drops, seed, shrink=None, sigma=2e-4, length=3.0):
+    """Apparent lengths: constant + white noise (sigma m), optionally times cos(yaw(t))."""
+    rng = np.random.default_rng(seed)
+    for d in drops:
+        L = np.full(d.t_s.size, length)
+        if shrink is not None:
+            L = L * np.cos(np.radians(shrink(d.t_s)))
+        d.length_m = L + rng.normal(0, sigma, d.t_s.size)
+    return drops
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_constant_apparent_length_is_not_structured(seed):
+    from dropfilm.diagnose import analyse_length
+    r = analyse_length(_with_length(_drops(seed), seed + 10))
+    assert r is not None and not r.structured, r.text()
+    assert r.noise == pytest.approx(2e-4, rel=0.3)     # the floor from the lengths themselves
+
+
+def test_yaw_out_of_the_film_plane_shows_in_the_length_channel():
+    from dropfilm.diagnose import analyse_length
+    # yaw from frame 21 on at 0.4 deg/frame: cos(8 deg) = 0.990, 29 mm shorter at frame 40,
+    # ~145 noise sigmas; the frames it starts in are where the smoothed residual stands out
+    yaw = lambda t: np.clip(t * 64.0 - 20.0, 0, None) * 0.4      # noqa: E731
+    r = analyse_length(_with_length(_drops(5), 15, shrink=yaw))
+    assert r.structured and r.channel == "length_m"
+    assert r.frames is not None and r.frames[1] >= 35 and r.frames[0] <= 30
+    assert "apparent length" in r.text()
+
+
+def test_no_lengths_no_length_channel():
+    from dropfilm.diagnose import analyse_length
+    assert analyse_length(_drops(0)) is None

@@ -26,10 +26,11 @@ def _add_common(p: argparse.ArgumentParser) -> None:
 # ---------------------------------------------------------------- extract (frame reader)
 def _cmd_extract(args) -> int:
     from dropfilm.extract import extract_film
+    first = args.template == "first-frame"
     summary = extract_film(Path(args.film), Path(args.output),
                            overlays=Path(args.overlays) if args.overlays else None,
-                           template=Path(args.template) if args.template else None,
-                           progress=not args.quiet)
+                           template=Path(args.template) if args.template and not first else None,
+                           progress=not args.quiet, template_from_first_frame=first)
     print(summary.text())
     return 0
 
@@ -131,7 +132,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("film", metavar="FILM", help="film folder (film.toml + frame images)")
     p.add_argument("-o", "--output", required=True, metavar="CSV", help="trajectory.csv to write")
     p.add_argument("--overlays", metavar="DIR", help="write QA images with the detections drawn")
-    p.add_argument("--template", metavar="IMAGE", help="roundel template image (default: built from the roundel model)")
+    p.add_argument("--template", metavar="IMAGE", help="roundel template image, or 'first-frame': cut it from the first "
+                                                       "frame where the ring model finds the roundel (default: the ring model)")
     _add_common(p)
     p.set_defaults(func=_cmd_extract)
 

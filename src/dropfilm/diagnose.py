@@ -19,11 +19,19 @@ Three steps, each on the output-error fit of :func:`dropfilm.identify.output_err
    until nothing more is significant.
 3. **Confounding**. From the refit's correlation matrix, an effect parameter
    correlated above ``CONFOUNDED_R`` with an aerodynamic coefficient, another
-   effect's parameter, or with the overall scale of the coefficients, cannot be
-   told apart from them by these data: the effect is reported in ``confounded``
+   effect's parameter, or with the overall scale of the coefficients, and left
+   by that correlation within ``Z_SEPARATE`` standard errors of "absent", cannot
+   be told apart from them by these data: the effect is reported in ``confounded``
    with the measurement that would separate it, and not claimed in ``selected``
    (it still joins the working model when significant, so that its structure is
-   not mistaken for another effect's).
+   not mistaken for another effect's). Two candidates whose delta AICc lie within
+   ``RIVAL_AICC`` of each other explain the same mismatch about equally well: the
+   pair is reported confounded and neither is claimed.
+
+The delta AICc of a candidate counts the likelihood term at the effective
+sample size of its refit's residuals (lag-1 autocorrelation rho: n (1 - rho) /
+(1 + rho)), so that bending the model towards a reader's slowly wandering
+errors is not taken for physics (:func:`_delta_aicc`).
 
 AICc: with the channels weighted by their noise floors sigma_c (fixed for the
 whole diagnosis) and a common unknown scale, -2 ln L = N ln(WSSR/N) + const, so
@@ -50,16 +58,24 @@ from dropfilm.errors import InputError
 log = logging.getLogger(__name__)
 
 CHANNELS = ("x_m", "z_m", "theta_deg")
-CHANNEL_UNITS = {"x_m": "m", "z_m": "m", "theta_deg": "deg"}
-CHANNEL_WORDS = {"x_m": "x", "z_m": "z", "theta_deg": "theta"}
+CHANNEL_UNITS = {"x_m": "m", "z_m": "m", "theta_deg": "deg", "length_m": "m"}
+CHANNEL_WORDS = {"x_m": "x", "z_m": "z", "theta_deg": "theta", "length_m": "apparent length"}
+LENGTH = "length_m"
 
 # Selection thresholds. delta AICc < -10 is "essentially no support" for the
 # smaller model (Burnham & Anderson); 3 standard errors keeps a parameter that is
 # merely absorbing noise out (two-sided p = 0.003).
 DELTA_AICC = -10.0
 Z_MIN = 3.0
-# |correlation| above which two parameters are not separable by the data.
+# |correlation| above which two parameters may not be separable by the data, and
+# the distance from "absent" (in standard errors, which carry the correlation)
+# beyond which a correlated parameter is separated all the same (its error is
+# then under 10 % of its value, half the issue's 20 % tolerance).
 CONFOUNDED_R = 0.95
+Z_SEPARATE = 10.0
+# Two candidates whose delta AICc differ by less than this explain a mismatch about
+# equally well (Burnham & Anderson: beyond 10 the worse has essentially no support).
+RIVAL_AICC = 10.0
 # A residual test is "structured" below this p-value (three channels, four tests:
 # about 1 % false alarms on a white residual).
 P_STRUCTURE = 1e-3
@@ -67,6 +83,10 @@ P_STRUCTURE = 1e-3
 # (about 5 % chance of a false flag somewhere in 3 drops x 40 white frames).
 SMOOTH_FRAMES = 5
 FRAME_Z = 3.5
+
+LENGTH_WORDS = ("; no trajectory effect changes the apparent length: the store yaws out of the film plane "
+                "(out-of-plane, not modelled; the length gate removes only frames beyond it) or the scale "
+                "drifts where the roundel did not show it")
 
 # What would separate an effect from what it is confounded with.
 SEPARATING_MEASUREMENT = {
@@ -310,18 +330,58 @@ def analyse_residuals(fit, drops: Sequence, noise: dict, *, n_params: int | None
         n = allr.size
         rms = float(np.sqrt(np.mean(allr**2))) if n else math.nan
         dof = max(1.0, n - k * n / max(n_total, 1))
-        chi2 = float(np.sum(np.concatenate(series) ** 2))
-        excess_p = float(stats.chi2.sf(chi2, dof))
-        tests = _pooled_series_tests(series, tt)
-        shape, frac, fracs = describe_shape(series, tt, ss)
-        frames = _flag_frames(series, ff)
-        structured = min(excess_p, *tests.values()) < P_STRUCTURE
-        if structured and frames is None:
-            frames = (int(min(f.min() for f in ff)), int(max(f.max() for f in ff)))
-        out.append(ChannelResidual(channel=c, rms=rms, noise=sigma, n=n, excess_p=excess_p, shape=shape,
-                                   shape_fraction=frac, shape_fractions=fracs, frames=frames,
-                                   structured=structured, **tests))
+        out.append(_describe(c, series, tt, ss, ff, rms, sigma, n, dof))
     return out
+
+
+def _describe(channel, series, tt, ss, ff, rms, sigma, n, dof) -> ChannelResidual:
+    """The tests, shape and frames of one channel's normalised residual series (one per drop)."""
+    chi2 = float(np.sum(np.concatenate(series) ** 2))
+    excess_p = float(stats.chi2.sf(chi2, dof))
+    tests = _pooled_series_tests(series, tt)
+    shape, frac, fracs = describe_shape(series, tt, ss)
+    frames = _flag_frames(series, ff)
+    structured = min(excess_p, *tests.values()) < P_STRUCTURE
+    if structured and frames is None:
+        frames = (int(min(f.min() for f in ff)), int(max(f.max() for f in ff)))
+    return ChannelResidual(channel=channel, rms=rms, noise=sigma, n=n, excess_p=excess_p, shape=shape,
+                           shape_fraction=frac, shape_fractions=fracs, frames=frames,
+                           structured=structured, **tests)
+
+
+def analyse_length(drops: Sequence) -> ChannelResidual | None:
+    """The fourth channel: the store's apparent length against its own constancy.
+
+    A rigid store in the film plane shows the same length in every frame (at the
+    frame's scale); the residual is each drop's length minus its median, tested
+    like the trajectory channels against its own noise floor (third differences).
+    A structured residual means the store yaws out of the film plane (the
+    ``out-of-plane`` effect: the +-0.5 mm gate removes only the frames beyond it)
+    or the scale drifts in a way the roundel did not show. None when the
+    trajectories carry no lengths.
+    """
+    if not drops or any(getattr(d, "length_m", None) is None for d in drops):
+        return None
+    ff = [np.asarray(d.frame) for d in drops]
+    tt = [np.asarray(d.t_s, float) for d in drops]
+    rr = [np.asarray(d.length_m, float) - np.median(d.length_m) for d in drops]
+    d3 = np.concatenate([_third_differences(t, f, np.asarray(d.length_m, float)) for t, f, d in zip(tt, ff, drops)])
+    if d3.size < 3:
+        return None
+    mad = np.median(np.abs(d3 - np.median(d3))) * 1.4826
+    keep = np.abs(d3 - np.median(d3)) <= 5.0 * mad if mad > 0 else np.ones(d3.size, bool)
+    sigma = float(np.sqrt(np.mean(d3[keep] ** 2) / 20.0))
+    if not (math.isfinite(sigma) and sigma > 0):
+        return None
+    ss = [np.zeros_like(t) for t in tt]
+    for d, t, s_ in zip(drops, tt, ss):
+        U = d.cfg.flight.airspeed_m_s
+        s_[:] = np.hypot(d.x_m - U * t - (d.x_m[0] - U * t[0]), d.z_m - d.z_m[0])
+    series = [r / sigma for r in rr]
+    allr = np.concatenate(rr)
+    n = allr.size
+    return _describe(LENGTH, series, tt, ss, ff, float(np.sqrt(np.mean(allr**2))), sigma, n,
+                     max(n - len(drops), 1))                   # one median per drop
 
 
 def residuals_of(fit, drops: Sequence) -> list[dict]:
@@ -349,6 +409,44 @@ def weighted_ssr(fit, drops: Sequence, noise: dict) -> tuple[float, int]:
             total += float(np.sum((r / noise[c]) ** 2))
             n += r.size
     return total, n
+
+
+def residual_lag1(fit, drops: Sequence, noise: dict) -> float:
+    """Lag-1 autocorrelation of the normalised residuals, pooled over drops and channels."""
+    num = den = 0.0
+    for d in residuals_of(fit, drops):
+        for c in CHANNELS:
+            r = d[c] / noise[c]
+            r = r[np.isfinite(r)]
+            if r.size > 2:
+                r = r - r.mean()
+                num += float(r[:-1] @ r[1:])
+                den += float(r @ r)
+    return num / den if den > 0 else 0.0
+
+
+def _delta_aicc(fit, current_fit, drops: Sequence, noise: dict) -> float:
+    """AICc(fit) - AICc(current_fit), the likelihood term counted at the effective sample size.
+
+    AICc assumes independent errors. A frame reader's errors wander slowly (a
+    cloud behind the store, an edge's pixel phase), and a model that misses
+    physics leaves a smooth residual; with residuals correlated like AR(1) with
+    lag-1 coefficient rho, n samples carry the information of about
+    n (1 - rho) / (1 + rho) independent ones. rho is taken from the refit's
+    residuals (what remains once the candidate is in): an effect that explains
+    the mismatch leaves white residuals and keeps its full weight, one that only
+    bends the model towards the reader's wander leaves them coloured and is
+    discounted accordingly.
+    """
+    w1, n = weighted_ssr(fit, drops, noise)
+    w0, _ = weighted_ssr(current_fit, drops, noise)
+    k1, k0 = _n_free(fit), _n_free(current_fit)
+    rho = min(max(residual_lag1(fit, drops, noise), 0.0), 0.95)
+    frac = (1.0 - rho) / (1.0 + rho)
+    if not (w0 > 0 and w1 > 0) or n - k1 - 1 <= 0:
+        return math.inf
+    penalty = (aicc(w1, n, k1) - n * math.log(w1 / n)) - (aicc(w0, n, k0) - n * math.log(w0 / n))
+    return frac * n * math.log(w1 / w0) + penalty
 
 
 def aicc(wssr: float, n: int, k: int) -> float:
@@ -435,6 +533,7 @@ class Diagnosis:
     final_coefficients: dict
     final_std_errors: dict
     effect_estimates: dict
+    length_residual: object = None           # ChannelResidual of the apparent length, or None
     baseline_fit: object = field(default=None, repr=False, compare=False)
     final_fit: object = field(default=None, repr=False, compare=False)
 
@@ -454,11 +553,12 @@ class Diagnosis:
             "effect_estimates": self.effect_estimates,
             "baseline_residuals": [r.to_dict() for r in self.baseline_residuals],
             "final_residuals": [r.to_dict() for r in self.final_residuals],
+            "length_residual": self.length_residual.to_dict() if self.length_residual is not None else None,
             "rounds": [[c.to_dict() for c in rnd] for rnd in self.rounds],
             "coefficients": {"baseline": {k: _num(v) for k, v in self.baseline_coefficients.items()},
                              "final": {k: _num(v) for k, v in self.final_coefficients.items()},
                              "final_std_errors": {k: _num(v) for k, v in self.final_std_errors.items()}},
-            "thresholds": {"delta_aicc": DELTA_AICC, "z": Z_MIN, "confounded_r": CONFOUNDED_R,
+            "thresholds": {"delta_aicc": DELTA_AICC, "z": Z_MIN, "confounded_r": CONFOUNDED_R, "z_separate": Z_SEPARATE, "rival_aicc": RIVAL_AICC,
                            "structure_p": P_STRUCTURE},
         }
 
@@ -485,6 +585,23 @@ def _effect_param_names(fit, effect: Effect) -> list[tuple[str, str]]:
         if head.startswith(effect.id + "."):
             out.append((n, n[len(effect.id) + 1:]))
     return out
+
+
+def _significance_std(fit) -> np.ndarray:
+    """Standard errors for the significance test: the larger of white and coloured-residual ones.
+
+    A frame reader's errors are not white (a cloud drifting behind the store, the
+    pixel phase of an edge: slow wander of a few tenths of a millimetre), and the
+    Cramer-Rao bound of white noise would call an effect significant that only
+    absorbs that wander. The coloured-residual bound (Morelli's correction, the
+    fit's ``covariance_alt``) accounts for the residuals' correlation.
+    """
+    std = np.asarray(fit.std, float)
+    alt = getattr(fit, "covariance_alt", None)
+    if alt is None:
+        return std
+    s_alt = np.sqrt(np.clip(np.diag(np.asarray(alt, float)), 0, None))
+    return np.where(np.isfinite(s_alt), np.maximum(std, s_alt), std)
 
 
 def _n_free(fit) -> int:
@@ -519,11 +636,18 @@ def _scale_correlation(fit, i: int) -> float:
 
 
 def confounding(fit, effect: Effect, effects_in_model: Sequence[Effect]) -> list[tuple[str, str, float]]:
-    """(parameter, partner, r) for this effect's parameters correlated above CONFOUNDED_R.
+    """(parameter, partner, r) for this effect's key parameters the data cannot separate.
 
-    Partners: the 13 coefficients, every parameter of the other effects in the
-    model, and the overall coefficient scale ("scale of all coefficients").
+    A key parameter is confounded when it is correlated above CONFOUNDED_R with a
+    partner (the 13 coefficients, every parameter of the other effects in the
+    model, or the overall coefficient scale, "scale of all coefficients") *and*
+    that correlation leaves it poorly determined: its distance from "absent" is
+    under Z_SEPARATE standard errors (the standard errors of the full covariance
+    already carry the correlation: a parameter still 10 sigma from absent with the
+    partner free is told apart from it by these data).
     """
+    std = _significance_std(fit)
+    null = dict(zip(effect.param_names, effect.null_values))
     corr = np.asarray(fit.correlation, float)
     names = list(fit.param_names)
     free = np.asarray(fit.free, bool)
@@ -547,9 +671,52 @@ def confounding(fit, effect: Effect, effects_in_model: Sequence[Effect]) -> list
         rs = _scale_correlation(fit, i)
         if abs(rs) > abs(best[1]):
             best = ("scale of all coefficients", rs)
-        if abs(best[1]) > CONFOUNDED_R:
+        z = abs(float(fit.estimate[i]) - null[short.split("@")[0]]) / std[i] if std[i] > 0 else 0.0
+        if abs(best[1]) > CONFOUNDED_R and not z >= Z_SEPARATE:
             out.append((n, best[0], best[1]))
+    # A parameter of every drop (aircraft motion, ejection, camera speed) can be confounded
+    # in its mean over the drops with a coefficient all drops share, although each drop's
+    # own value is not: test the mean as one more combination.
+    if not effect.shared and len({n.split("@")[1] for n in mine if "@" in n}) > 1:
+        C = np.asarray(fit.covariance, float)
+        alt = getattr(fit, "covariance_alt", None)
+        for base in effect.key_params:
+            idx = [names.index(n) for n, short in _effect_param_names(fit, effect)
+                   if short.split("@")[0] == base and free[names.index(n)]]
+            if len(idx) < 2:
+                continue
+            a = np.zeros(len(names))
+            a[idx] = 1.0 / len(idx)
+            var = float(a @ C @ a)
+            if alt is not None:
+                var = max(var, float(a @ np.asarray(alt, float) @ a))
+            if not var > 0:
+                continue
+            z = abs(float(a @ fit.estimate) - null[base]) / math.sqrt(var)
+            best = ("", 0.0)
+            for m in partners:
+                j = names.index(m)
+                if m in mine or not free[j] or C[j, j] <= 0:
+                    continue
+                r = float(a @ C[:, j]) / math.sqrt(float(a @ C @ a) * C[j, j])
+                if abs(r) > abs(best[1]):
+                    best = (m, r)
+            if abs(best[1]) > CONFOUNDED_R and not z >= Z_SEPARATE:
+                out.append((f"{effect.id}.{base} (mean over drops)", best[0], best[1]))
     return out
+
+
+def _separating(eid: str) -> str:
+    text = SEPARATING_MEASUREMENT.get(eid, "an independent measurement")
+    return text[:1].upper() + text[1:]
+
+
+def _confounded_group(t, verb: str) -> dict:
+    ids = [t.id] + list(dict.fromkeys(_partner_label(p) for _, p, _ in t.confounded_with))
+    pairs = ", ".join(f"{a} with {b} (r = {r:+.3f})" for a, b, r in t.confounded_with)
+    return {"ids": ids, "text": (f"{t.id} {verb} (delta AICc = {t.delta_aicc:.1f}) but {pairs}: the data cannot "
+                                 f"separate them; {SEPARATING_MEASUREMENT.get(t.id, 'an independent measurement')} "
+                                 "would.")}
 
 
 def _partner_label(partner: str) -> str:
@@ -558,13 +725,46 @@ def _partner_label(partner: str) -> str:
     return partner.split(".")[0]
 
 
+def _start_with(current_fit, effect: Effect, guess: Sequence[float], drops: Sequence):
+    """current_fit's effect parameters (by name) plus ``effect``'s set to ``guess`` (every drop when
+    per drop); the coefficients and release states are left out, so that the fitter starts them
+    afresh (equation-error) instead of from the fit that has absorbed part of the effect."""
+    keep = [i for i, n in enumerate(current_fit.param_names) if "." in n.split("@")[0]]
+    names = [current_fit.param_names[i] for i in keep]
+    values = [float(current_fit.estimate[i]) for i in keep]
+    for n, g in zip(effect.param_names, guess):
+        keys = [f"{effect.id}.{n}"] if effect.shared else [f"{effect.id}.{n}@{d.name}" for d in drops]
+        for k in keys:
+            if k in names:
+                values[names.index(k)] = float(g)
+            else:
+                names.append(k)
+                values.append(float(g))
+    return dict(zip(names, values))
+
+
+def _fit_from_starts(drops, fit_fn, effects, current_fit, effect: Effect, noise: dict):
+    """Refit with ``effect`` from its guess and each of its ``starts``; the best (least weighted SSR)."""
+    if not effect.starts:
+        return fit_fn(drops, effects=effects, start=current_fit)   # new parameters from effect.guess
+    best, best_cost = None, math.inf
+    starts = [current_fit] + [_start_with(current_fit, effect, g, drops) for g in effect.starts]
+    for start in starts:
+        fit = fit_fn(drops, effects=effects, start=start)
+        cost = weighted_ssr(fit, drops, noise)[0]
+        if not math.isfinite(cost):
+            cost = math.inf
+        if cost < best_cost or best is None:
+            best, best_cost = fit, cost
+    return best
+
+
 def _test_candidate(drops, fit_fn, current_effects, current_fit, current_aicc, effect, noise, rnd) -> tuple:
     """Refit with ``effect`` added; returns (CandidateTest, fit or None)."""
     effects = ordered(list(current_effects) + [effect])
-    start = current_fit          # every parameter it has, by name; the new ones from effect.guess
     units = dict(zip(effect.param_names, effect.units))
     try:
-        fit = fit_fn(drops, effects=effects, start=start)
+        fit = _fit_from_starts(drops, fit_fn, effects, current_fit, effect, noise)
     except (RuntimeError, ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
         log.warning("diagnose: refit with %s failed: %s", effect.id, exc)
         return CandidateTest(id=effect.id, name=effect.name, explanation=effect.explanation, round=rnd,
@@ -574,7 +774,7 @@ def _test_candidate(drops, fit_fn, current_effects, current_fit, current_aicc, e
     wssr, n = weighted_ssr(fit, drops, noise)
     a = aicc(wssr, n, _n_free(fit))
     names = list(fit.param_names)
-    std = np.asarray(fit.std, float)
+    std = _significance_std(fit)
     params, errs, zs = {}, {}, []
     null = dict(zip(effect.param_names, effect.null_values))
     for full, short in _effect_param_names(fit, effect):
@@ -585,7 +785,7 @@ def _test_candidate(drops, fit_fn, current_effects, current_fit, current_aicc, e
         if base in effect.key_params and s > 0 and math.isfinite(s):
             zs.append(abs(v - null[base]) / s)
     z = max(zs) if zs else 0.0
-    delta = a - current_aicc
+    delta = _delta_aicc(fit, current_fit, drops, noise)
     conf = tuple(confounding(fit, effect, effects))
     significant = bool(delta < DELTA_AICC and z > Z_MIN)
     test = CandidateTest(id=effect.id, name=effect.name, explanation=effect.explanation, round=rnd,
@@ -681,6 +881,10 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
         if not strong:
             break
         best = min(strong, key=lambda t: t.delta_aicc)
+        # Rivals: other candidates that explain the same mismatch about as well (delta AICc
+        # within RIVAL_AICC of the best): the data cannot say which of them it is.
+        rivals = [t for t in tests if t.id != best.id and fits[t.id] is not None and math.isfinite(t.delta_aicc)
+                  and t.delta_aicc < DELTA_AICC and t.delta_aicc - best.delta_aicc < RIVAL_AICC]
         eff = next(e for e in remaining if e.id == best.id)
         current_effects.append(eff)
         current_fit, current_aicc = fits[best.id], best.aicc
@@ -690,6 +894,13 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
         # and each refit costs a full output-error fit.
         supported = {t.id for t in tests if math.isfinite(t.delta_aicc) and t.delta_aicc < 0}
         remaining = [e for e in remaining if e.id != best.id and e.id in supported]
+        for t in rivals:
+            confounded.append({"ids": [best.id, t.id], "text": (
+                f"{best.id} and {t.id} explain the same mismatch about equally well (delta AICc "
+                f"{best.delta_aicc:.1f} and {t.delta_aicc:.1f}): these data cannot tell them apart. "
+                f"{_separating(best.id)} or {_separating(t.id)[:1].lower()}{_separating(t.id)[1:]} would.")})
+            if t.confounded_with:
+                confounded.append(_confounded_group(t, "would improve the fit"))
         if best.confounded_with:
             ids = [best.id] + list(dict.fromkeys(_partner_label(p) for _, p, _ in best.confounded_with))
             pairs = ", ".join(f"{a} with {b} (r = {r:+.3f})" for a, b, r in best.confounded_with)
@@ -698,11 +909,11 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
                 f"correlated with what the model already fits: {pairs}; these data cannot tell them apart. "
                 f"{SEPARATING_MEASUREMENT.get(best.id, 'An independent measurement')[:1].upper()}"
                 f"{SEPARATING_MEASUREMENT.get(best.id, 'an independent measurement')[1:]} would separate them.")})
-        else:
+        elif not rivals:
             selected.append(best.id)
     # Candidates never significant but confounded in their own test: report the group too.
     for t in decided.values():
-        if t.id in selected or any(t.id == c["ids"][0] for c in confounded):
+        if t.id in selected or any(t.id in c["ids"] for c in confounded):
             continue
         if t.confounded_with and t.delta_aicc < DELTA_AICC:
             ids = [t.id] + list(dict.fromkeys(_partner_label(p) for _, p, _ in t.confounded_with))
@@ -714,13 +925,20 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
     final_res = analyse_residuals(current_fit, drops, noise) if current_effects else base_res
     final_rms = channel_rms(current_fit, drops)
     base_rms = channel_rms(base, drops)
+    length_res = analyse_length(drops)
+    length_list = [length_res] if length_res is not None and length_res.structured else []
     mismatches = tuple({"channel": r.channel, "frames": list(r.frames) if r.frames else [],
-                        "text": r.text()} for r in base_res if r.structured)
+                        "text": r.text()} for r in list(base_res) + length_list if r.structured)
     unexplained = tuple({"channel": r.channel, "frames": list(r.frames) if r.frames else [],
                          "shape": r.shape, "text": "located but unexplained: " + r.text()}
                         for r in final_res if r.structured)
+    unexplained += tuple({"channel": r.channel, "frames": list(r.frames) if r.frames else [],
+                          "shape": r.shape, "text": "located but unexplained: " + r.text() + LENGTH_WORDS}
+                         for r in length_list)
     finding = _finding(base_res, final_res, decided, selected, confounded, base_rms, final_rms,
                        base_aicc, current_aicc)
+    if length_list:
+        finding += " The " + length_list[0].text()[4:] + LENGTH_WORDS + "."
     estimates = {e.id: {"parameters": decided[e.id].parameters, "std_errors": decided[e.id].std_errors,
                         "units": decided[e.id].units} for e in current_effects}
     return Diagnosis(
@@ -728,7 +946,7 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
         mismatches=mismatches, candidates=tuple(decided[e.id] for e in candidates), rounds=tuple(rounds),
         selected=tuple(selected), confounded=tuple(confounded), unexplained=unexplained,
         final_rms=final_rms, final_aicc=current_aicc, final_residuals=tuple(final_res),
-        final_effects=tuple(e.id for e in current_effects), finding=finding,
+        final_effects=tuple(e.id for e in current_effects), finding=finding, length_residual=length_res,
         baseline_coefficients=dict(base.coefficients), final_coefficients=dict(current_fit.coefficients),
         final_std_errors=dict(current_fit.std_errors), effect_estimates=estimates,
         baseline_fit=base, final_fit=current_fit)

@@ -19,7 +19,12 @@ finite-difference Jacobian integrates all its perturbed models at once.
 drag, the nominal frame rate, ...): the diagnosis measures an effect's
 significance as the distance of its estimate from ``null`` in standard errors.
 ``key`` names the parameters whose significance counts (an interference decay
-length means nothing when the increments are zero).
+length means nothing when the increments are zero). ``starts`` lists further
+starting guesses for an effect whose fit has more than one basin (the decay
+length of the interference field: at zero increments the fit cannot feel the
+length, and from the baseline's coefficients, which have absorbed part of the
+field, it can settle in a false minimum): the diagnosis refits from each, the
+coefficients then started afresh (equation-error), and keeps the best.
 
 Order of the measurement hooks: the simulated x is inertial (it includes U t
 in *true* time). ``aircraft-motion`` keeps that convention; ``frame-rate``
@@ -55,6 +60,7 @@ class Effect:
     null: tuple[float, ...] | None = None      # parameter values meaning "absent"
     key: tuple[str, ...] | None = None         # parameters whose significance counts
     modelled: bool = True                      # False: listed, but no model to test
+    starts: tuple[tuple[float, ...], ...] = ()  # further starting guesses (a nonlinear parameter)
 
     def terms(self, p: np.ndarray) -> list:
         """Coefficient terms (callables AeroInput -> (dCL, dCD, dCM)), p of shape (P, k)."""
@@ -273,8 +279,8 @@ def catalog(cfg: FilmConfig, *, reference_cm: Sequence[float] | None = None) -> 
             id="drag", name="axial drag",
             explanation="The seed abandoned the drag coefficient (Eq. 6b was too noisy to use), so the "
                         "model has no axial force: a real store slows along its path and falls back "
-                        "relative to the aircraft, roughly as t^2 in x.",
-            param_names=("CD0",), units=("-",), guess=(0.1,), lower=(-0.5,), upper=(2.0,)),
+                        "relative to the aircraft, roughly as t^2 in x. (Drag does not push: CD0 >= 0.)",
+            param_names=("CD0",), units=("-",), guess=(0.1,), lower=(0.0,), upper=(2.0,)),
         Interference(
             id="interference", name="aircraft flow field",
             explanation="Near the aircraft the store sits in the wing's downwash and the fuselage's "
@@ -282,14 +288,14 @@ def catalog(cfg: FilmConfig, *, reference_cm: Sequence[float] | None = None) -> 
                         "separates, modelled as (dCL0, dCM0) exp(-separation / decay length).",
             param_names=("dCL0", "dCM0", "decay_length_m"), units=("-", "-", "m"),
             guess=(0.0, 0.0, 1.0), lower=(-3.0, -1.0, 0.1), upper=(3.0, 1.0, 10.0),
-            key=("dCL0", "dCM0")),
+            key=("dCL0", "dCM0"), starts=((0.0, -0.1, 0.3), (0.0, 0.1, 0.3))),
         Ejection(
             id="ejection", name="ejector impulse",
             explanation="An ejector pushes the store away, so it leaves with a downward velocity and a "
                         "pitch rate instead of the aircraft's motion: z grows like w0 t from the first "
-                        "frame and theta like q0 t.",
+                        "frame and theta like q0 t. (It pushes: w0 >= 0.)",
             param_names=("w0_m_s", "q0_deg_s"), units=("m/s", "deg/s"), guess=(0.0, 0.0),
-            lower=(-3.0, -60.0), upper=(10.0, 60.0), shared=False),
+            lower=(0.0, -60.0), upper=(10.0, 60.0), shared=False),
         FrameRate(
             id="frame-rate", name="camera speed",
             explanation="The frame times assume the nominal camera speed; the seed's camera ran between "

@@ -27,6 +27,8 @@ class Drop:
     down, theta_deg positive nose-down; t_s is the nominal frame time
     (F_N - release_frame)/N. ``sigma_*`` are the per-frame measurement
     standard deviations when the frame reader supplied them, else None.
+    ``length_m`` is the store's apparent length (length_px times the frame's
+    scale): a store in the film plane keeps it, one yawing out of it shrinks.
     """
 
     name: str
@@ -40,6 +42,7 @@ class Drop:
     sigma_z_m: np.ndarray | None = None
     sigma_theta_deg: np.ndarray | None = None
     source: str = ""
+    length_m: np.ndarray | None = None      # apparent length at the frame's scale, m (the diagnosis's 4th channel)
 
     def __len__(self) -> int:
         return len(self.t_s)
@@ -84,11 +87,13 @@ class Drop:
             a = np.asarray(a, float)
             return a.copy() if a.size and np.all(np.isfinite(a) & (a > 0)) else None
 
+        length = np.asarray(used.length_px, float) * np.asarray(used.scale_m_per_px, float)
+        length = length if length.size and np.all(np.isfinite(length) & (length > 0)) else None
         return cls(name=name or traj.name, cfg=cfg, frame=np.asarray(used.frame, int),
                    t_s=np.asarray(used.t_s, float), x_m=np.asarray(used.x_m, float),
                    z_m=np.asarray(used.z_m, float), theta_deg=np.asarray(used.theta_deg, float),
                    sigma_x_m=sig(used.sigma_x_m), sigma_z_m=sig(used.sigma_z_m),
-                   sigma_theta_deg=sig(used.sigma_theta_deg), source=source)
+                   sigma_theta_deg=sig(used.sigma_theta_deg), source=source, length_m=length)
 
 
 def check_drops(drops: Sequence[Drop]) -> None:
