@@ -20,7 +20,8 @@ drag, the nominal frame rate, ...): the diagnosis measures an effect's
 significance as the distance of its estimate from ``null`` in standard errors.
 ``key`` names the parameters whose significance counts (an interference decay
 length means nothing when the increments are zero). ``starts`` lists further
-starting guesses for an effect whose fit has more than one basin (the decay
+starting guesses for an effect whose fit has more than one basin (the ejector
+impulse, which a baseline fit bends its coefficients to mimic; the decay
 length of the interference field: at zero increments the fit cannot feel the
 length, and from the baseline's coefficients, which have absorbed part of the
 field, it can settle in a false minimum): the diagnosis refits from each, the
@@ -295,7 +296,7 @@ def catalog(cfg: FilmConfig, *, reference_cm: Sequence[float] | None = None) -> 
                         "pitch rate instead of the aircraft's motion: z grows like w0 t from the first "
                         "frame and theta like q0 t. (It pushes: w0 >= 0.)",
             param_names=("w0_m_s", "q0_deg_s"), units=("m/s", "deg/s"), guess=(0.0, 0.0),
-            lower=(0.0, -60.0), upper=(10.0, 60.0), shared=False),
+            lower=(0.0, -60.0), upper=(10.0, 60.0), shared=False, starts=((1.0, 0.0),)),
         FrameRate(
             id="frame-rate", name="camera speed",
             explanation="The frame times assume the nominal camera speed; the seed's camera ran between "
