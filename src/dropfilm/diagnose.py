@@ -411,42 +411,57 @@ def weighted_ssr(fit, drops: Sequence, noise: dict) -> tuple[float, int]:
     return total, n
 
 
-def residual_lag1(fit, drops: Sequence, noise: dict) -> float:
-    """Lag-1 autocorrelation of the normalised residuals, pooled over drops and channels."""
-    num = den = 0.0
+def residual_lag1(fit, drops: Sequence, noise: dict) -> dict:
+    """Lag-1 autocorrelation of each channel's residual, pooled over the drops."""
+    num = {c: 0.0 for c in CHANNELS}
+    den = {c: 0.0 for c in CHANNELS}
     for d in residuals_of(fit, drops):
         for c in CHANNELS:
-            r = d[c] / noise[c]
-            r = r[np.isfinite(r)]
+            r = d[c][np.isfinite(d[c])]
             if r.size > 2:
                 r = r - r.mean()
-                num += float(r[:-1] @ r[1:])
-                den += float(r @ r)
-    return num / den if den > 0 else 0.0
+                num[c] += float(r[:-1] @ r[1:])
+                den[c] += float(r @ r)
+    return {c: num[c] / den[c] if den[c] > 0 else 0.0 for c in CHANNELS}
+
+
+def _channel_ssr(fit, drops: Sequence, noise: dict) -> tuple[dict, dict]:
+    w = {c: 0.0 for c in CHANNELS}
+    n = {c: 0 for c in CHANNELS}
+    for d in residuals_of(fit, drops):
+        for c in CHANNELS:
+            r = d[c][np.isfinite(d[c])]
+            w[c] += float(np.sum((r / noise[c]) ** 2))
+            n[c] += r.size
+    return w, n
 
 
 def _delta_aicc(fit, current_fit, drops: Sequence, noise: dict) -> float:
-    """AICc(fit) - AICc(current_fit), the likelihood term counted at the effective sample size.
+    """AICc(fit) - AICc(current_fit), each channel's likelihood counted at its effective sample size.
 
     AICc assumes independent errors. A frame reader's errors wander slowly (a
     cloud behind the store, an edge's pixel phase), and a model that misses
     physics leaves a smooth residual; with residuals correlated like AR(1) with
     lag-1 coefficient rho, n samples carry the information of about
-    n (1 - rho) / (1 + rho) independent ones. rho is taken from the refit's
-    residuals (what remains once the candidate is in): an effect that explains
-    the mismatch leaves white residuals and keeps its full weight, one that only
-    bends the model towards the reader's wander leaves them coloured and is
-    discounted accordingly.
+    n (1 - rho) / (1 + rho) independent ones. Each channel has its own noise
+    scale here (-2 ln L = sum_c n_c ln(WSSR_c / n_c)), and its rho is taken from
+    the refit's residuals (what remains once the candidate is in): an effect
+    that explains the mismatch leaves white residuals and keeps its full weight,
+    one that only bends the model towards the reader's wander leaves them
+    coloured and is discounted accordingly.
     """
-    w1, n = weighted_ssr(fit, drops, noise)
-    w0, _ = weighted_ssr(current_fit, drops, noise)
-    k1, k0 = _n_free(fit), _n_free(current_fit)
-    rho = min(max(residual_lag1(fit, drops, noise), 0.0), 0.95)
-    frac = (1.0 - rho) / (1.0 + rho)
-    if not (w0 > 0 and w1 > 0) or n - k1 - 1 <= 0:
+    w1, n = _channel_ssr(fit, drops, noise)
+    w0, _ = _channel_ssr(current_fit, drops, noise)
+    rho = residual_lag1(fit, drops, noise)
+    k1, k0, N = _n_free(fit), _n_free(current_fit), sum(n.values())
+    if N - k1 - 1 <= 0 or not all(w0[c] > 0 and w1[c] > 0 for c in CHANNELS):
         return math.inf
-    penalty = (aicc(w1, n, k1) - n * math.log(w1 / n)) - (aicc(w0, n, k0) - n * math.log(w0 / n))
-    return frac * n * math.log(w1 / w0) + penalty
+    ll = 0.0
+    for c in CHANNELS:
+        r = min(max(rho[c], 0.0), 0.95)
+        ll += (1.0 - r) / (1.0 + r) * n[c] * math.log(w1[c] / w0[c])
+    penalty = (aicc(1.0, N, k1) - N * math.log(1.0 / N)) - (aicc(1.0, N, k0) - N * math.log(1.0 / N))
+    return ll + penalty
 
 
 def aicc(wssr: float, n: int, k: int) -> float:
