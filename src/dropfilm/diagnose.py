@@ -525,8 +525,9 @@ class Diagnosis:
     """The result of :func:`diagnose`; ``to_json()`` writes diagnosis.json (contract.md).
 
     ``baseline_fit`` and ``final_fit`` are the Identification records of the
-    model without effects and with the selected (and significant confounded)
-    effects; they are not serialised beyond their summaries.
+    model without effects and with the selected effects (a confounded effect
+    helps the search but is not in the final model); they are not serialised
+    beyond their summaries.
     """
 
     noise: dict
@@ -937,6 +938,17 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
                 f"{t.id} would improve the fit (delta AICc = {t.delta_aicc:.1f}) but {pairs}: the data cannot "
                 f"separate them; {SEPARATING_MEASUREMENT.get(t.id, 'an independent measurement')} would.")})
 
+    # The final model holds the claimed effects only: a confounded effect helped the search
+    # (its structure was not left for another effect to take) but is not claimed, so it must
+    # not move the coefficients reported.
+    claimed = [e for e in current_effects if e.id in selected]
+    if len(claimed) != len(current_effects):
+        if claimed:
+            refit = fit_fn(drops, effects=ordered(claimed), start=current_fit)
+            current_fit, current_aicc = refit, aicc(*weighted_ssr(refit, drops, noise), _n_free(refit))
+        else:
+            current_fit, current_aicc = base, base_aicc
+        current_effects = claimed
     final_res = analyse_residuals(current_fit, drops, noise) if current_effects else base_res
     final_rms = channel_rms(current_fit, drops)
     base_rms = channel_rms(base, drops)
