@@ -21,8 +21,8 @@ significance as the distance of its estimate from ``null`` in standard errors.
 ``key`` names the parameters whose significance counts (an interference decay
 length means nothing when the increments are zero). ``starts`` lists further
 starting guesses for an effect whose fit has more than one basin (the ejector
-impulse, which a baseline fit bends its coefficients to mimic; the decay
-length of the interference field: at zero increments the fit cannot feel the
+impulse and the camera speed, which a baseline fit bends its coefficients to
+mimic; the decay length of the interference field: at zero increments the fit cannot feel the
 length, and from the baseline's coefficients, which have absorbed part of the
 field, it can settle in a false minimum): the diagnosis refits from each, the
 coefficients then started afresh (equation-error), and keeps the best.
@@ -304,7 +304,7 @@ def catalog(cfg: FilmConfig, *, reference_cm: Sequence[float] | None = None) -> 
                         "acceleration and hence every coefficient.",
             param_names=("frame_rate_hz", "drift_hz_per_s"), units=("Hz", "Hz/s"),
             guess=(N, 0.0), lower=(0.8 * N, -0.5 * N), upper=(1.2 * N, 0.5 * N), shared=False,
-            null=(N, 0.0), nominal_hz=N),
+            null=(N, 0.0), nominal_hz=N, starts=((0.94 * N, 0.0), (1.06 * N, 0.0))),
         AircraftMotion(
             id="aircraft-motion", name="aircraft motion",
             explanation="Positions are measured relative to the aircraft; after it sheds the store's "
