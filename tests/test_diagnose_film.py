@@ -2,8 +2,8 @@
 
 A campaign of three films of synth's ``drag`` scenario (C_D = 0.3 concealed:
 film.toml says nothing of it), released at the clean campaign's three
-attitudes, rendered at 800 x 600 to keep the test fast (the full study at
-1600 x 1200 over 5 seeds and every effect is benchmarks/bench_diagnose_film.py).
+attitudes, rendered at 1600 x 1200 (the reader's specified resolution; the
+full study over 5 seeds and every effect is benchmarks/bench_diagnose_film.py).
 The product's reader measures the frames and the product's output-error fitter
 runs the full diagnosis (all candidates). Tolerances are the issue's targets:
 
@@ -45,7 +45,7 @@ def drag_campaign(tmp_path_factory):
     for k, th in enumerate(THETAS):
         film = root / f"drop{k + 1}"
         synth.render_film("drag", film, seed=40 + k,
-                          overrides={"release": {"theta_deg": th}, "camera": {"width_px": 800, "height_px": 600}})
+                          overrides={"release": {"theta_deg": th}})
         extract_film(film, film / "trajectory.csv")
         csvs.append(film / "trajectory.csv")
         truths.append(film)

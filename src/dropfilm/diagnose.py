@@ -28,9 +28,9 @@ Three steps, each on the output-error fit of :func:`dropfilm.identify.output_err
    ``RIVAL_AICC`` of each other explain the same mismatch about equally well: the
    pair is reported confounded and neither is claimed.
 
-The delta AICc of a candidate counts the likelihood term at the effective
-sample size of its refit's residuals (lag-1 autocorrelation rho: n (1 - rho) /
-(1 + rho)), so that bending the model towards a reader's slowly wandering
+The delta AICc of a candidate counts each channel's likelihood term at the
+effective sample size of its refit's residuals (n over the integrated
+autocorrelation time), so that bending the model towards a reader's slowly wandering
 errors is not taken for physics (:func:`_delta_aicc`).
 
 AICc: with the channels weighted by their noise floors sigma_c (fixed for the
@@ -411,18 +411,30 @@ def weighted_ssr(fit, drops: Sequence, noise: dict) -> tuple[float, int]:
     return total, n
 
 
-def residual_lag1(fit, drops: Sequence, noise: dict) -> dict:
-    """Lag-1 autocorrelation of each channel's residual, pooled over the drops."""
-    num = {c: 0.0 for c in CHANNELS}
-    den = {c: 0.0 for c in CHANNELS}
+def effective_fraction(fit, drops: Sequence, noise: dict) -> dict:
+    """Per channel, n_eff / n of its residual: 1 / (1 + 2 sum_k rho_k), the integrated
+    autocorrelation time (rho_k pooled over the drops, summed while positive, up to lag n/4;
+    Geyer's initial positive sequence). 1 for white residuals, (1 - rho)/(1 + rho) for AR(1)."""
+    out = {}
+    series = {c: [] for c in CHANNELS}
     for d in residuals_of(fit, drops):
         for c in CHANNELS:
             r = d[c][np.isfinite(d[c])]
-            if r.size > 2:
-                r = r - r.mean()
-                num[c] += float(r[:-1] @ r[1:])
-                den[c] += float(r @ r)
-    return {c: num[c] / den[c] if den[c] > 0 else 0.0 for c in CHANNELS}
+            if r.size > 4:
+                series[c].append(r - r.mean())
+    for c in CHANNELS:
+        den = sum(float(r @ r) for r in series[c])
+        if not series[c] or den <= 0:
+            out[c] = 1.0
+            continue
+        tau = 1.0
+        for k in range(1, max(2, min(len(r) for r in series[c]) // 4)):
+            rho = sum(float(r[:-k] @ r[k:]) for r in series[c]) / den
+            if rho <= 0:
+                break
+            tau += 2.0 * rho
+        out[c] = max(1.0 / tau, 0.05)
+    return out
 
 
 def _channel_ssr(fit, drops: Sequence, noise: dict) -> tuple[dict, dict]:
@@ -441,9 +453,9 @@ def _delta_aicc(fit, current_fit, drops: Sequence, noise: dict) -> float:
 
     AICc assumes independent errors. A frame reader's errors wander slowly (a
     cloud behind the store, an edge's pixel phase), and a model that misses
-    physics leaves a smooth residual; with residuals correlated like AR(1) with
-    lag-1 coefficient rho, n samples carry the information of about
-    n (1 - rho) / (1 + rho) independent ones. Each channel has its own noise
+    physics leaves a smooth residual; correlated residuals carry the information
+    of fewer independent samples, n / (1 + 2 sum_k rho_k) (:func:`effective_fraction`;
+    n (1 - rho) / (1 + rho) for AR(1)). Each channel has its own noise
     scale here (-2 ln L = sum_c n_c ln(WSSR_c / n_c)), and its rho is taken from
     the refit's residuals (what remains once the candidate is in): an effect
     that explains the mismatch leaves white residuals and keeps its full weight,
@@ -452,14 +464,13 @@ def _delta_aicc(fit, current_fit, drops: Sequence, noise: dict) -> float:
     """
     w1, n = _channel_ssr(fit, drops, noise)
     w0, _ = _channel_ssr(current_fit, drops, noise)
-    rho = residual_lag1(fit, drops, noise)
+    frac = effective_fraction(fit, drops, noise)
     k1, k0, N = _n_free(fit), _n_free(current_fit), sum(n.values())
     if N - k1 - 1 <= 0 or not all(w0[c] > 0 and w1[c] > 0 for c in CHANNELS):
         return math.inf
     ll = 0.0
     for c in CHANNELS:
-        r = min(max(rho[c], 0.0), 0.95)
-        ll += (1.0 - r) / (1.0 + r) * n[c] * math.log(w1[c] / w0[c])
+        ll += frac[c] * n[c] * math.log(w1[c] / w0[c])
     penalty = (aicc(1.0, N, k1) - N * math.log(1.0 / N)) - (aicc(1.0, N, k0) - N * math.log(1.0 / N))
     return ll + penalty
 
