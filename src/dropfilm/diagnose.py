@@ -770,20 +770,39 @@ def _start_with(current_fit, effect: Effect, guess: Sequence[float], drops: Sequ
     return dict(zip(names, values))
 
 
-def _fit_from_starts(drops, fit_fn, effects, current_fit, effect: Effect, noise: dict):
-    """Refit with ``effect`` from its guess and each of its ``starts``; the best (least weighted SSR)."""
+def _fit_from_starts(drops, fit_fn, effects, current_fit, effect: Effect, noise: dict, current_effects=()):
+    """Refit with ``effect`` from its guess and each of its ``starts``; returns (best fit, reference).
+
+    The reference is the model without ``effect`` to compare it with: ``current_fit``,
+    or, when the best fit came from a fresh start, the current model refitted from
+    that fit's coefficients (without the effect) if that is better: a fresh start may
+    find a better optimum of the coefficients alone, which is no evidence for the effect.
+    """
     if not effect.starts:
-        return fit_fn(drops, effects=effects, start=current_fit)   # new parameters from effect.guess
-    best, best_cost = None, math.inf
+        return fit_fn(drops, effects=effects, start=current_fit), current_fit   # new parameters from effect.guess
+    best, best_cost, best_k = None, math.inf, 0
     starts = [current_fit] + [_start_with(current_fit, effect, g, drops) for g in effect.starts]
-    for start in starts:
+    for k, start in enumerate(starts):
         fit = fit_fn(drops, effects=effects, start=start)
         cost = weighted_ssr(fit, drops, noise)[0]
         if not math.isfinite(cost):
             cost = math.inf
         if cost < best_cost or best is None:
-            best, best_cost = fit, cost
-    return best
+            best, best_cost, best_k = fit, cost, k
+    reference = current_fit
+    if best_k > 0:
+        values = {n: float(v) for n, v in zip(best.param_names, best.estimate)
+                  if not n.split("@")[0].startswith(effect.id + ".")}
+        try:
+            alt = fit_fn(drops, effects=list(current_effects), start=values)
+        except (RuntimeError, ValueError, np.linalg.LinAlgError, FloatingPointError, InputError) as exc:
+            log.debug("diagnose: refit of the current model from %s's start failed: %s", effect.id, exc)
+            alt = None
+        reached = alt is not None and all(np.all(np.isfinite(d[c])) for d in residuals_of(alt, drops)
+                                          for c in CHANNELS)
+        if reached and weighted_ssr(alt, drops, noise)[0] < weighted_ssr(current_fit, drops, noise)[0]:
+            reference = alt
+    return best, reference
 
 
 def _test_candidate(drops, fit_fn, current_effects, current_fit, current_aicc, effect, noise, rnd) -> tuple:
@@ -791,7 +810,7 @@ def _test_candidate(drops, fit_fn, current_effects, current_fit, current_aicc, e
     effects = ordered(list(current_effects) + [effect])
     units = dict(zip(effect.param_names, effect.units))
     try:
-        fit = _fit_from_starts(drops, fit_fn, effects, current_fit, effect, noise)
+        fit, reference = _fit_from_starts(drops, fit_fn, effects, current_fit, effect, noise, current_effects)
     except (RuntimeError, ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
         log.warning("diagnose: refit with %s failed: %s", effect.id, exc)
         return CandidateTest(id=effect.id, name=effect.name, explanation=effect.explanation, round=rnd,
@@ -812,7 +831,7 @@ def _test_candidate(drops, fit_fn, current_effects, current_fit, current_aicc, e
         if base in effect.key_params and s > 0 and math.isfinite(s):
             zs.append(abs(v - null[base]) / s)
     z = max(zs) if zs else 0.0
-    delta = _delta_aicc(fit, current_fit, drops, noise)
+    delta = _delta_aicc(fit, reference, drops, noise)
     conf = tuple(confounding(fit, effect, effects))
     significant = bool(delta < DELTA_AICC and z > Z_MIN)
     test = CandidateTest(id=effect.id, name=effect.name, explanation=effect.explanation, round=rnd,
@@ -949,6 +968,8 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
                 f"{t.id} would improve the fit (delta AICc = {t.delta_aicc:.1f}) but {pairs}: the data cannot "
                 f"separate them; {SEPARATING_MEASUREMENT.get(t.id, 'an independent measurement')} would.")})
 
+    # An effect in a confounded group is not claimed, even if a later round found it significant.
+    selected = [sid for sid in selected if not any(sid in c["ids"] for c in confounded)]
     # The final model holds the claimed effects only: a confounded effect helped the search
     # (its structure was not left for another effect to take) but is not claimed, so it must
     # not move the coefficients reported.

@@ -344,7 +344,11 @@ def _noise_from_residuals(model: _Model, sims, rel: list[np.ndarray], n_free: in
     out = []
     for d, sim in enumerate(sims):
         r = model.raw_residual(d, sim) / rel[d]
-        level = np.sqrt(np.nanmean(r**2, axis=1) / dof)
+        ok = np.isfinite(r)
+        count = ok.sum(axis=1)
+        # a channel the model never reached (all NaN: a trial that tumbles) falls back to 1
+        level = np.sqrt(np.where(ok, r, 0.0) ** 2 @ np.ones(r.shape[1]) / np.maximum(count, 1) / dof)
+        level = np.where(count > 0, level, np.nan)
         level = np.where(np.isfinite(level) & (level > 0), level, 1.0)
         out.append(level[:, None] * rel[d])
     return out
