@@ -24,9 +24,9 @@ Three steps, each on the output-error fit of :func:`dropfilm.identify.output_err
    be told apart from them by these data: the effect is reported in ``confounded``
    with the measurement that would separate it, and not claimed in ``selected``
    (it still joins the working model when significant, so that its structure is
-   not mistaken for another effect's). Two candidates whose delta AICc lie within
-   ``RIVAL_AICC`` of each other explain the same mismatch about equally well: the
-   pair is reported confounded and neither is claimed.
+   not mistaken for another effect's). Two significant candidates whose delta AICc
+   lie within ``RIVAL_AICC`` of each other explain the same mismatch about equally
+   well: the pair is reported confounded and neither is claimed.
 
 The delta AICc of a candidate counts each channel's likelihood term at the
 effective sample size of its refit's residuals (n over the integrated
@@ -927,10 +927,9 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
         if not strong:
             break
         best = min(strong, key=lambda t: t.delta_aicc)
-        # Rivals: other candidates that explain the same mismatch about as well (delta AICc
-        # within RIVAL_AICC of the best): the data cannot say which of them it is.
-        rivals = [t for t in tests if t.id != best.id and fits[t.id] is not None and math.isfinite(t.delta_aicc)
-                  and t.delta_aicc < DELTA_AICC and t.delta_aicc - best.delta_aicc < RIVAL_AICC]
+        # Rivals: other significant candidates that explain the same mismatch about as well
+        # (delta AICc within RIVAL_AICC of the best): the data cannot say which of them it is.
+        rivals = [t for t in strong if t.id != best.id and t.delta_aicc - best.delta_aicc < RIVAL_AICC]
         eff = next(e for e in remaining if e.id == best.id)
         current_effects.append(eff)
         current_fit, current_aicc = fits[best.id], best.aicc
@@ -957,8 +956,14 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
                 f"{SEPARATING_MEASUREMENT.get(best.id, 'an independent measurement')[1:]} would separate them.")})
         elif not rivals:
             selected.append(best.id)
-    # Candidates never significant but confounded in their own test: report the group too.
-    for t in decided.values():
+    # Candidates never significant but confounded in their own test (the round in which
+    # they improved the fit most): report the group too.
+    strongest: dict[str, CandidateTest] = {}
+    for rnd_tests in rounds:
+        for t in rnd_tests:
+            if math.isfinite(t.delta_aicc) and (t.id not in strongest or t.delta_aicc < strongest[t.id].delta_aicc):
+                strongest[t.id] = t
+    for t in strongest.values():
         if t.id in selected or any(t.id in c["ids"] for c in confounded):
             continue
         if t.confounded_with and t.delta_aicc < DELTA_AICC:
