@@ -162,12 +162,8 @@ class QuickFit:
 
     @property
     def correlation(self):
-        s = self.std
-        with np.errstate(invalid="ignore", divide="ignore"):
-            r = self.covariance / np.outer(s, s)
-        r = np.where(np.isfinite(r), r, 0.0)
-        np.fill_diagonal(r, 1.0)
-        return r
+        from dropfilm.identify.result import correlation_from_covariance
+        return correlation_from_covariance(self.covariance)
 
     @property
     def coefficients(self):

@@ -119,19 +119,20 @@ def noise_floor(drops: Sequence) -> dict:
     sigma is the RMS of the third differences pooled over the drops, outliers
     beyond 5 median-absolute-deviation sigmas dropped, divided by sqrt(20).
     """
-    out = {}
-    for c in CHANNELS:
-        d = np.concatenate([_third_differences(np.asarray(dr.t_s), np.asarray(dr.frame), np.asarray(getattr(dr, c), float))
-                            for dr in drops])
-        if d.size < 3:
-            out[c] = math.nan
-            continue
-        # RMS of the third differences after dropping outliers (beyond 5 robust sigmas):
-        # about 10 % scatter for 3 drops of 40 frames, against 14 % for the MAD itself.
-        mad = np.median(np.abs(d - np.median(d))) * 1.4826
-        keep = np.abs(d - np.median(d)) <= 5.0 * mad if mad > 0 else np.ones(d.size, bool)
-        out[c] = float(np.sqrt(np.mean(d[keep] ** 2) / 20.0))
-    return out
+    return {c: _floor(drops, lambda dr, c=c: getattr(dr, c)) for c in CHANNELS}
+
+
+def _floor(drops: Sequence, values) -> float:
+    """The noise floor of one channel (``values(drop)`` -> array): see :func:`noise_floor`."""
+    d = np.concatenate([_third_differences(np.asarray(dr.t_s), np.asarray(dr.frame), np.asarray(values(dr), float))
+                        for dr in drops])
+    if d.size < 3:
+        return math.nan
+    # RMS of the third differences after dropping outliers (beyond 5 robust sigmas):
+    # about 10 % scatter for 3 drops of 40 frames, against 14 % for the MAD itself.
+    mad = np.median(np.abs(d - np.median(d))) * 1.4826
+    keep = np.abs(d - np.median(d)) <= 5.0 * mad if mad > 0 else np.ones(d.size, bool)
+    return float(np.sqrt(np.mean(d[keep] ** 2) / 20.0))
 
 
 # ----------------------------------------------------------------- residual tests
@@ -365,12 +366,7 @@ def analyse_length(drops: Sequence) -> ChannelResidual | None:
     ff = [np.asarray(d.frame) for d in drops]
     tt = [np.asarray(d.t_s, float) for d in drops]
     rr = [np.asarray(d.length_m, float) - np.median(d.length_m) for d in drops]
-    d3 = np.concatenate([_third_differences(t, f, np.asarray(d.length_m, float)) for t, f, d in zip(tt, ff, drops)])
-    if d3.size < 3:
-        return None
-    mad = np.median(np.abs(d3 - np.median(d3))) * 1.4826
-    keep = np.abs(d3 - np.median(d3)) <= 5.0 * mad if mad > 0 else np.ones(d3.size, bool)
-    sigma = float(np.sqrt(np.mean(d3[keep] ** 2) / 20.0))
+    sigma = _floor(drops, lambda d: d.length_m)
     if not (math.isfinite(sigma) and sigma > 0):
         return None
     ss = [np.zeros_like(t) for t in tt]

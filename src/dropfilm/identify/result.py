@@ -179,6 +179,17 @@ def collinearity(alpha_deg, alpha_dot, *, warn: bool = True, label: str = "") ->
     return out
 
 
+def correlation_from_covariance(cov: np.ndarray) -> np.ndarray:
+    """Correlation matrix of a covariance (a parameter of zero variance: 0 off the diagonal, 1 on it)."""
+    cov = np.asarray(cov, float)
+    s = np.sqrt(np.clip(np.diag(cov), 0, None))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = cov / np.outer(s, s)
+    r = np.where(np.isfinite(r), r, 0.0)
+    np.fill_diagonal(r, 1.0)
+    return r
+
+
 @dataclass(frozen=True)
 class Identification:
     """The result of an identification (either method).
@@ -250,12 +261,7 @@ class Identification:
     @property
     def correlation(self) -> np.ndarray:
         """Correlation matrix of all parameters (fixed ones: 0 off the diagonal, 1 on it)."""
-        s = self.std
-        with np.errstate(invalid="ignore", divide="ignore"):
-            r = self.covariance / np.outer(s, s)
-        r = np.where(np.isfinite(r), r, 0.0)
-        np.fill_diagonal(r, 1.0)
-        return r
+        return correlation_from_covariance(self.covariance)
 
     @property
     def effect_params(self) -> dict:
