@@ -39,7 +39,10 @@ def test_catalog_has_the_contract_ids_with_units_bounds_and_text(cat):
                 "ejection": ("w0_m_s", "q0_deg_s"), "frame-rate": ("frame_rate_hz", "drift_hz_per_s"),
                 "aircraft-motion": ("az_m_s2", "pitch_rate_deg_s")}
     for eid, names in contract.items():
-        assert cat[eid].param_names == names
+        assert cat[eid].param_names[:len(names)] == names       # the contract's, first
+    # the pivot of the aircraft's pitch is a nuisance parameter: fitted, not a key
+    assert cat["aircraft-motion"].param_names[2:] == ("pivot_x_m", "pivot_z_m")
+    assert cat["aircraft-motion"].key_params == ("az_m_s2", "pitch_rate_deg_s")
     for e in cat.values():
         assert len(e.explanation) > 60 and e.name
         k = len(e.param_names)
@@ -125,16 +128,40 @@ def test_aircraft_motion_measure(cat):
     sim = _sim()
     t2 = T[None, :]
     az, rate = -2.0, 3.0
-    x, z, th = am.measure(T, t2, sim.x_m, sim.z_m, sim.theta_deg, np.array([[az, 0.0]]), U)
+    x, z, th = am.measure(T, t2, sim.x_m, sim.z_m, sim.theta_deg, np.array([[az, 0.0, 0.0, 0.0]]), U)
     np.testing.assert_allclose(z, sim.z_m - 0.5 * az * T**2, atol=1e-12)      # aircraft rose: store looks lower
     np.testing.assert_allclose(x, sim.x_m, atol=1e-12)
-    x, z, th = am.measure(T, t2, sim.x_m, sim.z_m, sim.theta_deg, np.array([[0.0, rate]]), U)
+    x, z, th = am.measure(T, t2, sim.x_m, sim.z_m, sim.theta_deg, np.array([[0.0, rate, 0.0, 0.0]]), U)
     phi = np.radians(rate) * T
     np.testing.assert_allclose(th, sim.theta_deg - rate * T, atol=1e-12)     # nose-down aircraft: store looks nose-up
     # In axes turned nose-down by phi, a store below the aircraft appears ahead by z sin(phi).
     xr = sim.x_m - U * T
     np.testing.assert_allclose(x - U * T, xr * np.cos(phi) + sim.z_m * np.sin(phi), atol=1e-12)
     np.testing.assert_allclose(z, -xr * np.sin(phi) + sim.z_m * np.cos(phi), atol=1e-12)
+
+
+def test_aircraft_motion_pivot_matches_the_renderers_rigid_aircraft(cat):
+    # The renderer (synth.physics, written independently) moves the roundel as a point of
+    # a rigid aircraft pitching about its c.g.; what a perfect reader then measures,
+    # reduced to the release c.g. as dropfilm.reduce does, must be the effect's measure
+    # with the pivot at (aircraft c.g. - store release c.g.).
+    from synth.physics import AIRCRAFT_CG_M, STORE_RELEASE_CG_M, aircraft_pose
+    am = cat["aircraft-motion"]
+    sim = _sim()
+    az, rate = -3.0, -1.5
+    roundel, phi = aircraft_pose(T, {"aircraft-motion": {"az_m_s2": az, "pitch_rate_deg_s": rate}})
+    r0 = np.array(STORE_RELEASE_CG_M)
+    S = r0 + np.stack([sim.x_m[0] - U * T, sim.z_m[0]], -1)                 # store c.g., formation frame
+    c, s = np.cos(phi), np.sin(phi)
+    d = S - roundel
+    body = np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], -1) - r0
+    pivot = np.array(AIRCRAFT_CG_M) - r0
+    x, z, th = am.measure(T, T[None, :], sim.x_m, sim.z_m, sim.theta_deg, np.array([[az, rate, *pivot]]), U)
+    np.testing.assert_allclose(x[0] - U * T, body[:, 0], atol=1e-12)
+    np.testing.assert_allclose(z[0], body[:, 1], atol=1e-12)
+    # and the pivot matters: about the release point instead, the error is over 10 mm
+    x0, z0, _ = am.measure(T, T[None, :], sim.x_m, sim.z_m, sim.theta_deg, np.array([[az, rate, 0, 0]]), U)
+    assert np.max(np.hypot(x0[0] - U * T - body[:, 0], z0[0] - body[:, 1])) > 0.010
 
 
 def test_interference_decays_with_the_separation_from_release(cat):

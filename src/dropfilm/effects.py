@@ -191,23 +191,33 @@ class AircraftMotion(Effect):
     """The reference aircraft accelerates (az, down positive) and pitches (nose-down positive).
 
     The film measures the store relative to the aircraft (roundel and reference
-    edge), so the motion enters the measurement, not the store's dynamics:
-    the aircraft has moved down by az t^2 / 2 and turned nose-down by
-    phi = pitch_rate t, so the store's position relative to its release point,
-    (x - U t, z - az t^2/2), is seen in axes turned by phi, and its angle as
-    theta - phi. The rotation is taken about the release point (the roundel's
-    offset from the store at release is not known to the model); for phi of a
-    few degrees and offsets under a metre this differs by a few mm at most.
+    edge), so the motion enters the measurement, not the store's dynamics. The
+    aircraft's c.g. moves down by az t^2 / 2 and the aircraft turns nose-down by
+    phi = pitch_rate t about that c.g., the pivot, at (pivot_x, pivot_z) from the
+    store's c.g. at release (aircraft axes, metres; an aircraft carries its stores
+    close under its c.g., but where exactly is not in film.toml, so the pivot is
+    fitted). A point fixed to the aircraft at b (relative to the release c.g.) is
+    then at P + A(t) + R(phi) (b - P), with A = (0, az t^2/2), and the store at s
+    (its position relative to the release point in the pre-release flight
+    frame, (x - U t, z)) is measured at
+
+        b = R(-phi) (s - A) + (I - R(-phi)) P,    theta_film = theta - phi.
+
+    The pivot term is about phi |P|: for 1.5 deg/s over 0.6 s and a pivot a metre
+    away, 15 mm, well above the reader's noise; it vanishes with the pitch rate,
+    and then the pivot is not identifiable (it is not a key parameter).
     """
 
     def measure(self, t_nominal, t_true, x, z, theta_deg, p, U):
         az = _col(p, 0)[:, None]
         phi = np.radians(_col(p, 1))[:, None] * t_true               # aircraft pitch, rad, nose-down
+        px = _col(p, 2)[:, None] if p.shape[1] > 2 else 0.0
+        pz = _col(p, 3)[:, None] if p.shape[1] > 3 else 0.0
         x_rel = x - U * t_true
         z_rel = z - 0.5 * az * t_true**2
         c, s = np.cos(phi), np.sin(phi)
-        x_film = c * x_rel + s * z_rel                                # along the turned nose axis
-        z_film = -s * x_rel + c * z_rel                               # along the turned "down" axis
+        x_film = c * x_rel + s * z_rel + (1.0 - c) * px - s * pz      # along the turned nose axis
+        z_film = -s * x_rel + c * z_rel + s * px + (1.0 - c) * pz     # along the turned "down" axis
         return U * t_true + x_film, z_film, theta_deg - np.degrees(phi)
 
 
@@ -308,10 +318,14 @@ def catalog(cfg: FilmConfig, *, reference_cm: Sequence[float] | None = None) -> 
         AircraftMotion(
             id="aircraft-motion", name="aircraft motion",
             explanation="Positions are measured relative to the aircraft; after it sheds the store's "
-                        "weight it rises (az < 0) and may pitch, which the film shows as an extra "
-                        "-az t^2/2 in z and -pitch_rate t in theta.",
-            param_names=("az_m_s2", "pitch_rate_deg_s"), units=("m/s^2", "deg/s"), guess=(0.0, 0.0),
-            lower=(-10.0, -20.0), upper=(10.0, 20.0), shared=False),
+                        "weight it rises (az < 0) and may pitch about its c.g., which the film shows as "
+                        "an extra -az t^2/2 in z, -pitch_rate t in theta and a drift of the store "
+                        "that grows with the pitch angle times the distance of the aircraft's c.g. "
+                        "(the pivot, fitted) from the store.",
+            param_names=("az_m_s2", "pitch_rate_deg_s", "pivot_x_m", "pivot_z_m"),
+            units=("m/s^2", "deg/s", "m", "m"), guess=(0.0, 0.0, 0.0, 0.0),
+            lower=(-10.0, -20.0, -5.0, -5.0), upper=(10.0, 20.0, 5.0, 5.0), shared=False,
+            key=("az_m_s2", "pitch_rate_deg_s")),
         ApparentMass(
             id="apparent-mass", name="apparent mass",
             explanation="Accelerating the store also accelerates the air around it: non-circulatory "
