@@ -35,6 +35,7 @@ import cv2
 import numpy as np
 
 from dropfilm.locate.edges import EdgeFit, column_profiles, fit_edges_shared_shape, fit_erf_edges, robust_line
+from dropfilm.locate.uncertainty import integrated_time, residual_acf, sandwich_variance
 
 
 # below this cylinder radius (px; measured: it helps at 8.4 px, the 640 x 480 fixtures, not at 10.5 px) the limb's shading curves appreciably within the edge fit's
@@ -81,6 +82,10 @@ class StoreFit:
     tail_lines: CapLines | None = None
     nose_lines: CapLines | None = None
     var_across: float = float("nan")        # px^2: the mid-line's variance across the axis at the tail
+    sigma_tail_along: float = float("nan")  # px: the tail vertex along the axis
+    sigma_nose_along: float = float("nan")  # px: the nose vertex along the axis
+    edge_rho: np.ndarray | None = None       # the long edges' residual autocorrelation (lags in columns)
+    edge_tau: float = 1.0                    # the variance inflation applied for it (integrated time)
 
 
 @dataclass(frozen=True)
@@ -256,6 +261,14 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
     lb = robust_line(u_b[cyl], v_b[cyl], f_b.sigma_x0[cyl])
     if lt is None or lb is None:
         return StoreFailure("no-store")
+    # neighbouring columns see the same (spatially correlated) grain: the line fits' formal
+    # covariances are inflated by their residuals' integrated autocorrelation along the edge
+    # (both edges' residual autocorrelations averaged: one factor for the frame, which leaves the
+    # two edges' relative weights as they were; FilmReader.finish pools it over the film)
+    edge_rho = 0.5 * (_edge_acf(lt, u_t[cyl], v_t[cyl], f_t.sigma_x0[cyl], step)
+                      + _edge_acf(lb, u_b[cyl], v_b[cyl], f_b.sigma_x0[cyl], step))
+    edge_tau = integrated_time(edge_rho)
+    lt, lb = replace(lt, cov=lt.cov * edge_tau), replace(lb, cov=lb.cov * edge_tau)
     wt, wb = 1.0 / lt.cov[1, 1], 1.0 / lb.cov[1, 1]
     m = (lt.slope * wt + lb.slope * wb) / (wt + wb)
     var_m = 1.0 / (wt + wb)
@@ -298,10 +311,31 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
                     sigma_phi_deg=float(np.degrees(np.sqrt(var_m) / (1 + m * m))),
                     sigma_length=float(np.hypot(sig_st, sig_sn)), quality=quality, blur=blur, snr=snr,
                     n_edge_points=n_pts, axis_pose=axis_pose, tail_lines=tail_lines, nose_lines=nose_lines,
-                    var_across=float(var_across))
+                    var_across=float(var_across), sigma_tail_along=float(sig_st), sigma_nose_along=float(sig_sn),
+                    edge_rho=edge_rho, edge_tau=float(edge_tau))
 
 
-def refit_caps(fit: StoreFit, tail_ratio: float, nose_ratio: float) -> StoreFit:
+EDGE_ACF_SPAN_PX = 8.0     # lags (px along the edge) over which the edge residuals' autocorrelation is summed
+
+
+def _edge_acf(line, u, v, sig, step: int) -> np.ndarray:
+    """The autocorrelation of a line fit's normalised residuals along its edge (columns ``step``
+    px apart) at lags up to EDGE_ACF_SPAN_PX: its integrated time is the factor by which
+    correlated edge errors inflate the variance of the line's parameters over the formal
+    (independent-points) covariance."""
+    lags = max(1, int(np.ceil(EDGE_ACF_SPAN_PX / step)))
+    inl = line.inliers
+    if np.count_nonzero(inl) < 10:
+        out = np.zeros(lags + 1)
+        out[0] = 1.0
+        return out
+    u, v, sig = u[inl], v[inl], np.maximum(sig[inl], 1e-4)
+    idx = np.round((u - u.min()) / step).astype(int)
+    return residual_acf([(idx, (v - line.at(u)) / sig)], lags)
+
+
+def refit_caps(fit: StoreFit, tail_ratio: float, nose_ratio: float, *, residuals: dict | None = None,
+               rho: dict | None = None) -> StoreFit:
     """The same frame's fit with the caps' semi-axes known: a = ratio x apparent length.
 
     The store is rigid, so its caps' semi-axes are a fixed fraction of its length (both
@@ -309,25 +343,46 @@ def refit_caps(fit: StoreFit, tail_ratio: float, nose_ratio: float) -> StoreFit:
     frames together (:meth:`dropfilm.locate.track.FilmReader.finish`) that fraction is
     known far better than one frame's near-vertex lines see it, and with a known the
     vertex is no longer correlated with it. Refits the stored crossings; no image needed.
+
+    ``residuals`` (a dict), if given, receives each cap's normalised residuals on its line
+    grid ("tail", "nose": (line index, residual) of the lines used), from which the film's
+    line-to-line autocorrelation is estimated (:func:`dropfilm.locate.uncertainty.residual_acf`).
+    ``rho`` ({"tail": acf, "nose": acf}), if given: the vertices' standard errors are the
+    sandwich estimate with that correlation between the crossings of neighbouring lines
+    (:func:`dropfilm.locate.uncertainty.sandwich_variance`) instead of the formal ones,
+    which assume independent lines (they are 1 px apart; the grain is correlated over ~2 px).
     """
     if fit.tail_lines is None or fit.nose_lines is None or fit.axis_pose is None:
         return fit
     s_t0 = float(np.dot(np.array([fit.pose.tail_u, fit.pose.tail_v]) - fit.axis_pose.point(0.0), fit.axis_pose.e))
     L = fit.pose.length
+    info = {"tail": {}, "nose": {}}
     for _ in range(2):
-        tail = _fit_cap(fit.tail_lines, tail_ratio * L, fixed_a=True)
-        nose = _fit_cap(fit.nose_lines, nose_ratio * L, fixed_a=True)
+        tail = _fit_cap(fit.tail_lines, tail_ratio * L, fixed_a=True, out=info["tail"])
+        nose = _fit_cap(fit.nose_lines, nose_ratio * L, fixed_a=True, out=info["nose"])
         if tail is None or nose is None:
             return fit
         L = nose[0] - tail[0]
     (s_tail, sig_st, a_t), (s_nose, sig_sn, a_n) = tail, nose
     if abs(s_tail - s_t0) > 3.0 * max(fit.sigma_tail, 0.1) + 0.5:
         return fit                                 # the free fit is far off: keep it
+    sigmas = []
+    for key, lines, sig0 in (("tail", fit.tail_lines, sig_st), ("nose", fit.nose_lines, sig_sn)):
+        d = info[key]
+        idx = np.round(lines.n - lines.n.min()).astype(int)
+        use = d["w"] > 0
+        if residuals is not None:
+            residuals[key] = (idx[use], d["r"][use])
+        if rho is not None and rho.get(key) is not None and np.count_nonzero(use) >= 2:
+            var = sandwich_variance(d["A"], d["w"] / lines.sig**2, lines.sig, idx, rho[key], d["scale2"])
+            sig0 = float(np.sqrt(max(var[0, 0], 0.0)))
+        sigmas.append(sig0)
+    sig_st, sig_sn = sigmas
     tail_pt = fit.axis_pose.point(s_tail)
     pose = replace(fit.pose, tail_u=float(tail_pt[0]), tail_v=float(tail_pt[1]), length=float(L),
                    tail_a=float(a_t), nose_a=float(a_n))
     return replace(fit, pose=pose, sigma_tail=float(np.sqrt(0.5 * (sig_st**2 + fit.var_across))),
-                   sigma_length=float(np.hypot(sig_st, sig_sn)))
+                   sigma_length=float(np.hypot(sig_st, sig_sn)), sigma_tail_along=sig_st, sigma_nose_along=sig_sn)
 
 
 def _coarse_end(gray, pose: StorePose, s_end: float, direction: float, span: float) -> float:
@@ -397,10 +452,11 @@ def _cap_lines(gray, pose: StorePose, s_end: float, a_guess: float, direction: f
                     ok=ok, radius=float(b), blur=float(blur))
 
 
-def _fit_cap(lines: CapLines, a_guess: float, fixed_a: bool = False):
+def _fit_cap(lines: CapLines, a_guess: float, fixed_a: bool = False, out: dict | None = None):
     """Fit the ellipse s(n) = s_v - direction a (1 - sqrt(1 - n^2 / b^2)) to a cap's crossings.
 
-    Returns (s_vertex, sigma_s, semi-axis a) or None.
+    Returns (s_vertex, sigma_s, semi-axis a) or None. ``out`` (a dict), if given, receives the
+    final design matrix, weights and normalised residuals (for :func:`refit_caps`'s sandwich errors).
     """
     b, blur, direction, n = lines.radius, lines.blur, lines.direction, lines.n
     ok, sig, s_obs = lines.ok, lines.sig, lines.s_obs
@@ -442,6 +498,8 @@ def _fit_cap(lines: CapLines, a_guess: float, fixed_a: bool = False):
     s_v = float(p[0])
     chi2 = float(np.sum(w * (y - A @ p) ** 2) / max(np.count_nonzero(w) - A.shape[1], 1))
     var_v = cov[0, 0] * max(chi2, 1.0)
+    if out is not None:
+        out.update(A=A, w=w * sig**2, r=(y - A @ p) / sig, scale2=max(chi2, 1.0))
     return s_v, float(np.sqrt(max(var_v, 0.0))), a
 
 

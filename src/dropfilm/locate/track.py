@@ -20,12 +20,17 @@ from dropfilm.config import FilmConfig
 from dropfilm.locate import axis as axis_mod
 from dropfilm.locate import roundel as roundel_mod
 from dropfilm.locate import store as store_mod
+from dropfilm.locate import uncertainty
 from dropfilm.trajectory import FrameMeasurement
 
 log = logging.getLogger(__name__)
 
 
 MIN_FRAMES_FOR_CAPS = 4      # frames measured before the film's cap shape is trusted over one frame's
+CAP_ACF_LAGS = 6             # cap lines (1 px apart) over which their residuals' autocorrelation is estimated
+FUSE_GATE = 2.5              # a frame's length agrees with the film's within this many standard errors
+FUSE_DEGREE = 1                # ... by a local weighted line (zoom drift and yaw are slow)
+FUSE_HALF_FRAMES = 12        # the film's length at a frame is predicted from the frames within +- this many
 
 
 def _wrap_deg(a: float) -> float:
@@ -239,28 +244,138 @@ class FilmReader:
         return rt, rn
 
     def finish(self, measurements: list[FrameMeasurement]) -> list[FrameMeasurement]:
-        """Refit every measured frame's tail and nose with the film's cap shape (the store is rigid).
+        """Refit every measured frame's tail and nose with the film's cap shape (the store is rigid),
+        give them honest standard errors, and fuse the tail with the nose along the axis.
 
-        One frame's near-vertex outline sees its cap's semi-axis only weakly, and the vertex
-        estimate is correlated with it; with the semi-axes fixed at their median fraction of
-        the length over the film (:func:`dropfilm.locate.store.refit_caps`) the tail point and
-        the length are markedly more precise. Uses the crossings kept from each frame's fit
-        (no pixels are kept). Measurements of frames not measured by this reader pass through.
+        1. One frame's near-vertex outline sees its cap's semi-axis only weakly, and the vertex
+           estimate is correlated with it; with the semi-axes fixed at their median fraction of
+           the length over the film (:func:`dropfilm.locate.store.refit_caps`) the tail point and
+           the length are markedly more precise.
+        2. The cap lines are 1 px apart and see the same grains: the autocorrelation of their
+           residuals from line to line, pooled over the film's frames, gives the vertices'
+           sandwich standard errors (:mod:`dropfilm.locate.uncertainty`).
+        3. The store is rigid: where a frame's length agrees with the film's (its neighbours')
+           length within its noise, the nose minus the film's length is a second measurement
+           of the tail along the axis, and the two are combined by their variances
+           (:meth:`_fuse_tails`). The apparent length and the gate stay as measured.
+
+        Uses the crossings kept from each frame's fit (no pixels are kept). Measurements of
+        frames not measured by this reader pass through.
         """
         ratios = self.cap_ratios()
         if ratios is None:
             return list(measurements)
+        todo = {m.frame: self.store_fits[m.frame] for m in measurements
+                if m.frame in self.store_fits and not m.reason and np.isfinite(m.tail_u_px)}
+        todo = self._pool_edge_correlation(todo)
+        pooled: dict[str, list] = {"tail": [], "nose": []}
+        for fit in todo.values():
+            res: dict = {}
+            store_mod.refit_caps(fit, *ratios, residuals=res)
+            for key, seq in res.items():
+                pooled[key].append(seq)
+        rho = {key: uncertainty.residual_acf(seqs, CAP_ACF_LAGS) if seqs else None for key, seqs in pooled.items()}
+        refit = {f: store_mod.refit_caps(fit, *ratios, rho=rho) for f, fit in todo.items()}
+        fused = self._fuse_tails(refit)
         out = []
         for m in measurements:
-            fit = self.store_fits.get(m.frame)
-            if fit is None or m.reason or not np.isfinite(m.tail_u_px):
+            if m.frame not in refit:
                 out.append(m)
                 continue
-            new = store_mod.refit_caps(fit, *ratios)
+            new = refit[m.frame]
             p = new.pose
-            out.append(replace(m, tail_u_px=p.tail_u, tail_v_px=p.tail_v, length_px=p.length,
-                               sigma_tail_px=new.sigma_tail, sigma_length_px=new.sigma_length))
+            tail_u, tail_v, sigma_tail = p.tail_u, p.tail_v, new.sigma_tail
+            if m.frame in fused:
+                tail_u, tail_v, sigma_tail = fused[m.frame]
+            # the axis sigma: the store's part with the film's edge correlation, the fuselage edge's as measured
+            old_phi = self.store_fits[m.frame].sigma_phi_deg
+            sig_ref2 = max(m.sigma_axis_deg**2 - old_phi**2, 0.0)
+            out.append(replace(m, tail_u_px=tail_u, tail_v_px=tail_v, length_px=p.length,
+                               sigma_tail_px=sigma_tail, sigma_length_px=new.sigma_length,
+                               sigma_axis_deg=float(np.sqrt(new.sigma_phi_deg**2 + sig_ref2))))
         return out
+
+    @staticmethod
+    def _pool_edge_correlation(fits: dict[int, store_mod.StoreFit]) -> dict[int, store_mod.StoreFit]:
+        """Each frame's long-edge variances (axis angle, the mid-line across the axis) inflated by the
+        film's edge-residual autocorrelation (the mean of the frames') instead of the frame's own: the
+        grain's correlation is the film's, and one frame's estimate of it would add noise to the
+        frames' relative weights."""
+        rhos = [f.edge_rho for f in fits.values() if f.edge_rho is not None]
+        if not rhos or len({len(r) for r in rhos}) != 1:
+            return fits
+        tau = uncertainty.integrated_time(np.mean(rhos, axis=0))
+        out = {}
+        for k, f in fits.items():
+            r = tau / f.edge_tau if f.edge_rho is not None else 1.0
+            out[k] = replace(f, sigma_phi_deg=f.sigma_phi_deg * np.sqrt(r), var_across=f.var_across * r,
+                             edge_tau=tau)
+        return out
+
+    @staticmethod
+    def _fuse_tails(fits: dict[int, store_mod.StoreFit]) -> dict[int, tuple]:
+        """The tail along the axis combined with the nose minus the film's length: frame -> (u, v, sigma).
+
+        The store is rigid, so its apparent length changes only smoothly from frame to frame
+        (zoom drift, out-of-plane yaw, both slow). The film's length at a frame, L_i, is
+        predicted from the other frames' lengths by a weighted local quadratic in the frame
+        number (+- FUSE_HALF_FRAMES; leave-one-out, so that the frame's own error is not in
+        it), frames disagreeing with their neighbours by more than FUSE_GATE of their noise
+        left out. (The roundel's diameter is not used for the zoom: its error drifts by
+        ~5e-4 over a film, 0.2 px of a 400 px store.) A frame whose length agrees with L_i
+        within FUSE_GATE of the noise of their difference has its tail moved along the axis
+        by the variance-weighted share of the difference: tail + f (length - L_i) e,
+        f = var_tail / (var_tail + var_nose + var_L_i), and its along-axis variance becomes
+        the combination's. Frames that do not agree (a yaw setting in, a bad fit) keep their
+        measured tail. Tail-nose correlation is neglected (measured -0.15..+0.1).
+        """
+        frames = [f for f in sorted(fits) if np.isfinite(fits[f].sigma_tail_along)
+                  and np.isfinite(fits[f].sigma_nose_along)]
+        if len(frames) < MIN_FRAMES_FOR_CAPS + 1:
+            return {}
+        fr = np.array(frames, float)
+        ell = np.array([fits[f].pose.length for f in frames])
+        st = np.array([fits[f].sigma_tail_along for f in frames])
+        sn = np.array([fits[f].sigma_nose_along for f in frames])
+        sl2 = st**2 + sn**2
+        keep = np.ones(len(frames), bool)
+        for _ in range(3):
+            pred, var_pred = _predict_loo(fr, ell, sl2, keep, FUSE_HALF_FRAMES)
+            agree = np.isfinite(pred) & (np.abs(ell - pred) < FUSE_GATE * np.sqrt(sl2 + var_pred))
+            if np.array_equal(agree, keep):
+                break
+            keep = agree
+        out = {}
+        for i, f in enumerate(frames):
+            if not agree[i]:
+                continue
+            fit = fits[f]
+            var_n = sn[i] ** 2 + var_pred[i]
+            share = st[i] ** 2 / (st[i] ** 2 + var_n)
+            t = np.array([fit.pose.tail_u, fit.pose.tail_v]) + share * (ell[i] - pred[i]) * fit.pose.e
+            var_along = st[i] ** 2 * var_n / (st[i] ** 2 + var_n)
+            out[f] = (float(t[0]), float(t[1]), float(np.sqrt(0.5 * (var_along + fit.var_across))))
+        return out
+
+
+def _predict_loo(x: np.ndarray, y: np.ndarray, var: np.ndarray, use: np.ndarray, half: float):
+    """At every x_i, y predicted from the other used points within +-half by a weighted (1 / var)
+    local quadratic (linear or constant with few points; at least 4 points), and the variance of
+    the prediction (formal: the points' variances taken as known)."""
+    pred, vp = np.full(len(x), np.nan), np.full(len(x), np.nan)
+    for i, x0 in enumerate(x):
+        sel = use & (np.abs(x - x0) <= half)
+        sel[i] = False
+        k = int(np.count_nonzero(sel))
+        if k < MIN_FRAMES_FOR_CAPS:
+            continue
+        deg = min(FUSE_DEGREE, 2 if k >= 8 else 1 if k >= 5 else 0)
+        X = np.vander((x[sel] - x0) / half, deg + 1)
+        w = 1.0 / var[sel]
+        M = np.linalg.inv((X * w[:, None]).T @ X)
+        coef = M @ ((X * w[:, None]).T @ y[sel])
+        pred[i], vp[i] = coef[-1], M[-1, -1]
+    return pred, vp
 
 
 def draw_overlay(image_gray: np.ndarray, result: FrameResult) -> np.ndarray:
