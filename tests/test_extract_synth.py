@@ -64,13 +64,14 @@ def test_mild_film_accuracy(mild_films, tmp_path, which):
     assert e["centre"] < 0.05          # target; measured ~0.015
     assert e["psi"] < 0.005            # ~900 fuselage edge points: ~0.001 deg
     assert e["axis"] < 0.03            # target 0.02; measured 0.013-0.022 over 6 frames
-    assert e["tail"] < 0.16            # measured 0.117-0.127 (target 0.1, see the xfail below)
+    assert e["tail"] < 0.16            # measured 0.110-0.130 with the nose fusion (0.120-0.133 without; target 0.1, xfail below)
     assert e["length"] < 0.2           # the target; measured 0.14-0.15 (caps refitted with the film's shape)
 
 
-@pytest.mark.xfail(strict=True, reason="tail 0.1 px not reached under 3 % coarse grain: the Cramer-Rao bound "
-                                       "of the along-axis vertex alone is ~0.08 px with the cap shape known "
-                                       "(~0.10 px with it free), benchmarks/bench_extract.py")
+@pytest.mark.xfail(strict=True, reason="tail 0.1 px not reached on 6 frames (0.110 px: the nose fusion of "
+                                       "FilmReader.finish predicts a frame's length from too few neighbours); "
+                                       "16 frames: 0.078-0.084 px, tests/test_reader_fusion.py, "
+                                       "benchmarks/bench_extract.py")
 def test_mild_film_meets_issue_targets(mild_films, tmp_path):
     _, e = _errors(mild_films[0], tmp_path)
     assert e["tail"] < 0.1 and e["length"] < 0.2

@@ -8,11 +8,15 @@ C_L, C_M) are compared with the bound the identification reports (the RMS over t
 points of its C_L, C_M standard deviation), pooled over the seeds as in
 tests/test_identify.py: a single seed's ratio scatters (few effective degrees of freedom).
 The issue's target is 1.5x. Measured (benchmarks/bench_reader_identify.py --seeds 3):
-C_L 1.06x the white and 1.06x the coloured bound; C_M 1.96x white, 1.79x coloured (seed 0
-alone 3.0x, seeds 1-2 1.06x and 0.65x). The reader's per-frame sigmas are optimistic
-(axis ~3x, tail ~1.5-2x), and its errors are correlated frame to frame (slowly varying
-pixel-phase and shading biases), which the white bound cannot see; so the C_M target is
-kept as a strict xfail, and the measured level is asserted.
+C_L 1.05x the white and 1.05x the coloured bound; C_M 1.94x white, 1.77x coloured (seed 0
+alone 3.0x, seeds 1-2 ~1x and 0.65x). The reader's sigmas are now corrected for the
+grain's spatial correlation (edge and cap-line residual autocorrelation, pooled over the
+film: axis ~1.3-1.9x optimistic instead of ~3x, tail and length ~1.0-1.3x), but the
+identification uses them only as relative weights within a drop and channel, scaled by
+the residual noise, so that correction barely moves these ratios (1.96 / 1.79 before it);
+what remains is the reader's frame-to-frame correlated error (seed 0's clean-a axis
+error 0.018 deg against 0.011 deg sigma), which the white bound cannot see. So the C_M
+target is kept as a strict xfail, and the measured level is asserted.
 """
 
 from __future__ import annotations
@@ -54,7 +58,7 @@ def test_cl_within_1p5_bound(runs):
 
 def test_cm_measured_level(runs):
     p = pooled(runs)
-    assert p["cm_coloured"] <= 2.2 and p["cm_white"] <= 2.4, p        # measured 1.79 / 1.96
+    assert p["cm_coloured"] <= 2.2 and p["cm_white"] <= 2.4, p        # measured 1.77 / 1.94
     for r in runs:
         assert r["cm_white"] < 0.1 * r["spread"]["cm"], r
 
