@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from dropfilm.locate.edges import column_profiles, fit_erf_edges, robust_line
+from dropfilm.locate.edges import column_profiles, fit_erf_edges, median, robust_line
 
 
 @dataclass(frozen=True)
@@ -100,9 +100,9 @@ def refine_reference_edge(gray: np.ndarray, v_mid: float, slope: float, *, half:
     u = cols[inside].astype(float)
     v = first[inside] + fit.x0
     ok = fit.ok
-    sgn = np.sign(np.median(fit.contrast[ok])) if sign is None and np.any(ok) else sign
+    sgn = np.sign(median(fit.contrast[ok])) if sign is None and np.any(ok) else sign
     ok &= np.sign(fit.contrast) == sgn
-    strong = np.abs(fit.contrast) > 0.4 * np.median(np.abs(fit.contrast[ok])) if np.any(ok) else ok
+    strong = np.abs(fit.contrast) > 0.4 * median(np.abs(fit.contrast[ok])) if np.any(ok) else ok
     ok &= strong
     if np.count_nonzero(ok) < 10:
         return EdgeFailure("no-aircraft-edge")
@@ -115,7 +115,7 @@ def refine_reference_edge(gray: np.ndarray, v_mid: float, slope: float, *, half:
     return EdgeLine(u_mid=u_mid, v_mid=float(line.at(u_mid)), slope=line.slope,
                     sigma_angle_deg=float(np.degrees(sig_slope / (1 + line.slope**2))), sign=float(sgn),
                     n_points=int(np.count_nonzero(line.inliers)), u_span=(float(uk.min()), float(uk.max())),
-                    quality=float(np.clip(q, 0, 1)), blur=float(np.median(fit.s[ok])), half=int(half))
+                    quality=float(np.clip(q, 0, 1)), blur=float(median(fit.s[ok])), half=int(half))
 
 
 def locate_reference_edge(gray: np.ndarray, *, exclude=None, max_roll_deg: float = 6.0):

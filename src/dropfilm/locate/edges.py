@@ -42,29 +42,50 @@ class EdgeFit:
     curve: np.ndarray | None = None
 
 
-def _solve_lists(A: list, b: list) -> list:
+def median(a) -> float:
+    """``np.median`` of an array's values (the same number, bit for bit; NaN if any is NaN).
+
+    ``np.median`` costs some 20 us of Python overhead per call, which dominates for the
+    few-hundred-element arrays of the robust fits (many calls per frame); this is a
+    partition and the mean of the middle one or two values, as ``np.median`` computes it.
+    """
+    v = np.asarray(a)
+    if v.ndim != 1:
+        v = v.ravel()
+    n = v.size
+    if n == 0 or v.dtype.kind not in "fiu":
+        return np.median(v)
+    if v.dtype.kind != "f":
+        v = v.astype(np.float64)
+    h = n // 2
+    part = np.partition(v, [h - 1, h, n - 1] if n % 2 == 0 else [h, n - 1])
+    if part[-1] != part[-1]:          # NaN sorts last
+        return part[-1]
+    return part[h] if n % 2 else (part[h - 1] + part[h]) / 2
+
+
+def _solve_lists(A, b) -> list:
     """Gaussian elimination of n x n systems given as nested lists of (E,) arrays.
 
     Vectorised over E (much faster than a batched LAPACK call for n = 4); a
-    singular system gives non-finite entries, which the callers reject.
+    singular system gives non-finite entries, which the callers reject. ``A`` may
+    also be an (n, n, E) array and ``b`` an (n, E) array (neither is modified).
     """
-    n = len(b)
-    M = [[A[i][j].copy() for j in range(n)] for i in range(n)]
-    x = [b[i].copy() for i in range(n)]
+    M = np.array(A, float)             # (n, n, E), a copy
+    x = np.array(b, float)             # (n, E), a copy
+    n = len(x)
     with np.errstate(invalid="ignore", divide="ignore"):
-        for k in range(n):
-            inv = 1.0 / M[k][k]
-            for i in range(k + 1, n):
-                f = M[i][k] * inv
-                for j in range(k + 1, n):
-                    M[i][j] -= f * M[k][j]
-                x[i] -= f * x[k]
+        for k in range(n - 1):
+            # eliminate column k below the pivot, all rows at once
+            f = M[k + 1:, k] * (1.0 / M[k, k])                  # (n-k-1, E)
+            M[k + 1:, k + 1:] -= f[:, None, :] * M[k, k + 1:][None, :, :]
+            x[k + 1:] -= f * x[k]
         for k in range(n - 1, -1, -1):
             acc = x[k]
             for j in range(k + 1, n):
-                acc = acc - M[k][j] * x[j]
-            x[k] = acc / M[k][k]
-    return x
+                acc = acc - M[k, j] * x[j]
+            x[k] = acc / M[k, k]
+    return list(x)
 
 
 def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, iterations: int = 4,
@@ -110,62 +131,77 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
     names = (["a", "c", "x0"] + ([] if fix_s else ["s"]) + (["d"] if free_d else [])
              + (["q"] if free_q else []))
     npar = len(names)
+    col = {nm: i for i, nm in enumerate(names)}
+    # the Jacobian columns d model / d (a, c, x0[, s][, d][, q]) as one (npar, J, E) array, so
+    # that the normal equations are one contraction (column "a" is all ones)
+    Jm = np.empty((npar, J, E))
+    Jm[0] = 1.0
+    has_d = free_d or fixed_d
     for it in range(iterations + 1):
-        z = (X - x0) / s
-        phi = 0.5 * (1.0 + erf(z * (1.0 / _SQRT2)))
-        dens = _INV_SQRT2PI * np.exp(-0.5 * z * z)
+        y = X - x0
+        z = y / s
+        phi = erf(z * (1.0 / _SQRT2))
+        phi += 1.0
+        phi *= 0.5
+        dens = z * -0.5
+        dens *= z
+        np.exp(dens, out=dens)
+        dens *= _INV_SQRT2PI
+        dcs = dens * (-c / s)                     # d model / d x0 of the step
+        Jm[1] = phi
         if use_q:
-            y = X - x0
             rampc = y * phi + s * dens
             parab = 0.5 * ((y * y + s * s) * phi + y * s * dens)
             r = P - (a + c * phi + d * rampc + qc * parab)
             # d/dx0 of the blurred parabola is minus the blurred ramp; d/ds of a blurred f is s (f'' blurred)
-            jac = {"c": phi, "x0": dens * (-c / s) - d * phi - qc * rampc,
-                   "s": dens * (-c / s) * z + d * dens + qc * s * phi, "d": rampc, "q": parab}
-        elif free_d or fixed_d:
-            rampc = (X - x0) * phi + s * dens
+            Jm[2] = dcs - d * phi - qc * rampc
+            if not fix_s:
+                Jm[3] = dcs * z + d * dens + qc * s * phi
+            if free_d:
+                Jm[col["d"]] = rampc
+            if free_q:
+                Jm[col["q"]] = parab
+        elif has_d:
+            rampc = y * phi + s * dens
             r = P - (a + c * phi + d * rampc)
-            jac = {"c": phi, "x0": dens * (-c / s) - d * phi, "s": dens * (-c / s) * z + d * dens, "d": rampc}
+            Jm[2] = dcs - d * phi
+            if not fix_s:
+                Jm[3] = dcs * z + d * dens
+            if free_d:
+                Jm[col["d"]] = rampc
         else:
             r = P - (a + c * phi)
-            j2 = dens * (-c / s)
-            jac = {"c": phi, "x0": j2, "s": j2 * z}
-        # normal equations of the Jacobian columns d model / d (a, c, x0[, s][, d])
-        cols = [None] + [jac[nm] for nm in names[1:]]
-        A = [[None] * npar for _ in range(npar)]
-        bb = [r.sum(axis=0)]
-        A[0][0] = np.full(E, float(J))
-        for p_ in range(1, npar):
-            A[0][p_] = A[p_][0] = cols[p_].sum(axis=0)
-            bb.append(np.einsum("je,je->e", cols[p_], r))
-            for q_ in range(p_, npar):
-                A[p_][q_] = A[q_][p_] = np.einsum("je,je->e", cols[p_], cols[q_])
+            Jm[2] = dcs
+            if not fix_s:
+                Jm[3] = dcs * z
+        # normal equations: A = Jm^T Jm and b = Jm^T r for every profile at once
+        A = np.einsum("pje,qje->pqe", Jm, Jm)
+        bb = np.einsum("pje,je->pe", Jm, r)
         if it == iterations:
             break
-        step = dict(zip(names, _solve_lists(A, bb)))
-        dx = np.clip(step["x0"], -1.5, 1.5)
-        a = a + step["a"]
-        c = c + step["c"]
+        step = _solve_lists(A, bb)
+        dx = np.clip(step[2], -1.5, 1.5)
+        a = a + step[0]
+        c = c + step[1]
         x0 = x0 + dx
         if not fix_s:
-            s = np.clip(s + np.clip(step["s"], -0.5 * s, 0.5 * s), *s_bounds)
+            s = np.clip(s + np.clip(step[3], -0.5 * s, 0.5 * s), *s_bounds)
         if free_d:
-            d = d + step["d"]
+            d = d + step[col["d"]]
         if free_q:
-            qc = qc + step["q"]
+            qc = qc + step[col["q"]]
         if np.max(np.abs(dx)) < 1e-3:
             iterations = it + 1
     dof = max(J - npar, 1)
     noise = np.sqrt(np.einsum("je,je->e", r, r) / dof)
     with np.errstate(invalid="ignore", divide="ignore"):
-        zero = np.zeros(E)
-        unit = [zero] * npar
-        unit[2] = np.ones(E)
+        unit = np.zeros((npar, E))
+        unit[2] = 1.0
         cov_x0 = _solve_lists(A, unit)[2]
         # one noise level for the batch (the median residual rms): a per-profile estimate
         # from ~10 samples is itself so noisy that weighting by it would favour the lucky fits
         good = np.isfinite(noise) & (noise > 0)
-        pooled = float(np.median(noise[good])) if np.any(good) else 0.0
+        pooled = float(median(noise[good])) if np.any(good) else 0.0
         sig = np.sqrt(np.maximum(cov_x0, 0.0)) * np.maximum(pooled, 1e-12)
     ok = (np.isfinite(x0) & (x0 > lo + 0.5) & (x0 < hi - 0.5) & np.isfinite(sig)
           & (np.abs(c) > 2.5 * np.maximum(pooled, 1e-12)) & (s < s_bounds[1] * 0.999))
@@ -227,11 +263,11 @@ def robust_line(u: np.ndarray, v: np.ndarray, sigma: np.ndarray, *, huber: float
     du = u[idx][:, None] - u[idx][None, :]
     dv = v[idx][:, None] - v[idx][None, :]
     m = np.abs(du) > 1e-9
-    slope = float(np.median(dv[m] / du[m])) if np.any(m) else 0.0
-    inter = float(np.median(v - slope * u))
+    slope = float(median(dv[m] / du[m])) if np.any(m) else 0.0
+    inter = float(median(v - slope * u))
     # robust scale of the normalised residuals
     res = (v - inter - slope * u) / sig
-    scale = max(1.4826 * float(np.median(np.abs(res - np.median(res)))), 1.0)
+    scale = max(1.4826 * float(median(np.abs(res - median(res)))), 1.0)
     keep = np.abs(res) < max(reject * scale, 6.0)
     w = keep / sig**2
     for _ in range(iterations):
