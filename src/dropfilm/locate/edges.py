@@ -140,7 +140,8 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
     for it in range(iterations + 1):
         y = X - x0
         z = y / s
-        phi = erf(z * (1.0 / _SQRT2))
+        phi = Jm[1]                               # d model / d c, written in place
+        erf(z * (1.0 / _SQRT2), out=phi)
         phi += 1.0
         phi *= 0.5
         dens = z * -0.5
@@ -148,44 +149,44 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
         np.exp(dens, out=dens)
         dens *= _INV_SQRT2PI
         dcs = dens * (-c / s)                     # d model / d x0 of the step
-        Jm[1] = phi
+        if use_q or has_d:
+            rampc = Jm[col["d"]] if free_d else np.empty_like(y)
+            np.multiply(y, phi, out=rampc)
+            rampc += s * dens
         if use_q:
-            rampc = y * phi + s * dens
-            parab = 0.5 * ((y * y + s * s) * phi + y * s * dens)
+            parab = Jm[col["q"]] if free_q else np.empty_like(y)
+            np.multiply(0.5, (y * y + s * s) * phi + y * s * dens, out=parab)
             r = P - (a + c * phi + d * rampc + qc * parab)
             # d/dx0 of the blurred parabola is minus the blurred ramp; d/ds of a blurred f is s (f'' blurred)
-            Jm[2] = dcs - d * phi - qc * rampc
+            np.subtract(dcs - d * phi, qc * rampc, out=Jm[2])
             if not fix_s:
-                Jm[3] = dcs * z + d * dens + qc * s * phi
-            if free_d:
-                Jm[col["d"]] = rampc
-            if free_q:
-                Jm[col["q"]] = parab
+                np.multiply(dcs, z, out=Jm[3])
+                Jm[3] += d * dens
+                Jm[3] += qc * s * phi
         elif has_d:
-            rampc = y * phi + s * dens
             r = P - (a + c * phi + d * rampc)
-            Jm[2] = dcs - d * phi
+            np.subtract(dcs, d * phi, out=Jm[2])
             if not fix_s:
-                Jm[3] = dcs * z + d * dens
-            if free_d:
-                Jm[col["d"]] = rampc
+                np.multiply(dcs, z, out=Jm[3])
+                Jm[3] += d * dens
         else:
             r = P - (a + c * phi)
             Jm[2] = dcs
             if not fix_s:
-                Jm[3] = dcs * z
+                np.multiply(dcs, z, out=Jm[3])
         # normal equations: A = Jm^T Jm and b = Jm^T r for every profile at once
         A = np.einsum("pje,qje->pqe", Jm, Jm)
         bb = np.einsum("pje,je->pe", Jm, r)
         if it == iterations:
             break
         step = _solve_lists(A, bb)
-        dx = np.clip(step[2], -1.5, 1.5)
+        dx = np.minimum(np.maximum(step[2], -1.5), 1.5)          # np.clip, without its overhead
         a = a + step[0]
         c = c + step[1]
         x0 = x0 + dx
         if not fix_s:
-            s = np.clip(s + np.clip(step[3], -0.5 * s, 0.5 * s), *s_bounds)
+            s = np.minimum(np.maximum(s + np.minimum(np.maximum(step[3], -0.5 * s), 0.5 * s), s_bounds[0]),
+                           s_bounds[1])
         if free_d:
             d = d + step[col["d"]]
         if free_q:
