@@ -103,3 +103,23 @@ def test_a_pair_built_to_be_confounded_is_reported_so():
     assert "aircraft-motion" not in d["selected"]
     assert d["selected"] == []                      # never a wrong effect claimed
     assert "cannot" in dg.finding                   # said in plain words
+
+
+def test_ejection_start_reads_the_release_rates_off_the_film():
+    # The data start for the ejector impulse: the smoothed dz/dt and dtheta/dt at release.
+    # Truth w0 = 2.0 m/s, q0 = 5 deg/s (the rendered study's ejector) on 40 frames with
+    # 1 mm / 0.05 deg noise. It only has to land in the right basin (the fit does the
+    # rest). The end-point slope of the smoothing polynomial (degree chosen by AICc) is
+    # good to a few hundredths of a m/s in w0 (a 2 m/s impulse moves z by 1.2 m), but
+    # theta's end-point slope scatters by 2-3 deg/s per drop at 0.05 deg of noise: w0 to
+    # 10 % per drop, q0 in the mean of the three drops to 3 deg/s (about 2 sigma).
+    from dropfilm.diagnose import _ejection_start
+    from dropfilm.effects import catalog
+    sc = make_scenario("ejection", 3, params={"w0_m_s": 2.0, "q0_deg_s": 5.0})
+    eff = catalog(sc.drops[0].cfg)["ejection"]
+    v = np.array(_ejection_start(eff, sc.drops)).reshape(len(sc.drops), 2)
+    np.testing.assert_allclose(v[:, 0], 2.0, rtol=0.1)
+    assert abs(np.mean(v[:, 1]) - 5.0) < 3.0
+    clean = make_scenario("clean", 3)
+    v0 = np.array(_ejection_start(eff, clean.drops)).reshape(len(clean.drops), 2)
+    assert np.all(v0[:, 0] < 0.1) and abs(np.mean(v0[:, 1])) < 3.0   # no impulse: near zero

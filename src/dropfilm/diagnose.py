@@ -766,6 +766,46 @@ def _start_with(current_fit, effect: Effect, guess: Sequence[float], drops: Sequ
     return dict(zip(names, values))
 
 
+def _ejection_start(effect: Effect, drops: Sequence) -> list[float] | None:
+    """Each drop's release rates read off the film: w0 = dz/dt and q0 = dtheta/dt at release.
+
+    The baseline model starts every drop with w = q = 0, and its coefficients bend to
+    mimic an ejector's impulse; from that fit, and from a fixed guess, the refit can
+    stay in the basin of "no impulse". The smoothing polynomials of the measured
+    z and theta (the seed's smoothing step) give the rates at release directly: a
+    start in the right basin whatever the impulse, per drop, clipped to the bounds.
+    """
+    from dropfilm.identify.equation import smooth_drop
+    out = []
+    for d in drops:
+        try:
+            sm = smooth_drop(d)
+        except (ValueError, np.linalg.LinAlgError):
+            return None
+        U, l = d.cfg.flight.airspeed_m_s, d.cfg.store.length_m
+        tau0 = float(np.min(d.tau))
+        w0 = float(sm["zeta"](tau0, 1)) * U                     # dzeta/dtau * U = dz/dt
+        q0 = math.degrees(float(sm["theta"](tau0, 1)) * U / l)  # dtheta/dtau * U / l, deg/s
+        for v, lo, hi in zip((w0, q0), effect.lower, effect.upper):
+            out.append(float(np.clip(v, lo, hi)) if math.isfinite(v) else 0.0)
+    return out
+
+
+# Per-drop starting guesses read from the data, by effect id: a list of every drop's
+# parameter values in drop order (the effect's parameters for drop 0, then drop 1, ...).
+DATA_STARTS = {"ejection": _ejection_start}
+
+
+def _start_with_per_drop(current_fit, effect: Effect, values: Sequence[float], drops: Sequence):
+    """As :func:`_start_with`, with each drop's own guess (``values`` in drop order)."""
+    start = _start_with(current_fit, effect, effect.guess, drops)
+    k = len(effect.param_names)
+    for i, d in enumerate(drops):
+        for j, n in enumerate(effect.param_names):
+            start[f"{effect.id}.{n}@{d.name}"] = float(values[i * k + j])
+    return start
+
+
 def _fit_from_starts(drops, fit_fn, effects, current_fit, effect: Effect, noise: dict, current_effects=()):
     """Refit with ``effect`` from its guess and each of its ``starts``; returns (best fit, reference).
 
@@ -774,10 +814,13 @@ def _fit_from_starts(drops, fit_fn, effects, current_fit, effect: Effect, noise:
     that fit's coefficients (without the effect) if that is better: a fresh start may
     find a better optimum of the coefficients alone, which is no evidence for the effect.
     """
-    if not effect.starts:
+    data = DATA_STARTS[effect.id](effect, drops) if effect.id in DATA_STARTS and not effect.shared else None
+    if not effect.starts and data is None:
         return fit_fn(drops, effects=effects, start=current_fit), current_fit   # new parameters from effect.guess
     best, best_cost, best_k = None, math.inf, 0
     starts = [current_fit] + [_start_with(current_fit, effect, g, drops) for g in effect.starts]
+    if data is not None:
+        starts.append(_start_with_per_drop(current_fit, effect, data, drops))
     for k, start in enumerate(starts):
         fit = fit_fn(drops, effects=effects, start=start)
         cost = weighted_ssr(fit, drops, noise)[0]
