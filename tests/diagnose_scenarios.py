@@ -100,10 +100,14 @@ def make_scenario(name: str, seed: int, params: dict | None = None, n_frames: in
         if name == "frame-rate":
             x = x - U * t_sim + U * t_nom                     # reduce.py: U t_nominal + film x
         if name == "aircraft-motion":
+            # the aircraft, a rigid body, pitches by phi about its c.g. (the pivot, at
+            # (px, pz) from the store's release c.g.) while that c.g. sinks by az t^2/2;
+            # the film shows the store in the aircraft's axes, relative to the release point
             phi = np.radians(truth["pitch_rate_deg_s"]) * t_sim
-            xr, zr = x - U * t_sim, z - 0.5 * truth["az_m_s2"] * t_sim**2
-            x = U * t_sim + xr * np.cos(phi) + zr * np.sin(phi)
-            z = -xr * np.sin(phi) + zr * np.cos(phi)
+            px, pz = truth.get("pivot_x_m", 0.0), truth.get("pivot_z_m", 0.0)
+            dx, dz = x - U * t_sim - px, z - 0.5 * truth["az_m_s2"] * t_sim**2 - pz
+            x = U * t_sim + px + dx * np.cos(phi) + dz * np.sin(phi)
+            z = pz - dx * np.sin(phi) + dz * np.cos(phi)
             th = th - np.degrees(phi)
         xm = x + rng.normal(0, SIGMA_POS_M, n_frames)
         zm = z + rng.normal(0, SIGMA_POS_M, n_frames)

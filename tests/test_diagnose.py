@@ -47,9 +47,9 @@ def _check_contract(d: dict) -> None:
     assert set(d["final"]) >= {"rms", "aicc"}
 
 
-def _run(name, seed, ids=None, fit=None):
+def _run(name, seed, ids=None, fit=None, params=None):
     """Diagnose a scenario with the candidates ``ids`` (default: the whole catalog), product fitter."""
-    sc = make_scenario(name, seed)
+    sc = make_scenario(name, seed, params=params)
     cat = catalog(sc.drops[0].cfg)
     cands = None if ids is None else [cat[i] for i in ids]
     return sc, diagnose(sc.drops, candidates=cands, fit=fit)
@@ -103,6 +103,39 @@ def test_a_pair_built_to_be_confounded_is_reported_so():
     assert "aircraft-motion" not in d["selected"]
     assert d["selected"] == []                      # never a wrong effect claimed
     assert "cannot" in dg.finding                   # said in plain words
+
+
+def test_a_pitching_aircraft_is_found_about_its_own_cg():
+    # The rendered study's aircraft motion: it rises (az = -3 m/s^2) and pitches nose-up
+    # at 1.5 deg/s about its c.g., 0.55 m ahead of and 0.95 m above the store's release
+    # c.g. Pitching about that pivot moves the store in the film by phi times the lever,
+    # up to 15 mm, which a model turning about the release point leaves for drag or an
+    # ejector to take. Either the effect is claimed with az within 20 % (az alone is
+    # confounded with C_L0, but the pitch ties it down here) or it is reported
+    # confounded with C_L0; nothing else is claimed.
+    truth = {"az_m_s2": -3.0, "pitch_rate_deg_s": -1.5, "pivot_x_m": 0.55, "pivot_z_m": -0.95}
+    # the candidates that took the drift before the pivot was modelled, and the effect
+    sc, dg = _run("aircraft-motion", 4, ("drag", "ejection", "aircraft-motion"), params=truth)
+    d = json.loads(dg.to_json())
+    _check_contract(d)
+    groups = [c["ids"] for c in d["confounded"]]
+    test = max((t for r in dg.rounds for t in r if t.id == "aircraft-motion"), key=lambda t: -t.delta_aicc)
+    if "aircraft-motion" in d["selected"]:
+        assert key_estimate(dg, "aircraft-motion") == pytest.approx(-3.0, rel=0.20)
+    else:
+        assert any(g[0] == "aircraft-motion" and "CL0" in g for g in groups), (groups, dg.finding)
+    # The pitch is in theta alone (0.05 deg of noise against 0.9 deg over 0.6 s), and the
+    # pivot then follows from the 15 mm drift: both well determined either way.
+    rates = [v for k, v in test.parameters.items() if k.startswith("pitch_rate_deg_s")]
+    assert np.allclose(rates, -1.5, atol=0.15), rates
+    lever = [np.hypot(test.parameters[f"pivot_x_m@{dr.name}"], test.parameters[f"pivot_z_m@{dr.name}"])
+             for dr in sc.drops]
+    assert np.allclose(lever, np.hypot(0.55, 0.95), rtol=0.25), lever
+    assert set(d["selected"]) <= {"aircraft-motion"}, dg.finding
+    # the fit with the effect (claimed or not) reaches the noise; without it x misses by cm
+    for c in CHANNELS:
+        assert test.rms[c] <= 1.5 * dg.noise[c], (c, test.rms[c], dg.noise[c])
+    assert dg.baseline_rms["x_m"] > 5 * dg.noise["x_m"]
 
 
 def test_ejection_start_reads_the_release_rates_off_the_film():
