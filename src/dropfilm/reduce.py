@@ -16,6 +16,14 @@ from the roundel's apparent diameter (k_i = 1 when the roundel diameter is not
 measured, which is the seed's constant scale). Frame times t = (F_N - F_release)/N
 (Eq. 4), so a dropped frame keeps its place.
 
+The store is rigid, so its zoom-corrected apparent length is the film's, not each frame's:
+l-hat_0 is the mean over the first REFERENCE_FRAMES usable frames that agree with the first
+frame's length within their noise (one frame's cap errors would otherwise scale the whole
+trajectory), and the l-hat of Eq. 1c is the film's length at the frame (:func:`film_length`,
+a local line through the neighbouring frames' lengths, times k_i), which keeps the slow
+changes (zoom, yaw) but not one frame's cap errors, 60 % of which d-hat would otherwise put
+into the c.g. The trajectory's length_px column, the gate and the yaw stay per frame.
+
 The length gate (seed): a frame is usable while its zoom-corrected apparent length
 stays within the tolerance of the reference frame's: +-length_tolerance_mm on the
 print (print_px_per_mm pixels per mm) or, when print_px_per_mm is not given, the
@@ -35,6 +43,9 @@ from dropfilm.config import FilmConfig
 from dropfilm.trajectory import FrameMeasurement, Trajectory
 
 ASSUMED_PRINT_STORE_LENGTH_MM = 100.0
+FILM_LENGTH_HALF_FRAMES = 12     # the film's length at a frame: a local line through the frames within +- this many
+REFERENCE_FRAMES = 16            # the reference length: the mean length over the first this many usable frames
+REFERENCE_GATE = 2.5             # ... of those agreeing with the first frame's within this many standard errors
 
 
 def frame_times(frames, cfg: FilmConfig) -> np.ndarray:
@@ -57,6 +68,35 @@ def length_tolerance_px(cfg: FilmConfig, reference_length_px: float) -> float:
     if cfg.film.print_px_per_mm is not None:
         return tol_mm * cfg.film.print_px_per_mm
     return reference_length_px * tol_mm / ASSUMED_PRINT_STORE_LENGTH_MM
+
+
+def film_length(frame, corrected, sigma, use, half: float = FILM_LENGTH_HALF_FRAMES) -> np.ndarray:
+    """The store's zoom-corrected apparent length as the film sees it at every frame: a weighted
+    (1 / sigma^2) local line in the frame number through the ``use`` frames within +-``half``
+    (a constant with fewer than 4 of them), NaN where none is near.
+
+    The store is rigid: its zoom-corrected apparent length changes only with out-of-plane yaw,
+    slowly, while one frame's measured length carries the errors of both cap fits (0.05-0.1 px,
+    correlated over several frames by the background behind the caps and by their subpixel
+    phase). A local line is exact for a constant length and for a length changing linearly.
+    """
+    frame = np.asarray(frame, float)
+    w = np.where(np.isfinite(sigma) & (sigma > 0), 1.0 / np.maximum(sigma, 1e-6) ** 2, 1.0)
+    w = np.where(use & np.isfinite(corrected), w, 0.0)
+    y = np.where(w > 0, corrected, 0.0)
+    out = np.full(len(frame), np.nan)
+    for i, f in enumerate(frame):
+        sel = (w > 0) & (np.abs(frame - f) <= half)
+        k = int(np.count_nonzero(sel))
+        if k == 0:
+            continue
+        if k < 4:
+            out[i] = float(np.sum(w[sel] * y[sel]) / np.sum(w[sel]))
+            continue
+        X = np.stack([np.ones(k), (frame[sel] - f) / half], axis=1)
+        Xw = X * w[sel, None]
+        out[i] = float(np.linalg.solve(Xw.T @ X, Xw.T @ y[sel])[0])
+    return out
 
 
 def _col(ms, name):
@@ -101,15 +141,35 @@ def reduce(measurements: Sequence[FrameMeasurement], cfg: FilmConfig, name: str 
             bad_zoom = measured & ~np.isfinite(zoom)
             usable &= ~bad_zoom
             reason = np.where(bad_zoom & (reason == ""), "no-roundel-size", reason)
-        lref = lhat[i0]
         corrected = lhat / zoom
+        # the gate and the yaw against the first frame's length, as the seed (the gate's half-width too)
+        lref = lhat[i0]
         tol = length_tolerance_px(cfg, lref)
         with np.errstate(invalid="ignore"):
             gate = np.abs(corrected - lref) <= tol
-            yaw = np.degrees(np.arccos(np.clip(corrected / lref, -1.0, 1.0)))
         gated = usable & ~gate
         reason = np.where(gated & (reason == ""), "length-gate", reason)
         usable &= gate
+        # the scale and d-hat from the film's length (the store is rigid): the reference length is
+        # the mean over the first REFERENCE_FRAMES usable frames (the store released without yaw),
+        # not the first frame's alone, whose cap errors would scale the whole trajectory; and
+        # d-hat (Eq. 1c) from the film's length at the frame (film_length), not the frame's
+        # own, which would put 60 % of the nose's error into the c.g. (the tail is already fused
+        # with the nose along the axis: FilmReader.finish)
+        with np.errstate(invalid="ignore"):
+            yaw = np.degrees(np.arccos(np.clip(corrected / lref, -1.0, 1.0)))
+        sl = np.where(np.isfinite(c["sigma_length_px"]), c["sigma_length_px"], 0.0)
+        first = np.flatnonzero(usable)[:REFERENCE_FRAMES]
+        # only frames agreeing with the first within their noise: a yaw setting in is left out
+        first = first[np.abs(corrected[first] - lref) <= REFERENCE_GATE * np.hypot(sl[first], sl[i0]) + 1e-9 * lref]
+        if len(first):
+            w = np.where(sl[first] > 0, 1.0 / np.maximum(sl[first], 1e-6) ** 2, 1.0)
+            lref = float(np.sum(w * corrected[first]) / np.sum(w))
+        lfilm = film_length(frame, corrected, c["sigma_length_px"], usable)
+        lfilm = np.where(np.isfinite(lfilm), lfilm, corrected)
+        dhat = cfg.store.cg_from_tail_m * lfilm * zoom / cfg.store.length_m     # Eq. 1c
+        xh = xt + dhat * np.cos(th)                                            # Eq. 1a
+        zh = zt + dhat * np.sin(th)                                            # Eq. 1b
         scale = cfg.store.length_m / (lref * zoom)
         U = cfg.flight.airspeed_m_s
         x = U * t + scale * xh - scale[i0] * xh[i0]                            # Eq. 2a

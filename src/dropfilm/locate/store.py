@@ -15,7 +15,9 @@ In the image its silhouette is a capsule whose two long edges are parallel lines
    by the ellipse s(n) = s_c -+ a sqrt(1 - n^2 / b^2) (b the cylinder radius; - at the tail),
    and the vertex s_c -+ a is the aftmost (tail) or foremost (nose) point. A blurred convex
    outline's half-contrast contour lies sigma_e^2 kappa / 2 inside the true one (kappa its
-   curvature), which is added back. One frame's lines see the semi-axis a only weakly and
+   curvature), which is added back. The sky behind a cap need not be flat (a drifting cloud):
+   its slope along the lines, measured beyond the crossings (:func:`_sky_slope`), enters each
+   line's erf fit as a known ramp on the sky side. One frame's lines see the semi-axis a only weakly and
    the vertex is correlated with it: once the film is read, every frame's crossings are
    refitted with a fixed at the film's median fraction of the length (the store is rigid;
    :func:`refit_caps`), which is what brings the tail point and the length near the
@@ -444,12 +446,78 @@ def _cap_lines(gray, pose: StorePose, s_end: float, a_guess: float, direction: f
     prof = cv2.remap(gray, mu.astype(np.float32), mv.astype(np.float32), cv2.INTER_CUBIC,
                      borderMode=cv2.BORDER_REPLICATE)
     # the blur is known from the cylinder's edges: fit position and levels only
-    fit = fit_erf_edges(prof.astype(float), ds, s0=blur * stretch, fix_s=True)
+    prof = prof.astype(float)
+    fit = fit_erf_edges(prof, ds, s0=blur * stretch, fix_s=True)
     ok = fit.ok.copy()
     if np.count_nonzero(ok) < 5:
         return None
+    # the sky beyond each line's crossing, sampled farther out than the fit's window (more samples
+    # over a longer span make its slope precise), from 2.5 blurs beyond the outline on: 2.5 blur /
+    # cos(beta) along the line, unclipped (a near-tangent line leaves the blurred outline slowly)
+    sky_d = direction * (2.5 * blur / np.maximum(cosb, 0.1)[:, None] + np.arange(SKY_SPAN_PX + 1.0)[None, :])
+    S_sky = s_pred[:, None] + fit.x0[:, None] + sky_d
+    sky = cv2.remap(gray, (pose.tail_u + S_sky * e[0] + n[:, None] * nv[0]).astype(np.float32),
+                    (pose.tail_v + S_sky * e[1] + n[:, None] * nv[1]).astype(np.float32), cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)
+    slope = _sky_slope(sky.astype(float), sky_d, ok & np.isfinite(fit.x0), n / b)
+    if slope is not None:
+        # the sky's level along the lines (a cloud behind the cap) as a known ramp on the sky side;
+        # the body's side is flat (its shading depends on n only). The ramp model puts the slope
+        # on the far side (x > x0): the tail's lines (sky at smaller s) are fitted reversed.
+        if direction > 0:
+            fit2 = fit_erf_edges(prof, ds, s0=blur * stretch, fix_s=True, ramp=slope)
+            x0 = fit2.x0
+        else:
+            fit2 = fit_erf_edges(prof[:, ::-1], -ds[:, ::-1], s0=blur * stretch, fix_s=True, ramp=-slope)
+            x0 = -fit2.x0
+        ok2 = ok & fit2.ok & (np.abs(x0 - fit.x0) < 1.0)
+        if np.count_nonzero(ok2) >= 5:
+            fit, ok = replace(fit2, x0=x0), ok2
     return CapLines(direction=float(direction), n=n, s_obs=s_pred + fit.x0, sig=np.maximum(fit.sigma_x0, 1e-3),
                     ok=ok, radius=float(b), blur=float(blur))
+
+
+SKY_SPAN_PX = 12         # px along a cap line over which the sky's slope beyond the crossing is measured
+SKY_LINE_CORR = 2.0      # variance inflation of the sky slope: neighbouring lines (1 px apart) see the same grains
+SKY_SHRINK_K = 3.0       # a sky slope term is used only beyond this many of its standard errors (and shrunk)
+
+
+def _sky_slope(sky, d, use, nb):
+    """The sky's intensity slope along a cap's lines (per px of +s), one per line, from the sky
+    samples ``sky`` (lines, K) at offsets ``d`` (lines, K; px of s from each line's crossing) of the
+    ``use`` lines; None when too few lines are usable.
+
+    A flat-sky step model fitted across a sky gradient g puts the step's middle off by about
+    g W / c (W the sky side's span in the fit, c the contrast): a cloud's edge behind a cap moves
+    its vertex by a tenth of a pixel, and as the clouds drift (a pixel or two a frame) the error
+    wanders from frame to frame. The samples are fitted jointly by a level per line and a slope
+    beta0 + beta1 n / b (the sky behind a cap is smooth on the cap's scale). The terms' standard
+    errors come from the residuals (inflated by their autocorrelation along the lines and by
+    SKY_LINE_CORR across them: grain), and each term is shrunk toward zero by
+    max(0, 1 - (k se / beta)^2), k = SKY_SHRINK_K: a clear sky's slope estimate is grain, and
+    correcting for it would only add that noise to the vertex.
+    """
+    if np.count_nonzero(use) < 5:
+        return None
+    y, x, q = sky[use], d[use], nb[use]
+    yc = y - y.mean(axis=1, keepdims=True)
+    xc = x - x.mean(axis=1, keepdims=True)
+    X = np.stack([xc, xc * q[:, None]], axis=-1).reshape(-1, 2)
+    N = X.T @ X
+    if not np.all(np.isfinite(N)) or np.linalg.cond(N) > 1e8:
+        return None
+    M = np.linalg.inv(N)
+    beta = M @ (X.T @ yc.reshape(-1))
+    r = yc - (X @ beta).reshape(yc.shape)
+    den = float(np.sum(r * r))
+    tau = 1.0
+    if den > 0:
+        rho = [float(np.sum(r[:, k:] * r[:, :-k])) / den for k in (1, 2)]
+        tau = max(1.0, 1.0 + 2.0 * sum(max(v, 0.0) for v in rho))
+    dof = max(r.size - len(q) - 2, 1)
+    se = np.sqrt(np.maximum(np.diag(M) * den / dof * tau * SKY_LINE_CORR, 1e-30))
+    beta = beta * np.clip(1.0 - (SKY_SHRINK_K * se / np.maximum(np.abs(beta), 1e-30)) ** 2, 0.0, 1.0)
+    return beta[0] + beta[1] * nb
 
 
 def _fit_cap(lines: CapLines, a_guess: float, fixed_a: bool = False, out: dict | None = None):
