@@ -15,12 +15,13 @@ concentric circles. The apparent diameter is twice the outer ring radius.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
 
-from dropfilm.locate.edges import fit_erf_edges
+from dropfilm.locate.edges import fit_erf_edges, median
 
 
 @dataclass(frozen=True)
@@ -71,6 +72,13 @@ def ring_template(radius_px: float, model: RoundelModel) -> np.ndarray:
     return t
 
 
+# The scales of a whole-frame search are independent matchTemplate calls (which release
+# the GIL): with OpenCV's thread pool on (cv2.getNumThreads() > 1, i.e. not in a batch
+# worker, which runs one thread) they are spread over this many threads. The result is
+# the same as a sequential search: the scales are compared in the same order.
+SEARCH_THREADS = 2
+
+
 def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), radius_range=(8.0, 200.0),
                    template: np.ndarray | None = None, step: float = 1.1):
     """Find the roundel in a whole frame: returns (u, v, radius_px, score) or RoundelFailure.
@@ -79,42 +87,56 @@ def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), ra
     outer radius is taken as half its width).
     """
     H, W = gray.shape
-    pyramid: dict[int, np.ndarray] = {}
-
-    def edges_at(f: int) -> np.ndarray:
-        # each scale is searched on a reduction where the roundel is 5-10 px in radius
-        if f not in pyramid:
-            small = cv2.resize(gray, (W // f, H // f), interpolation=cv2.INTER_AREA) if f > 1 else gray
-            pyramid[f] = _edge_image(small)
-        return pyramid[f]
-
     user = None
     if template is not None:
         user = _edge_image(np.asarray(template, np.float32))
         user_r = template.shape[1] / 2.0
-    best = (-2.0, 0.0, 0.0, 0.0)
+    scales: list[tuple[float, int]] = []
     r = radius_range[0]
     while r <= radius_range[1] * 1.0001:
-        f = int(2 ** np.clip(np.floor(np.log2(max(r / 5.0, 1.0))), 0, 4))
-        edges = edges_at(f)
+        # each scale is searched on a reduction where the roundel is 5-10 px in radius
+        scales.append((r, int(2 ** np.clip(np.floor(np.log2(max(r / 5.0, 1.0))), 0, 4))))
+        r *= step
+
+    def edges_at(f: int) -> np.ndarray:
+        small = cv2.resize(gray, (W // f, H // f), interpolation=cv2.INTER_AREA) if f > 1 else gray
+        return _edge_image(small)
+
+    def match(r: float, edges: np.ndarray, f: int):
+        """The best (score, u, v, r) of one scale, or None (template too big, weak match)."""
         rs = r / f
         if user is not None:
             size = int(round(user.shape[1] * rs / user_r)) | 1
             tmpl = cv2.resize(user, (size, size), interpolation=cv2.INTER_AREA)
         else:
             tmpl = ring_template(rs, model)
-        if tmpl.shape[0] < edges.shape[0] and tmpl.shape[1] < edges.shape[1]:
-            res = cv2.matchTemplate(edges, tmpl, cv2.TM_CCOEFF_NORMED)
-            # weight the shape score by the edge strength on the rings, so that faint
-            # texture (sky, clouds) that happens to correlate cannot win
-            strength = cv2.matchTemplate(edges, tmpl / tmpl.sum(), cv2.TM_CCORR)
-            score = res * np.sqrt(np.maximum(strength, 0.0))
-            _, mx, _, loc = cv2.minMaxLoc(score)
-            if res[loc[1], loc[0]] > 0.2 and mx > best[0]:
-                cu = (loc[0] + (tmpl.shape[1] - 1) / 2.0) * f + (f - 1) / 2.0
-                cv = (loc[1] + (tmpl.shape[0] - 1) / 2.0) * f + (f - 1) / 2.0
-                best = (mx, cu, cv, r)
-        r *= step
+        if not (tmpl.shape[0] < edges.shape[0] and tmpl.shape[1] < edges.shape[1]):
+            return None
+        res = cv2.matchTemplate(edges, tmpl, cv2.TM_CCOEFF_NORMED)
+        # weight the shape score by the edge strength on the rings, so that faint
+        # texture (sky, clouds) that happens to correlate cannot win
+        strength = cv2.matchTemplate(edges, tmpl / tmpl.sum(), cv2.TM_CCORR)
+        score = res * np.sqrt(np.maximum(strength, 0.0))
+        _, mx, _, loc = cv2.minMaxLoc(score)
+        if not res[loc[1], loc[0]] > 0.2:
+            return None
+        cu = (loc[0] + (tmpl.shape[1] - 1) / 2.0) * f + (f - 1) / 2.0
+        cv = (loc[1] + (tmpl.shape[0] - 1) / 2.0) * f + (f - 1) / 2.0
+        return mx, cu, cv, r
+
+    levels = sorted({f for _, f in scales})
+    threads = SEARCH_THREADS if cv2.getNumThreads() > 1 else 1
+    if threads > 1 and len(scales) > 1:
+        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="dropfilm-search") as pool:
+            pyramid = dict(zip(levels, pool.map(edges_at, levels)))
+            found = list(pool.map(lambda sc: match(sc[0], pyramid[sc[1]], sc[1]), scales))
+    else:
+        pyramid = {f: edges_at(f) for f in levels}
+        found = [match(r, pyramid[f], f) for r, f in scales]
+    best = (-2.0, 0.0, 0.0, 0.0)
+    for cand in found:                  # in the order of the scales, as a sequential search
+        if cand is not None and cand[0] > best[0]:
+            best = cand
     if best[0] <= 0.0:
         return RoundelFailure("no-roundel")
     return best[1], best[2], best[3], best[0]
@@ -224,8 +246,8 @@ def refine_roundel(img: np.ndarray, u: float, v: float, radius: float, fractions
     frac_in = float(np.count_nonzero(inl)) / max(n_expected, 1.0)
     if frac_in < 0.5:
         return RoundelFailure("no-roundel")
-    snr_all = float(np.median(snr))
-    blur_px = float(np.median(blur))
+    snr_all = float(median(snr))
+    blur_px = float(median(blur))
     # a blurred disc's half-contrast contour lies sigma_e^2 / (2 R) inside its edge
     radii = [r + blur_px**2 / (2.0 * r) for r in radii]
     sigma = float(np.sqrt(0.5 * (cov[0, 0] + cov[1, 1])))
@@ -258,7 +280,7 @@ def _fit_concentric(P, S, ring, cu, cv_, radii, iterations: int = 8, huber: floa
         sr = np.maximum(S * np.maximum(np.abs(n[:, 0]), np.abs(n[:, 1])), 1e-4)
         r = dist - theta[2 + ring]
         z = r / sr
-        scale = max(1.4826 * float(np.median(np.abs(z))), 1.0)
+        scale = max(1.4826 * float(median(np.abs(z))), 1.0)
         keep = np.abs(z) < reject * scale
         w = keep * np.where(np.abs(z) <= huber * scale, 1.0, huber * scale / np.maximum(np.abs(z), 1e-12)) / sr**2
         Jm = np.zeros((len(P), 2 + K))
