@@ -19,6 +19,7 @@ from __future__ import annotations
 import logging
 import re
 import struct
+from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -197,20 +198,27 @@ def read_frame(path: str | Path, *, max_pixels: int = MAX_PIXELS) -> np.ndarray:
     return img
 
 
-# Decode the next frame in a background thread while the current one is measured
-# (one film in one process: ~1.4 cores). A batch worker process turns this off
+# Decode ahead in background threads while the current frame is measured: one film in
+# one process then uses both cores of a 2-core machine (OpenCV releases the GIL while
+# decoding, so DECODE_THREADS decoders overlap each other and the measuring thread). At
+# most DECODE_DEPTH decoded frames wait ahead of the one being measured, so peak memory
+# does not grow with the number of frames. A batch worker process turns this off
 # (dropfilm.batch): there the films are the parallel work, one core per worker.
 DECODE_AHEAD = True
+DECODE_THREADS = 2
+DECODE_DEPTH = 2
 
 
 def iter_frames(files: list[FrameFile], *, max_pixels: int = MAX_PIXELS, prefetch: bool | None = None,
                 convert=None) -> Iterator[Frame]:
-    """Decode the frames one by one (a generator: at most two decoded frames alive).
+    """Decode the frames one by one, in order (a generator: a bounded number of frames alive).
 
-    With ``prefetch`` (default: the module's ``DECODE_AHEAD``) the next file is
-    decoded in a background thread while the caller works on the current one
-    (OpenCV releases the GIL while decoding). ``convert`` (e.g. :func:`to_gray`)
-    is applied to each image in that thread too.
+    With ``prefetch`` (default: the module's ``DECODE_AHEAD``) up to ``DECODE_DEPTH``
+    following files are decoded by a pool of ``DECODE_THREADS`` background threads while
+    the caller works on the current one (OpenCV releases the GIL while decoding);
+    ``convert`` (e.g. :func:`to_gray`) is applied to each image in those threads too. The
+    frames come out in the order of ``files`` and are the same as without ``prefetch``
+    (then everything runs in the caller's thread, one frame alive at a time).
     """
     def load(ff: FrameFile) -> Frame:
         try:
@@ -225,12 +233,24 @@ def iter_frames(files: list[FrameFile], *, max_pixels: int = MAX_PIXELS, prefetc
         for ff in files:
             yield load(ff)
         return
-    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="dropfilm-decode") as pool:
-        pending = pool.submit(load, files[0]) if files else None
-        for k in range(len(files)):
-            current = pending.result()
-            pending = pool.submit(load, files[k + 1]) if k + 1 < len(files) else None
+    depth = max(1, int(DECODE_DEPTH))
+    pool = ThreadPoolExecutor(max_workers=max(1, int(DECODE_THREADS)), thread_name_prefix="dropfilm-decode")
+    pending: deque = deque()
+    try:
+        nxt = 0
+        while nxt < len(files) and len(pending) < depth:
+            pending.append(pool.submit(load, files[nxt]))
+            nxt += 1
+        while pending:
+            current = pending.popleft().result()
+            if nxt < len(files):          # keep `depth` frames decoding ahead of the current one
+                pending.append(pool.submit(load, files[nxt]))
+                nxt += 1
             yield current
+            del current
+    finally:
+        # a generator closed early (or an exception): drop the frames not yet started
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def full_scale(dtype: np.dtype) -> float:
@@ -241,12 +261,23 @@ def full_scale(dtype: np.dtype) -> float:
 
 
 def to_gray(img: np.ndarray) -> np.ndarray:
-    """float32 grey in [0, 1] (Rec. 601 luma for BGR/BGRA), shape (H, W)."""
+    """float32 grey in [0, 1] (Rec. 601 luma for BGR/BGRA), shape (H, W).
+
+    A colour frame is converted in bands of rows (float32 BGR, luma, scale), each small
+    enough to stay in cache: the same arithmetic as converting the whole frame at once
+    (bit for bit), without a full-frame float32 colour copy.
+    """
     scale = np.float32(1.0 / full_scale(img.dtype))
-    if img.ndim == 3:
-        img = img[..., :3].astype(np.float32)
-        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-    else:
-        img = img.astype(np.float32)
-    img *= scale
-    return img
+    if img.ndim == 2:
+        return np.multiply(img, scale, dtype=np.float32)
+    H, W = img.shape[:2]
+    out = np.empty((H, W), np.float32)
+    for r0 in range(0, H, _GRAY_BAND_ROWS):
+        band = img[r0:r0 + _GRAY_BAND_ROWS, :, :3].astype(np.float32)
+        dst = out[r0:r0 + _GRAY_BAND_ROWS]
+        cv2.cvtColor(band, cv2.COLOR_BGR2GRAY, dst=dst)
+        dst *= scale
+    return out
+
+
+_GRAY_BAND_ROWS = 128
