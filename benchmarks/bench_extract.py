@@ -1,6 +1,6 @@
 """Frame-reader benchmark: speed against a plain decode loop, peak memory, accuracy against truth.
 
-Run: .venv/bin/python benchmarks/bench_extract.py [--frames 40] [--quick]
+Run: .venv/bin/python benchmarks/bench_extract.py [--frames 40] [--quick] [--speed-only]
 
 Films (1600 x 1200 PNG) are rendered by ``synth.render_film`` when the renderer
 is installed, else drawn by the test scene of tests/test_locate_scene.py (rings,
@@ -15,6 +15,7 @@ fuselage edge, limb-shaded store; supersampled, blurred, grained). Prints:
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
 import sys
 import tempfile
@@ -249,6 +250,7 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--quick", action="store_true", help="fewer frames for the accuracy films")
+    ap.add_argument("--speed-only", action="store_true", help="section 1 (speed) only")
     args = ap.parse_args()
     use_synth = have_synth()
     print(f"films: {'synth.render_film' if use_synth else 'drawn test scene'}, {W}x{H} PNG")
@@ -260,10 +262,12 @@ def main() -> None:
         else:
             draw_film(film, args.frames)
         dec, ext, n = bench_speed(film)
-        print("\n1. speed (median of 3)")
+        print(f"\n1. speed (median of 3; load average {os.getloadavg()[0]:.2f}, {os.cpu_count()} cores)")
         print(f"   decode loop (cv2.imread)  {dec:7.2f} s  {1e3 * dec / n:6.1f} ms/frame")
         print(f"   extract_film              {ext:7.2f} s  {1e3 * ext / n:6.1f} ms/frame")
         print(f"   ratio extract / decode    {ext / dec:7.2f}   (target <= 1.25)")
+        if args.speed_only:
+            return
         m1, m2 = peak_memory(film, max(n // 4, 2)), peak_memory(film, n)
         print("\n2. peak traced memory")
         print(f"   {max(n // 4, 2):3d} frames: {m1:7.1f} MB   {n:3d} frames: {m2:7.1f} MB   ratio {m2 / m1:.2f}")

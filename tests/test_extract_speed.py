@@ -1,0 +1,156 @@
+"""The reader's speed work changes no result: the decode-ahead pool, the banded grey
+conversion, the fast median and elimination, the threaded roundel search.
+
+Small and fast: a few tiny images and one short drawn film (640 x 480).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from dropfilm import frames
+from dropfilm.frames import iter_frames, list_frames, to_gray
+from dropfilm.locate import roundel
+from dropfilm.locate.edges import _solve_lists, fit_erf_edges, median
+from test_extract import make_film
+
+
+def _write_frames(folder, n=7, h=37, w=45, broken=(4,)):
+    rng = np.random.default_rng(3)
+    for k in range(1, n + 1):
+        p = folder / f"frame_{k:03d}.png"
+        if k in broken:
+            p.write_bytes(b"\x89PNG\r\n\x1a\n" + b"\x00" * 40)     # a header, no image: decode-error
+        else:
+            cv2.imwrite(str(p), rng.integers(0, 255, (h, w, 3), dtype=np.uint8))
+    return list_frames(folder)
+
+
+@pytest.mark.parametrize("threads,depth", [(2, 2), (1, 1), (3, 5)])
+def test_decode_ahead_pool_yields_frames_in_order_as_sequential(tmp_path, monkeypatch, threads, depth):
+    files = _write_frames(tmp_path)
+    monkeypatch.setattr(frames, "DECODE_THREADS", threads)
+    monkeypatch.setattr(frames, "DECODE_DEPTH", depth)
+    seq = list(iter_frames(files, prefetch=False, convert=to_gray))
+    ahead = list(iter_frames(files, prefetch=True, convert=to_gray))
+    assert [f.frame for f in ahead] == [f.frame for f in seq] == [f.frame for f in files]
+    for a, s in zip(ahead, seq):
+        assert a.path == s.path and a.error == s.error
+        if s.image is None:
+            assert a.image is None and a.error
+        else:
+            assert a.image.dtype == np.float32 and np.array_equal(a.image, s.image)
+
+
+def test_decode_ahead_closed_early_and_empty(tmp_path):
+    files = _write_frames(tmp_path, n=9, broken=())
+    gen = iter_frames(files, prefetch=True)
+    assert next(gen).frame == 1 and next(gen).frame == 2
+    gen.close()                          # returns (the frames not started are dropped)
+    assert list(iter_frames([], prefetch=True)) == []
+
+
+def test_batch_worker_decodes_in_its_own_thread(tmp_path, monkeypatch):
+    # a batch worker turns decode-ahead off: no decoding thread is started at all
+    import threading
+    from dropfilm import batch
+    files = _write_frames(tmp_path, n=3, broken=())
+    monkeypatch.setattr(frames, "DECODE_AHEAD", frames.DECODE_AHEAD)
+    n_threads = cv2.getNumThreads()
+    try:
+        batch._init_worker()
+        assert frames.DECODE_AHEAD is False
+        seen = []
+        for f in iter_frames(files):
+            seen.append(threading.current_thread().name)
+            assert not any(t.name.startswith("dropfilm-decode") for t in threading.enumerate())
+        assert len(seen) == 3
+    finally:
+        cv2.setNumThreads(n_threads)
+
+
+def _gray_whole_frame(img):
+    """The conversion as it was (the whole frame at once), the reference for the banded one."""
+    scale = np.float32(1.0 / frames.full_scale(img.dtype))
+    if img.ndim == 3:
+        img = cv2.cvtColor(img[..., :3].astype(np.float32), cv2.COLOR_BGR2GRAY)
+    else:
+        img = img.astype(np.float32)
+    img *= scale
+    return img
+
+
+@pytest.mark.parametrize("shape,dtype", [((300, 211, 3), np.uint8), ((129, 64, 4), np.uint16),
+                                         ((1, 9, 3), np.uint8), ((257, 33), np.uint16),
+                                         ((40, 50, 3), np.float32), ((40, 50), np.float64)])
+def test_banded_gray_is_bit_identical(shape, dtype):
+    rng = np.random.default_rng(5)
+    top = np.iinfo(dtype).max if np.issubdtype(dtype, np.integer) else 1.0
+    img = (rng.random(shape) * top).astype(dtype)
+    g = to_gray(img)
+    assert g.dtype == np.float32 and g.shape == shape[:2]
+    assert np.array_equal(g, _gray_whole_frame(img))
+
+
+def test_median_is_numpys_bit_for_bit():
+    rng = np.random.default_rng(7)
+    for n in list(range(1, 25)) + [200, 201, 3600]:
+        for dtype in (np.float64, np.float32, np.int64):
+            a = (rng.normal(size=n) * 50).astype(dtype)
+            m = median(a)
+            assert m == np.median(a) and np.asarray(m).dtype == np.asarray(np.median(a)).dtype
+        a = rng.normal(size=n)
+        a[n // 2] = np.nan
+        assert np.isnan(median(a))
+
+
+def test_batched_elimination_matches_lapack():
+    rng = np.random.default_rng(11)
+    for n in (3, 4, 5, 6):
+        J = rng.normal(size=(n, 12, 50))
+        A = np.einsum("pje,qje->pqe", J, J)
+        b = rng.normal(size=(n, 50))
+        x = np.array(_solve_lists(A, b))
+        ref = np.linalg.solve(A.transpose(2, 0, 1), b.T[:, :, None])[:, :, 0].T
+        np.testing.assert_allclose(x, ref, rtol=1e-9, atol=1e-12)
+        lists = [[A[i, j] for j in range(n)] for i in range(n)]
+        assert np.array_equal(np.array(_solve_lists(lists, list(b))), x)     # nested lists as before
+    singular = np.zeros((4, 4, 3))
+    assert not np.any(np.isfinite(_solve_lists(singular, np.ones((4, 3)))[0]))
+
+
+def test_erf_fit_recovers_edges():
+    rng = np.random.default_rng(2)
+    x = np.arange(13.0)
+    x0 = 6.0 + rng.uniform(-1, 1, 300)
+    from scipy.special import erf
+    prof = 0.2 + 0.5 * 0.5 * (1 + erf((x[None, :] - x0[:, None]) / (1.3 * np.sqrt(2)))) \
+        + rng.normal(0, 0.01, (300, 13))
+    fit = fit_erf_edges(prof, x)
+    assert fit.ok.mean() > 0.95
+    cr = 1.88 * np.sqrt(1.3) / (0.5 / 0.01)           # Cramer-Rao bound of the edge, px
+    assert np.sqrt(np.mean((fit.x0[fit.ok] - x0[fit.ok]) ** 2)) < 2.0 * cr
+    assert 0.5 < np.median(fit.sigma_x0[fit.ok]) / cr < 1.5
+
+
+def test_threaded_roundel_search_finds_what_a_sequential_one_does(tmp_path, monkeypatch):
+    make_film(tmp_path / "film", n=1, colour=True)
+    gray = to_gray(frames.read_frame(list_frames(tmp_path / "film")[0].path))
+    monkeypatch.setattr(roundel, "SEARCH_THREADS", 1)
+    seq = roundel.search_roundel(gray)
+    monkeypatch.setattr(roundel, "SEARCH_THREADS", 2)
+    par = roundel.search_roundel(gray)
+    assert seq[:3] == par[:3] and abs(seq[3] - par[3]) < 1e-5
+
+
+def test_extraction_with_and_without_decode_ahead_is_identical(tmp_path, monkeypatch):
+    from dropfilm.extract import extract_film
+    make_film(tmp_path / "film", n=5)
+    monkeypatch.setattr(frames, "DECODE_AHEAD", True)
+    extract_film(tmp_path / "film", tmp_path / "a.csv")
+    monkeypatch.setattr(frames, "DECODE_AHEAD", False)
+    monkeypatch.setattr(roundel, "SEARCH_THREADS", 1)
+    extract_film(tmp_path / "film", tmp_path / "b.csv")
+    assert (tmp_path / "a.csv").read_text() == (tmp_path / "b.csv").read_text()
