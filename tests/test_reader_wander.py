@@ -9,8 +9,8 @@ along the cap lines moved the vertices by up to 0.1 px, wandering with the cloud
 cap errors entering the c.g. through the per-frame length (d-hat) and the scale (the first
 frame's length alone). Measured on this film (clean-b, seed 0, clouds, no grain; 1 px = 7.1 mm):
 
-    5-frame-smoothed x_m error, RMS about its mean:   old reader 0.305 mm, now 0.064 mm
-    5-frame-smoothed length error, RMS about its mean: old 0.053 px, now 0.012 px
+    5-frame-smoothed x_m error, RMS about its mean:   old reader 0.305 mm, now 0.070 mm
+    5-frame-smoothed length error, RMS about its mean: old 0.053 px, now 0.013 px
     (the same film without clouds: 0.016 mm, 0.0035 px)
 
 Tolerances: x_m 0.10 mm, the lowest third-difference noise floor of the x_m error on the

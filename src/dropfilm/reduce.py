@@ -46,6 +46,7 @@ ASSUMED_PRINT_STORE_LENGTH_MM = 100.0
 FILM_LENGTH_HALF_FRAMES = 12     # the film's length at a frame: a local line through the frames within +- this many
 REFERENCE_FRAMES = 16            # the reference length: the mean length over the first this many usable frames
 REFERENCE_GATE = 2.5             # ... of those agreeing with the first frame's within this many standard errors
+REFERENCE_FLOOR = 5e-4           # ... or this fraction of the length (a 1.8 deg yaw; the cap errors' slow part)
 
 
 def frame_times(frames, cfg: FilmConfig) -> np.ndarray:
@@ -161,7 +162,7 @@ def reduce(measurements: Sequence[FrameMeasurement], cfg: FilmConfig, name: str 
         sl = np.where(np.isfinite(c["sigma_length_px"]), c["sigma_length_px"], 0.0)
         first = np.flatnonzero(usable)[:REFERENCE_FRAMES]
         # only frames agreeing with the first within their noise: a yaw setting in is left out
-        first = first[np.abs(corrected[first] - lref) <= REFERENCE_GATE * np.hypot(sl[first], sl[i0]) + 1e-9 * lref]
+        first = first[np.abs(corrected[first] - lref) <= np.maximum(REFERENCE_GATE * np.hypot(sl[first], sl[i0]), REFERENCE_FLOOR * lref)]
         if len(first):
             w = np.where(sl[first] > 0, 1.0 / np.maximum(sl[first], 1e-6) ** 2, 1.0)
             lref = float(np.sum(w * corrected[first]) / np.sum(w))

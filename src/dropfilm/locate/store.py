@@ -479,7 +479,8 @@ def _cap_lines(gray, pose: StorePose, s_end: float, a_guess: float, direction: f
 
 SKY_SPAN_PX = 12         # px along a cap line over which the sky's slope beyond the crossing is measured
 SKY_LINE_CORR = 2.0      # variance inflation of the sky slope: neighbouring lines (1 px apart) see the same grains
-SKY_SHRINK_K = 3.0       # a sky slope term is used only beyond this many of its standard errors (and shrunk)
+SKY_SHRINK_K = 4.0       # a sky slope term is used only beyond this many of its standard errors (and shrunk;
+                         # 4: the vertex with 3-6 % grain is then as precise as with a flat-sky model)
 
 
 def _sky_slope(sky, d, use, nb):
