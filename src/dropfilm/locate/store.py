@@ -88,6 +88,7 @@ class StoreFit:
     sigma_nose_along: float = float("nan")  # px: the nose vertex along the axis
     edge_rho: np.ndarray | None = None       # the long edges' residual autocorrelation (lags in columns)
     edge_tau: float = 1.0                    # the variance inflation applied for it (integrated time)
+    edge_profiles: EdgeProfiles | None = None  # the long edges' profiles, for the film's refit (refit_edges)
 
 
 @dataclass(frozen=True)
@@ -147,7 +148,34 @@ def _silhouette_edges(gray, cols, centre_rows, sides, search: int, out: int = 6,
         jointly over the ``usable`` profiles (the cylinder's: :func:`fit_edges_shared_shape`)."""
         return rows_of(fit_edges_shared_shape(win, x, sides, ramp0=ramp, usable=fit.ok & usable))
 
-    return (*rows_of(fit), refit)
+    profiles = EdgeProfiles(win=win, x=x, lo=lo, first=first, below=below, inside=inside, sides=sides,
+                            search=search)
+    return (*rows_of(fit), refit, profiles)
+
+
+@dataclass(frozen=True)
+class EdgeProfiles:
+    """One frame's long-edge profiles (the few pixels across each edge, E x J, not the frame), kept so
+    that the film's edges can be refitted with the film's limb shape (:func:`refit_edges`)."""
+
+    win: np.ndarray
+    x: np.ndarray
+    lo: np.ndarray
+    first: np.ndarray
+    below: np.ndarray
+    inside: np.ndarray
+    sides: np.ndarray
+    search: int
+    cols: np.ndarray | None = None      # (n,) the columns (u) of each side's edge points
+    step: int = 1
+    shape: tuple | None = None          # (d_top, q_top, d_bottom, q_bottom): the frame's own shared shape
+
+    def rows(self, d, q):
+        """Edge rows and fits with the far-side shape known: d, q per edge profile (E,)."""
+        f = fit_erf_edges(self.win, self.x, ramp=np.asarray(d, float), curve=np.asarray(q, float))
+        pos_scan = self.lo + f.x0
+        rows = np.where(self.below, self.first + 2 * self.search - pos_scan, self.first + pos_scan)
+        return rows, f, f.ok & self.inside
 
 
 def _take(fit: EdgeFit, m) -> EdgeFit:
@@ -167,7 +195,7 @@ def _edges_of_store(gray, pose: StorePose, half: int, s_lo: float, s_hi: float, 
     off = pose.radius * np.sqrt(1 + slope * slope)
     n = len(cols)
     sides = np.concatenate([np.full(n, -1.0), np.full(n, 1.0)])
-    rows, fit, ok, refit = _silhouette_edges(gray, np.concatenate([cols, cols]),
+    rows, fit, ok, refit, profiles = _silhouette_edges(gray, np.concatenate([cols, cols]),
                                              np.concatenate([v_axis - off, v_axis + off]), sides,
                                              max(half, int(np.ceil(3 * blur)) + 2),
                                              out=max(6, int(np.ceil(3 * blur))), inn=max(4, int(np.ceil(2 * blur))))
@@ -180,7 +208,7 @@ def _edges_of_store(gray, pose: StorePose, half: int, s_lo: float, s_hi: float, 
     def refit_sides(use_top, use_bottom):
         return split(*refit(np.concatenate([use_top, use_bottom])))
 
-    return split(rows, fit, ok), refit_sides
+    return split(rows, fit, ok), refit_sides, replace(profiles, cols=cols.astype(float), step=int(step))
 
 
 def cylinder_width(widths: np.ndarray, tol: float, expected: float, min_count: int = 15) -> float:
@@ -237,17 +265,62 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
     L = pose.length
     if step is None:
         step = max(1, int(round(L * abs(pose.e[0]) / 400.0)))
-    sides, refit = _edges_of_store(gray, pose, half, 0.04 * L, 0.96 * L, step, blur)
+    sides, refit, profiles = _edges_of_store(gray, pose, half, 0.04 * L, 0.96 * L, step, blur)
     (u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b) = sides
+    shape = None
     if pose.radius < SHARED_SHAPE_MAX_RADIUS_PX:
         # each edge's limb shading (slope and curvature) estimated jointly over its columns,
         # then the edges refitted with it: a straight ramp fitted to a limb of a few px radius
         # leaves a bias of up to a third of a pixel on the steeply shaded (lit) side
-        # (kept only if it keeps the edges: a store leaving the pylon can mislead the shape)
+        # (kept only if it keeps the edges: a store leaving the pylon can mislead the shape;
+        # FilmReader.finish refits every frame's edges with the film's shape, :func:`refit_edges`)
         new = refit(ok_t, ok_b)
         if (np.count_nonzero(new[0][3] & new[1][3]) >= 0.9 * np.count_nonzero(ok_t & ok_b)
                 and np.all(np.isfinite(new[0][2].curve)) and np.all(np.isfinite(new[1][2].curve))):
             (u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b) = new
+            shape = (float(f_t.ramp[0]), float(f_t.curve[0]), float(f_b.ramp[0]), float(f_b.curve[0]))
+    ax = _axis_from_edges((u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b), pose, flying_left, step)
+    if isinstance(ax, StoreFailure):
+        return ax
+    lt, lb, cyl, m, var_m, uref, e, axis_pose, edge_rho, edge_tau = ax
+    phi, radius = axis_pose.phi_deg, axis_pose.radius
+    blur = float(np.median(np.concatenate([f_t.s[cyl], f_b.s[cyl]])))
+    half_cap = max(half, int(np.ceil(3 * blur)))
+    s_tail0, s_nose0 = 0.0, pose.length
+    if coarse_ends:
+        s_tail0 = _coarse_end(gray, axis_pose, s_tail0, -1.0, 0.08 * L)
+        s_nose0 = _coarse_end(gray, axis_pose, s_nose0, +1.0, 0.08 * L)
+    tail = _cap_vertex(gray, axis_pose, s_tail0, pose.tail_a, -1.0, half_cap, blur, fixed_caps)
+    nose = _cap_vertex(gray, axis_pose, s_nose0, pose.nose_a, +1.0, half_cap, blur, fixed_caps)
+    if tail is None or nose is None:
+        return StoreFailure("no-store")
+    s_tail, sig_st, a_t, tail_lines = tail
+    s_nose, sig_sn, a_n, nose_lines = nose
+    tail_pt = axis_pose.point(s_tail)
+    new = StorePose(tail_u=float(tail_pt[0]), tail_v=float(tail_pt[1]), phi_deg=float(phi),
+                    length=float(s_nose - s_tail), radius=float(radius), tail_a=float(a_t), nose_a=float(a_n))
+    # errors: the tail's along-axis error, and across the axis the mid-line's error at the tail
+    du = tail_pt[0] - uref
+    var_across = 0.25 * (lt.cov[0, 0] + lb.cov[0, 0]) + du * du * var_m
+    sigma_tail = float(np.sqrt(0.5 * (sig_st**2 + var_across)))
+    snr = float(np.median(np.abs(np.concatenate([f_t.contrast[cyl], f_b.contrast[cyl]]))
+                          / np.maximum(np.concatenate([f_t.noise[cyl], f_b.noise[cyl]]), 1e-6)))
+    n_pts = int(np.count_nonzero(lt.inliers) + np.count_nonzero(lb.inliers))
+    expected = 2.0 * max(abs(e[0]) * (L - a_t - a_n), 1.0) / step
+    quality = float(np.clip(n_pts / expected, 0, 1) * np.clip(snr / 10.0, 0, 1))
+    return StoreFit(pose=new, sigma_tail=sigma_tail,
+                    sigma_phi_deg=float(np.degrees(np.sqrt(var_m) / (1 + m * m))),
+                    sigma_length=float(np.hypot(sig_st, sig_sn)), quality=quality, blur=blur, snr=snr,
+                    n_edge_points=n_pts, axis_pose=axis_pose, tail_lines=tail_lines, nose_lines=nose_lines,
+                    var_across=float(var_across), sigma_tail_along=float(sig_st), sigma_nose_along=float(sig_sn),
+                    edge_rho=edge_rho, edge_tau=float(edge_tau), edge_profiles=replace(profiles, shape=shape))
+
+
+def _axis_from_edges(top, bottom, pose: StorePose, flying_left: bool, step: int):
+    """The axis from the two long edges' points: the cylinder's columns, a robust line per edge,
+    their mid-line. Returns (lt, lb, cyl, slope, var_slope, uref, e, axis_pose, edge_rho, edge_tau)
+    or a StoreFailure; ``axis_pose``'s origin is the foot of ``pose``'s tail point."""
+    (u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b) = top, bottom
     both = ok_t & ok_b & (np.sign(f_t.contrast) == np.sign(f_b.contrast))
     if np.count_nonzero(both) < 20:
         return StoreFailure("no-store")
@@ -285,36 +358,58 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
     t_foot = a0 + np.dot(t_old - a0, e) * e
     axis_pose = replace(pose, tail_u=float(t_foot[0]), tail_v=float(t_foot[1]), phi_deg=float(phi),
                         radius=float(radius))
-    blur = float(np.median(np.concatenate([f_t.s[cyl], f_b.s[cyl]])))
-    half_cap = max(half, int(np.ceil(3 * blur)))
-    s_tail0, s_nose0 = 0.0, pose.length
-    if coarse_ends:
-        s_tail0 = _coarse_end(gray, axis_pose, s_tail0, -1.0, 0.08 * L)
-        s_nose0 = _coarse_end(gray, axis_pose, s_nose0, +1.0, 0.08 * L)
-    tail = _cap_vertex(gray, axis_pose, s_tail0, pose.tail_a, -1.0, half_cap, blur, fixed_caps)
-    nose = _cap_vertex(gray, axis_pose, s_nose0, pose.nose_a, +1.0, half_cap, blur, fixed_caps)
-    if tail is None or nose is None:
-        return StoreFailure("no-store")
-    s_tail, sig_st, a_t, tail_lines = tail
-    s_nose, sig_sn, a_n, nose_lines = nose
+    return lt, lb, cyl, m, var_m, uref, e, axis_pose, edge_rho, edge_tau
+
+
+def film_edge_shape(fits) -> tuple | None:
+    """The film's limb shape (d, q of the top and the bottom edge): the median over the frames of
+    each frame's own shared shape. The store is rigid and the lighting the film's, so the shape is
+    one for the film; a frame's own estimate is misled where the pylon's outline is in its columns
+    (the first frames, the store hanging under the pylon), and the median leaves those out."""
+    shapes = [f.edge_profiles.shape for f in fits if f.edge_profiles is not None and f.edge_profiles.shape is not None]
+    if len(shapes) < 3:
+        return None
+    return tuple(float(v) for v in np.median(np.array(shapes), axis=0))
+
+
+def refit_edges(fit: StoreFit, shape: tuple) -> StoreFit:
+    """The same frame's long edges refitted with a known limb shape (the film's: :func:`film_edge_shape`),
+    and the axis, the tail point across it (at the same distance along it) and their errors with them.
+    Uses the kept edge profiles (no image); the caps' crossings are left as they were (the axis moves
+    by a fraction of a pixel, which moves a vertex fitted over symmetric lines only to second order).
+    The frame's fit is returned unchanged where the refit loses edge points or the axis."""
+    pr = fit.edge_profiles
+    if pr is None or pr.cols is None or fit.axis_pose is None or shape is None:
+        return fit
+    n = len(pr.cols)
+    top = pr.sides < 0
+    d = np.where(top, shape[0], shape[2])
+    q = np.where(top, shape[1], shape[3])
+    rows, f, ok = pr.rows(d, q)
+    if not (np.all(np.isfinite(rows[ok]))):
+        return fit
+    t, b = slice(0, n), slice(n, 2 * n)
+    flying_left = float(np.cos(np.radians(fit.pose.phi_deg))) < 0
+    ax = _axis_from_edges((pr.cols, rows[t], _take(f, t), ok[t]), (pr.cols, rows[b], _take(f, b), ok[b]),
+                          fit.axis_pose, flying_left, pr.step)
+    if isinstance(ax, StoreFailure):
+        return fit
+    lt, lb, cyl, m, var_m, uref, e, axis_pose, edge_rho, edge_tau = ax
+    n_pts = int(np.count_nonzero(lt.inliers) + np.count_nonzero(lb.inliers))
+    if n_pts < 0.9 * fit.n_edge_points:
+        return fit
+    old = fit.axis_pose
+    s_tail = float(np.dot(np.array([fit.pose.tail_u, fit.pose.tail_v]) - old.point(0.0), old.e))
     tail_pt = axis_pose.point(s_tail)
-    new = StorePose(tail_u=float(tail_pt[0]), tail_v=float(tail_pt[1]), phi_deg=float(phi),
-                    length=float(s_nose - s_tail), radius=float(radius), tail_a=float(a_t), nose_a=float(a_n))
-    # errors: the tail's along-axis error, and across the axis the mid-line's error at the tail
     du = tail_pt[0] - uref
     var_across = 0.25 * (lt.cov[0, 0] + lb.cov[0, 0]) + du * du * var_m
-    sigma_tail = float(np.sqrt(0.5 * (sig_st**2 + var_across)))
-    snr = float(np.median(np.abs(np.concatenate([f_t.contrast[cyl], f_b.contrast[cyl]]))
-                          / np.maximum(np.concatenate([f_t.noise[cyl], f_b.noise[cyl]]), 1e-6)))
-    n_pts = int(np.count_nonzero(lt.inliers) + np.count_nonzero(lb.inliers))
-    expected = 2.0 * max(abs(e[0]) * (L - a_t - a_n), 1.0) / step
-    quality = float(np.clip(n_pts / expected, 0, 1) * np.clip(snr / 10.0, 0, 1))
-    return StoreFit(pose=new, sigma_tail=sigma_tail,
-                    sigma_phi_deg=float(np.degrees(np.sqrt(var_m) / (1 + m * m))),
-                    sigma_length=float(np.hypot(sig_st, sig_sn)), quality=quality, blur=blur, snr=snr,
-                    n_edge_points=n_pts, axis_pose=axis_pose, tail_lines=tail_lines, nose_lines=nose_lines,
-                    var_across=float(var_across), sigma_tail_along=float(sig_st), sigma_nose_along=float(sig_sn),
-                    edge_rho=edge_rho, edge_tau=float(edge_tau))
+    pose = replace(fit.pose, tail_u=float(tail_pt[0]), tail_v=float(tail_pt[1]), phi_deg=axis_pose.phi_deg,
+                   radius=axis_pose.radius)
+    sig_st = fit.sigma_tail_along if np.isfinite(fit.sigma_tail_along) else fit.sigma_tail
+    return replace(fit, pose=pose, axis_pose=axis_pose, var_across=float(var_across),
+                   sigma_tail=float(np.sqrt(0.5 * (sig_st**2 + var_across))),
+                   sigma_phi_deg=float(np.degrees(np.sqrt(var_m) / (1 + m * m))), n_edge_points=n_pts,
+                   edge_rho=edge_rho, edge_tau=float(edge_tau))
 
 
 EDGE_ACF_SPAN_PX = 8.0     # lags (px along the edge) over which the edge residuals' autocorrelation is summed

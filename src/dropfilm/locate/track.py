@@ -267,6 +267,10 @@ class FilmReader:
             return list(measurements)
         todo = {m.frame: self.store_fits[m.frame] for m in measurements
                 if m.frame in self.store_fits and not m.reason and np.isfinite(m.tail_u_px)}
+        # the film's limb shape for every frame's long edges (no frame on its own, pylon-misled shape)
+        shape = store_mod.film_edge_shape(todo.values())
+        if shape is not None:
+            todo = {f: store_mod.refit_edges(fit, shape) for f, fit in todo.items()}
         todo = self._pool_edge_correlation(todo)
         pooled: dict[str, list] = {"tail": [], "nose": []}
         for fit in todo.values():
@@ -290,7 +294,10 @@ class FilmReader:
             # the axis sigma: the store's part with the film's edge correlation, the fuselage edge's as measured
             old_phi = self.store_fits[m.frame].sigma_phi_deg
             sig_ref2 = max(m.sigma_axis_deg**2 - old_phi**2, 0.0)
-            out.append(replace(m, tail_u_px=tail_u, tail_v_px=tail_v, length_px=p.length,
+            # the axis angle as refitted with the film's limb shape (the fuselage's angle as measured)
+            sgn = -1.0 if self.flying_left else 1.0
+            theta = m.axis_deg + sgn * _wrap_deg(p.phi_deg - self.store_fits[m.frame].pose.phi_deg)
+            out.append(replace(m, tail_u_px=tail_u, tail_v_px=tail_v, length_px=p.length, axis_deg=float(theta),
                                sigma_tail_px=sigma_tail, sigma_length_px=new.sigma_length,
                                sigma_axis_deg=float(np.sqrt(new.sigma_phi_deg**2 + sig_ref2))))
         return out
