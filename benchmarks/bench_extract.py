@@ -252,6 +252,7 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="fewer frames for the accuracy films")
     ap.add_argument("--speed-only", action="store_true", help="section 1 (speed) only")
     args = ap.parse_args()
+    load0 = os.getloadavg()[0]          # before the films are rendered (which loads both cores)
     use_synth = have_synth()
     print(f"films: {'synth.render_film' if use_synth else 'drawn test scene'}, {W}x{H} PNG")
     with tempfile.TemporaryDirectory() as tmp:
@@ -262,7 +263,8 @@ def main() -> None:
         else:
             draw_film(film, args.frames)
         dec, ext, n = bench_speed(film)
-        print(f"\n1. speed (median of 3; load average {os.getloadavg()[0]:.2f}, {os.cpu_count()} cores)")
+        print(f"\n1. speed (median of 3; 1-min load average {load0:.2f} before rendering, "
+              f"{os.getloadavg()[0]:.2f} after timing; {os.cpu_count()} cores)")
         print(f"   decode loop (cv2.imread)  {dec:7.2f} s  {1e3 * dec / n:6.1f} ms/frame")
         print(f"   extract_film              {ext:7.2f} s  {1e3 * ext / n:6.1f} ms/frame")
         print(f"   ratio extract / decode    {ext / dec:7.2f}   (target <= 1.25)")
