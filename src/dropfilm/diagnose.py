@@ -41,6 +41,7 @@ the number of free parameters (coefficients, initial states, effect parameters).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -110,16 +111,36 @@ def _third_differences(t: np.ndarray, frame: np.ndarray, y: np.ndarray) -> np.nd
     return np.asarray(out, float)
 
 
-def noise_floor(drops: Sequence) -> dict:
-    """Measurement noise per channel estimated from the frames alone (m, m, deg).
+SIGMA_COLUMNS = {"x_m": "sigma_x_m", "z_m": "sigma_z_m", "theta_deg": "sigma_theta_deg"}
 
-    A third difference y[i+3] - 3y[i+2] + 3y[i+1] - y[i] of white noise has
-    variance 20 sigma^2, while a smooth trajectory contributes only its jerk
-    times dt^3 (about 0.04 mm for z at 64 frames/s; U t cancels exactly in x).
-    sigma is the RMS of the third differences pooled over the drops, outliers
-    beyond 5 median-absolute-deviation sigmas dropped, divided by sqrt(20).
+
+def noise_floor(drops: Sequence) -> dict:
+    """Measurement noise per channel estimated from the frames themselves (m, m, deg).
+
+    Two estimates, the larger kept:
+
+    * from the trajectory: a third difference y[i+3] - 3y[i+2] + 3y[i+1] - y[i]
+      of white noise has variance 20 sigma^2, while a smooth trajectory
+      contributes only its jerk times dt^3 (about 0.04 mm for z at 64 frames/s;
+      U t cancels exactly in x). sigma is the RMS of the third differences pooled
+      over the drops, outliers beyond 5 median-absolute-deviation sigmas dropped,
+      divided by sqrt(20). It sees only the frame-to-frame part of the error;
+    * from the images: the RMS of the frame reader's own per-frame standard
+      errors (trajectory.csv's sigma columns, from each frame's edge and cap fits),
+      when the trajectories carry them. A reader's error that changes slowly from
+      frame to frame (an edge's pixel phase on a small, grainless scan) is in
+      these but not in third differences, which would call it structure.
     """
-    return {c: _floor(drops, lambda dr, c=c: getattr(dr, c)) for c in CHANNELS}
+    out = {}
+    for c in CHANNELS:
+        floor = _floor(drops, lambda dr, c=c: getattr(dr, c))
+        sig = [np.asarray(getattr(dr, SIGMA_COLUMNS[c]), float) for dr in drops
+               if getattr(dr, SIGMA_COLUMNS[c], None) is not None]
+        sig = np.concatenate(sig) if sig and len(sig) == len(drops) else np.zeros(0)
+        sig = sig[np.isfinite(sig) & (sig > 0)]
+        stated = float(np.sqrt(np.mean(sig**2))) if sig.size else 0.0
+        out[c] = max(floor, stated) if math.isfinite(floor) else floor
+    return out
 
 
 def _floor(drops: Sequence, values) -> float:
@@ -469,6 +490,34 @@ def _delta_aicc(fit, current_fit, drops: Sequence, noise: dict) -> float:
         ll += frac[c] * n[c] * math.log(w1[c] / w0[c])
     penalty = (aicc(1.0, N, k1) - N * math.log(1.0 / N)) - (aicc(1.0, N, k0) - N * math.log(1.0 / N))
     return ll + penalty
+
+
+def _beyond_noise(results: list, inadequate: Sequence[str]) -> list:
+    """A channel's residual is a mismatch only where it exceeds the noise (:func:`inadequate_channels`):
+    a residual within the noise whose shape is not white is the measurement's own wander."""
+    return [r if r.channel in inadequate else dataclasses.replace(r, structured=False) for r in results]
+
+
+def inadequate_channels(fit, drops: Sequence, noise: dict) -> list[str]:
+    """The channels whose residual exceeds the measurement noise: what is left to explain.
+
+    The residual's sum of squares in noise units against chi^2 at the channel's
+    effective sample size (:func:`effective_fraction`: a slowly wandering residual
+    carries fewer independent samples), p < P_STRUCTURE. A model that already fits
+    every channel to within the noise has no mismatch for an effect to explain;
+    whatever structure its residual has is at the level of the measurement's own
+    errors (tests/test_diagnose.py, the bundled 640 x 480 films).
+    """
+    w, n = _channel_ssr(fit, drops, noise)
+    frac = effective_fraction(fit, drops, noise)
+    k = _n_free(fit)
+    n_total = max(sum(n.values()), 1)
+    out = []
+    for c in CHANNELS:
+        dof = max(1.0, (n[c] - k * n[c] / n_total) * frac[c])
+        if stats.chi2.sf(w[c] * frac[c], dof) < P_STRUCTURE:
+            out.append(c)
+    return out
 
 
 def aicc(wssr: float, n: int, k: int) -> float:
@@ -937,7 +986,7 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
     base = baseline if baseline is not None else fit_fn(drops, effects=(), start=None)
     wssr, n = weighted_ssr(base, drops, noise)
     base_aicc = aicc(wssr, n, _n_free(base))
-    base_res = analyse_residuals(base, drops, noise)
+    base_res = _beyond_noise(analyse_residuals(base, drops, noise), inadequate_channels(base, drops, noise))
     if candidates is None:
         cat = catalog(drops[0].cfg, reference_cm=tuple(np.asarray(base.estimate[6:13], float)))
         candidates = [e for e in cat.values() if e.modelled]
@@ -950,9 +999,11 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
     confounded: list[dict] = []
     rounds = []
     remaining = list(candidates)
+    adequate_baseline = not inadequate_channels(base, drops, noise)
     for rnd in range(1, max_rounds + 1):
         if not remaining:
             break
+        mismatched = inadequate_channels(current_fit, drops, noise)
         tests = []
         fits = {}
         for e in remaining:
@@ -960,6 +1011,13 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
             tests.append(t)
             fits[e.id] = f
             decided[e.id] = t
+        if not mismatched:
+            # nothing beyond the noise to explain: the refits are listed for the record, none significant
+            tests = [dataclasses.replace(t, significant=False) for t in tests]
+            for t in tests:
+                decided[t.id] = t
+            rounds.append(tuple(tests))
+            break
         rounds.append(tuple(tests))
         # Significant by the criteria, confounded or not: the best one joins the working model.
         strong = [t for t in tests if t.delta_aicc < DELTA_AICC and t.z > Z_MIN and fits[t.id] is not None]
@@ -1003,6 +1061,8 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
             if math.isfinite(t.delta_aicc) and (t.id not in strongest or t.delta_aicc < strongest[t.id].delta_aicc):
                 strongest[t.id] = t
     for t in strongest.values():
+        if adequate_baseline:
+            break                     # no mismatch: nothing an effect could be confounded in explaining
         if t.id in selected or any(t.id in c["ids"] for c in confounded):
             continue
         if t.confounded_with and t.delta_aicc < DELTA_AICC:
@@ -1025,7 +1085,8 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
         else:
             current_fit, current_aicc = base, base_aicc
         current_effects = claimed
-    final_res = analyse_residuals(current_fit, drops, noise) if current_effects else base_res
+    final_res = (_beyond_noise(analyse_residuals(current_fit, drops, noise),
+                               inadequate_channels(current_fit, drops, noise)) if current_effects else base_res)
     final_rms = channel_rms(current_fit, drops)
     base_rms = channel_rms(base, drops)
     length_res = analyse_length(drops)

@@ -1,0 +1,78 @@
+"""The measurement noise the diagnosis explains against: third differences and the reader's own errors.
+
+A reader's error that changes slowly from frame to frame (an edge's pixel phase on a
+small, grainless scan) is invisible to third differences of the trajectory; the
+reader's per-frame standard errors (trajectory.csv's sigma columns) do carry it. The
+noise is the larger of the two, and a model that fits every channel to within it has
+nothing for an effect to explain.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from dropfilm.config import Film, FilmConfig, Flight, Store
+from dropfilm.diagnose import CHANNELS, noise_floor
+
+CFG = FilmConfig(Store(3.0, 199.5, 1.815, 55.6, 0.0707), Flight(110.0, 1.112), Film(64.0, 1))
+FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
+
+
+def _drops(seed, wander_m, sigma=None, n=40, k=3):
+    """Smooth trajectories + white noise 0.2 mm + a slow wander (a random walk scaled to wander_m RMS)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(k):
+        fr = np.arange(1, n + 1)
+        t = (fr - 1) / 64.0
+        slow = np.cumsum(rng.normal(0, 1, n))
+        slow = np.convolve(slow - slow.mean(), np.ones(7) / 7, mode="same")
+        slow *= wander_m / np.std(slow)
+        x = 110.0 * t + slow + rng.normal(0, 2e-4, n)
+        z = 4.5 * t**2 + rng.normal(0, 2e-4, n)
+        th = 2.0 + np.sin(4 * t) + rng.normal(0, 0.005, n)
+        sig = None if sigma is None else np.full(n, sigma)
+        out.append(SimpleNamespace(name=f"d{i}", cfg=CFG, frame=fr, t_s=t, x_m=x, z_m=z, theta_deg=th,
+                                   sigma_x_m=sig, sigma_z_m=sig, sigma_theta_deg=None, source=""))
+    return out
+
+
+def test_third_differences_miss_a_slow_wander_the_reader_states():
+    # 0.6 mm of slow wander: third differences see only the 0.2 mm white part (10 % scatter)
+    nf = noise_floor(_drops(1, 6e-4))
+    assert nf["x_m"] == pytest.approx(2e-4, rel=0.25)
+    # the reader says 0.65 mm per frame: that is the noise to explain against
+    nf = noise_floor(_drops(1, 6e-4, sigma=6.5e-4))
+    assert nf["x_m"] == pytest.approx(6.5e-4, rel=1e-9)
+    assert nf["z_m"] == pytest.approx(6.5e-4, rel=1e-9)          # the larger of the two, per channel
+    assert nf["theta_deg"] == pytest.approx(0.005, rel=0.25)      # no stated sigma: third differences
+    # a reader stating less than the third differences do cannot lower the noise
+    nf = noise_floor(_drops(1, 0.0, sigma=1e-5))
+    assert nf["x_m"] == pytest.approx(2e-4, rel=0.25)
+
+
+@pytest.mark.slow
+def test_the_bundled_clean_films_have_nothing_to_explain(tmp_path):
+    # The bundled 640 x 480 films are clean (no effect) and grainless: their reader's
+    # errors are slow (x error std 0.4-0.7 mm against a third-difference floor of
+    # 0.23 mm), and against third differences alone the diagnosis claimed drag and an
+    # ejector. Against the reader's own errors the model fits to within the noise.
+    from dropfilm.diagnose import diagnose
+    from dropfilm.extract import extract_film
+    from dropfilm.identify import load_drops
+    csvs = []
+    for name in ("clean-a", "clean-b", "clean-c"):
+        out = tmp_path / name / "trajectory.csv"
+        out.parent.mkdir()
+        (out.parent / "film.toml").write_text((FIXTURES / name / "film.toml").read_text())
+        extract_film(FIXTURES / name, out, progress=False)
+        csvs.append(out)
+    dg = diagnose(load_drops(csvs))
+    assert dg.selected == () and dg.confounded == (), dg.finding
+    assert not [m for m in dg.mismatches if m["channel"] in CHANNELS], dg.mismatches
+    assert not any(c.significant for c in dg.candidates)
+    assert "within the measurement noise" in dg.finding
