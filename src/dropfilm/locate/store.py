@@ -629,31 +629,40 @@ def _fit_cap(lines: CapLines, a_guess: float, fixed_a: bool = False, out: dict |
     A = np.stack([np.ones_like(g), direction * (g - 1.0)], axis=1)
     if fixed_a:
         A = A[:, :1]
-    w = ok / sig**2
+    from dropfilm.locate.edges import median      # np.median's value without its overhead
+    sig2 = sig**2
+    w = ok / sig2
     corr = np.zeros_like(g)
     p = cov = y = None
     t = np.arcsin(np.clip(n / b, -1, 1))
+    sin2, cos_t = np.sin(t) ** 2, np.cos(t)
+    cos2 = cos_t ** 2
     for it in range(3):
         if it:
             # the blurred outline lies sigma^2 kappa / 2 inside, along its normal; along s that is
             # sigma^2 kappa / (2 cos beta), with the ellipse's curvature kappa and normal angle beta
-            q = a**2 * np.sin(t) ** 2 + b**2 * np.cos(t) ** 2
+            q = a**2 * sin2 + b**2 * cos2
             kappa = a * b / q**1.5
-            cb = np.abs(b * np.cos(t)) / np.sqrt(q)
+            cb = np.abs(b * cos_t) / np.sqrt(q)
             corr = direction * blur**2 * kappa / (2.0 * np.maximum(cb, 0.25))
         known = 0.0 if not fixed_a else direction * a * (g - 1.0)
         y = s_obs + corr - known
         for _ in range(3):
             Aw = A * w[:, None]
-            try:
-                cov = np.linalg.inv(Aw.T @ A)
-            except np.linalg.LinAlgError:
-                return None
+            N = Aw.T @ A
+            if fixed_a:                      # 1 x 1: the inverse is the reciprocal
+                if N[0, 0] == 0.0:
+                    return None
+                cov = 1.0 / N
+            else:
+                try:
+                    cov = np.linalg.inv(N)
+                except np.linalg.LinAlgError:
+                    return None
             p = cov @ (Aw.T @ y)
-            r = (y - A @ p) / sig
-            scale = max(1.4826 * float(np.median(np.abs(r[ok]))), 1.0)
-            w = ok * (np.abs(r) < 4.0 * scale) * np.where(np.abs(r) < 2 * scale, 1.0,
-                                                          2 * scale / np.maximum(np.abs(r), 1e-12)) / sig**2
+            ar = np.abs((y - A @ p) / sig)
+            scale = max(1.4826 * float(median(ar[ok])), 1.0)
+            w = ok * (ar < 4.0 * scale) * np.where(ar < 2 * scale, 1.0, 2 * scale / np.maximum(ar, 1e-12)) / sig2
         if not fixed_a:
             # near the vertex the lines barely see the cap's length: keep it in a sane range
             a = float(np.clip(p[1], 0.3 * b, 6 * b)) if np.isfinite(p[1]) else np.nan
