@@ -855,6 +855,28 @@ def _start_with_per_drop(current_fit, effect: Effect, values: Sequence[float], d
     return start
 
 
+def _coefficients_at_rate(drops: Sequence, k: float) -> dict:
+    """Equation-error coefficients of the drops re-timed t_true = k t_nominal (a camera speed start).
+
+    A fresh start's coefficients come from the seed's smoothing method on the film's
+    nominal times; if the camera really ran at N/k, every derivative is off by k or
+    k^2 and the output-error fit can start beyond a cliff (the model tumbles). Started
+    from the coefficients of the re-timed film, it starts where that camera speed
+    puts them. Empty if the equation-error fit fails.
+    """
+    from dropfilm.identify.equation import equation_error
+    timed = []
+    for d in drops:
+        U = d.cfg.flight.airspeed_m_s
+        t = np.asarray(d.t_s, float)
+        timed.append(dataclasses.replace(d, t_s=k * t, x_m=np.asarray(d.x_m, float) - U * t + U * k * t))
+    try:
+        ee = equation_error(timed, resimulate=False, quiet=True)
+    except (RuntimeError, ValueError, np.linalg.LinAlgError, FloatingPointError, InputError):
+        return {}
+    return {n: float(v) for n, v in zip(COEFF_NAMES, ee.estimate[:13])}
+
+
 def _fit_from_starts(drops, fit_fn, effects, current_fit, effect: Effect, noise: dict, current_effects=()):
     """Refit with ``effect`` from its guess and each of its ``starts``; returns (best fit, reference).
 
@@ -868,13 +890,16 @@ def _fit_from_starts(drops, fit_fn, effects, current_fit, effect: Effect, noise:
         return fit_fn(drops, effects=effects, start=current_fit), current_fit   # new parameters from effect.guess
     best, best_cost, best_k = None, math.inf, 0
     starts = [current_fit] + [_start_with(current_fit, effect, g, drops) for g in effect.starts]
+    if getattr(effect, "nominal_hz", None):
+        for st, g in zip(starts[1:], effect.starts):
+            st.update(_coefficients_at_rate(drops, float(effect.nominal_hz) / float(g[0])))
     if data is not None:
         starts.append(_start_with_per_drop(current_fit, effect, data, drops))
     for k, start in enumerate(starts):
         fit = fit_fn(drops, effects=effects, start=start)
-        cost = weighted_ssr(fit, drops, noise)[0]
-        if not math.isfinite(cost):
-            cost = math.inf
+        cost, n = weighted_ssr(fit, drops, noise)
+        if not math.isfinite(cost) or n < len(CHANNELS) * sum(len(d) for d in drops):
+            cost = math.inf          # a model that does not reach every frame is no fit (its SSR skips them)
         if cost < best_cost or best is None:
             best, best_cost, best_k = fit, cost, k
     reference = current_fit
