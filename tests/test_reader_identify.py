@@ -8,8 +8,9 @@ C_L, C_M) are compared with the bound the identification reports (the RMS over t
 points of its C_L, C_M standard deviation), pooled over the seeds as in
 tests/test_identify.py: a single seed's ratio scatters (few effective degrees of freedom).
 The issue's target is 1.5x. Measured (benchmarks/bench_reader_identify.py --seeds 3):
-C_L 1.05x the white and 1.05x the coloured bound; C_M 1.94x white, 1.77x coloured (seed 0
-alone 3.0x, seeds 1-2 ~1x and 0.65x). The reader's sigmas are now corrected for the
+C_L 0.81x the white and 0.93x the coloured bound; C_M 1.61x white, 1.48x coloured (seed 0
+alone 2.6x, seeds 1-2 0.75x and 0.2x; 1.94x / 1.77x before the reader's sky slope,
+film length and film limb shape). The reader's sigmas are now corrected for the
 grain's spatial correlation (edge and cap-line residual autocorrelation, pooled over the
 film: axis ~1.3-1.9x optimistic instead of ~3x, tail and length ~1.0-1.3x), but the
 identification uses them only as relative weights within a drop and channel, scaled by
@@ -58,14 +59,14 @@ def test_cl_within_1p5_bound(runs):
 
 def test_cm_measured_level(runs):
     p = pooled(runs)
-    assert p["cm_coloured"] <= 2.2 and p["cm_white"] <= 2.4, p        # measured 1.77 / 1.94
+    assert p["cm_coloured"] <= 2.2 and p["cm_white"] <= 2.4, p        # measured 1.48 / 1.61 (1.77 / 1.94 earlier)
     for r in runs:
         assert r["cm_white"] < 0.1 * r["spread"]["cm"], r
 
 
-@pytest.mark.xfail(strict=True, reason="C_M error 1.8-2.0x its bound pooled over 3 seeds (seed 0 3x): the "
-                                       "reader's axis errors are correlated frame to frame and its sigmas "
-                                       "optimistic; benchmarks/bench_reader_identify.py")
+@pytest.mark.xfail(strict=True, reason="C_M error 1.61x its white bound pooled over 3 seeds (1.48x the coloured "
+                                       "one; seed 0 2.6x): the reader's axis errors are correlated frame to "
+                                       "frame; benchmarks/bench_reader_identify.py")
 def test_cm_within_1p5_bound(runs):
     p = pooled(runs)
     assert p["cm_white"] <= 1.5 and p["cm_coloured"] <= 1.5, p
