@@ -40,6 +40,7 @@ from typing import Sequence
 import numpy as np
 
 from dropfilm.config import FilmConfig
+from dropfilm.smooth import local_line
 from dropfilm.trajectory import FrameMeasurement, Trajectory
 
 ASSUMED_PRINT_STORE_LENGTH_MM = 100.0
@@ -81,23 +82,10 @@ def film_length(frame, corrected, sigma, use, half: float = FILM_LENGTH_HALF_FRA
     correlated over several frames by the background behind the caps and by their subpixel
     phase). A local line is exact for a constant length and for a length changing linearly.
     """
-    frame = np.asarray(frame, float)
     w = np.where(np.isfinite(sigma) & (sigma > 0), 1.0 / np.maximum(sigma, 1e-6) ** 2, 1.0)
     w = np.where(use & np.isfinite(corrected), w, 0.0)
     y = np.where(w > 0, corrected, 0.0)
-    out = np.full(len(frame), np.nan)
-    for i, f in enumerate(frame):
-        sel = (w > 0) & (np.abs(frame - f) <= half)
-        k = int(np.count_nonzero(sel))
-        if k == 0:
-            continue
-        if k < 4:
-            out[i] = float(np.sum(w[sel] * y[sel]) / np.sum(w[sel]))
-            continue
-        X = np.stack([np.ones(k), (frame[sel] - f) / half], axis=1)
-        Xw = X * w[sel, None]
-        out[i] = float(np.linalg.solve(Xw.T @ X, Xw.T @ y[sel])[0])
-    return out
+    return local_line(frame, y, w, w > 0, half, min_points=1, min_line=4)[0]
 
 
 def _col(ms, name):

@@ -112,3 +112,33 @@ def fit_polynomial(tau, y, *, degree: int | None = None, max_degree: int = MAX_D
         sigma /= float(np.sqrt(np.mean(w**2)))   # back to the units of y for an average sample
     return PolynomialSmooth(series=series, degree=k, sigma=sigma, n=n, criterion=crit,
                             scores=tuple(float(s) for s in scores))
+
+
+def local_line(x, y, w, use, half: float, *, leave_out: bool = False, min_points: int = 1,
+               min_line: int = 4) -> tuple[np.ndarray, np.ndarray]:
+    """At every x_i, the weighted least-squares line through the ``use`` points within +-``half``
+    of it, evaluated at x_i, and the formal variance of that value (the weights w taken as
+    1 / variance).
+
+    ``leave_out`` leaves the point itself out (a prediction of it from its neighbours). With
+    fewer than ``min_line`` points the line is a weighted mean; with fewer than ``min_points``
+    the value is NaN. A local line is exact for a constant and for a linear change, so it keeps
+    a slow drift (a store's zoom or yaw) and averages one point's error with its neighbours'.
+    """
+    x, y, w = (np.asarray(v, float) for v in (x, y, w))
+    use = np.asarray(use, bool)
+    pred, var = np.full(len(x), np.nan), np.full(len(x), np.nan)
+    for i, x0 in enumerate(x):
+        sel = use & (np.abs(x - x0) <= half)
+        if leave_out:
+            sel[i] = False
+        k = int(np.count_nonzero(sel))
+        if k < max(min_points, 1):
+            continue
+        X = np.ones((k, 1)) if k < min_line else np.stack([np.ones(k), (x[sel] - x0) / half], axis=1)
+        Xw = X * w[sel, None]
+        M = np.linalg.inv(Xw.T @ X)
+        pred[i] = float((M @ (Xw.T @ y[sel]))[0])
+        var[i] = float(M[0, 0])
+    return pred, var
+

@@ -21,6 +21,7 @@ from dropfilm.locate import axis as axis_mod
 from dropfilm.locate import roundel as roundel_mod
 from dropfilm.locate import store as store_mod
 from dropfilm.locate import uncertainty
+from dropfilm.smooth import local_line
 from dropfilm.trajectory import FrameMeasurement
 
 log = logging.getLogger(__name__)
@@ -29,7 +30,7 @@ log = logging.getLogger(__name__)
 MIN_FRAMES_FOR_CAPS = 4      # frames measured before the film's cap shape is trusted over one frame's
 CAP_ACF_LAGS = 6             # cap lines (1 px apart) over which their residuals' autocorrelation is estimated
 FUSE_GATE = 2.5              # a frame's length agrees with the film's within this many standard errors
-FUSE_DEGREE = 1                # ... by a local weighted line (zoom drift and yaw are slow)
+FUSE_LINE_POINTS = 5         # ... by a local weighted line (zoom drift and yaw are slow) from this many frames
 FUSE_HALF_FRAMES = 12        # the film's length at a frame is predicted from the frames within +- this many
 
 
@@ -325,7 +326,7 @@ class FilmReader:
 
         The store is rigid, so its apparent length changes only smoothly from frame to frame
         (zoom drift, out-of-plane yaw, both slow). The film's length at a frame, L_i, is
-        predicted from the other frames' lengths by a weighted local quadratic in the frame
+        predicted from the other frames' lengths by a weighted local line in the frame
         number (+- FUSE_HALF_FRAMES; leave-one-out, so that the frame's own error is not in
         it), frames disagreeing with their neighbours by more than FUSE_GATE of their noise
         left out. (The roundel's diameter is not used for the zoom: its error drifts by
@@ -347,7 +348,8 @@ class FilmReader:
         sl2 = st**2 + sn**2
         keep = np.ones(len(frames), bool)
         for _ in range(3):
-            pred, var_pred = _predict_loo(fr, ell, sl2, keep, FUSE_HALF_FRAMES)
+            pred, var_pred = local_line(fr, ell, 1.0 / sl2, keep, FUSE_HALF_FRAMES, leave_out=True,
+                                        min_points=MIN_FRAMES_FOR_CAPS, min_line=FUSE_LINE_POINTS)
             agree = np.isfinite(pred) & (np.abs(ell - pred) < FUSE_GATE * np.sqrt(sl2 + var_pred))
             if np.array_equal(agree, keep):
                 break
@@ -363,26 +365,6 @@ class FilmReader:
             var_along = st[i] ** 2 * var_n / (st[i] ** 2 + var_n)
             out[f] = (float(t[0]), float(t[1]), float(np.sqrt(0.5 * (var_along + fit.var_across))))
         return out
-
-
-def _predict_loo(x: np.ndarray, y: np.ndarray, var: np.ndarray, use: np.ndarray, half: float):
-    """At every x_i, y predicted from the other used points within +-half by a weighted (1 / var)
-    local quadratic (linear or constant with few points; at least 4 points), and the variance of
-    the prediction (formal: the points' variances taken as known)."""
-    pred, vp = np.full(len(x), np.nan), np.full(len(x), np.nan)
-    for i, x0 in enumerate(x):
-        sel = use & (np.abs(x - x0) <= half)
-        sel[i] = False
-        k = int(np.count_nonzero(sel))
-        if k < MIN_FRAMES_FOR_CAPS:
-            continue
-        deg = min(FUSE_DEGREE, 2 if k >= 8 else 1 if k >= 5 else 0)
-        X = np.vander((x[sel] - x0) / half, deg + 1)
-        w = 1.0 / var[sel]
-        M = np.linalg.inv((X * w[:, None]).T @ X)
-        coef = M @ ((X * w[:, None]).T @ y[sel])
-        pred[i], vp[i] = coef[-1], M[-1, -1]
-    return pred, vp
 
 
 def draw_overlay(image_gray: np.ndarray, result: FrameResult) -> np.ndarray:
