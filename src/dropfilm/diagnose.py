@@ -1011,7 +1011,8 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
     base = baseline if baseline is not None else fit_fn(drops, effects=(), start=None)
     wssr, n = weighted_ssr(base, drops, noise)
     base_aicc = aicc(wssr, n, _n_free(base))
-    base_res = _beyond_noise(analyse_residuals(base, drops, noise), inadequate_channels(base, drops, noise))
+    base_mismatched = inadequate_channels(base, drops, noise)
+    base_res = _beyond_noise(analyse_residuals(base, drops, noise), base_mismatched)
     if candidates is None:
         cat = catalog(drops[0].cfg, reference_cm=tuple(np.asarray(base.estimate[6:13], float)))
         candidates = [e for e in cat.values() if e.modelled]
@@ -1024,11 +1025,11 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
     confounded: list[dict] = []
     rounds = []
     remaining = list(candidates)
-    adequate_baseline = not inadequate_channels(base, drops, noise)
+    adequate_baseline = not base_mismatched
     for rnd in range(1, max_rounds + 1):
         if not remaining:
             break
-        mismatched = inadequate_channels(current_fit, drops, noise)
+        mismatched = base_mismatched if current_fit is base else inadequate_channels(current_fit, drops, noise)
         tests = []
         fits = {}
         for e in remaining:
