@@ -2,10 +2,9 @@
 
 Few frames per film to stay fast; the full study (more frames, heavy degradation,
 Cramer-Rao ratios) is benchmarks/bench_extract.py. Tolerances: the issue's targets
-where this reader meets them on synth film (roundel centre 0.05 px, length 0.2 px,
-axis 0.02 deg on grey 16-bit, the gate, the damaged film); where it does not yet (tail
-0.1 px under 3 % grain of ~1.5 px grains), the measured level is asserted and the
-target is kept as a strict xfail, so that reaching it is noticed.
+(roundel centre 0.05 px, tail 0.1 px, axis 0.02 deg, length 0.2 px, the gate, the
+damaged film, no measurable frame lost on the harsh film). The colour films' stores
+are read in colour (dropfilm.locate.colour; in luma the tail missed 0.1 px).
 """
 
 from __future__ import annotations
@@ -63,18 +62,9 @@ def test_mild_film_accuracy(mild_films, tmp_path, which):
     assert t.usable.all(), list(t.reason)
     assert e["centre"] < 0.05          # target; measured ~0.015
     assert e["psi"] < 0.005            # ~900 fuselage edge points: ~0.001 deg
-    assert e["axis"] < 0.03            # target 0.02; measured 0.013-0.022 over 6 frames
-    assert e["tail"] < 0.16            # measured 0.110-0.130 with the nose fusion (0.120-0.133 without; target 0.1, xfail below)
-    assert e["length"] < 0.2           # the target; measured 0.14-0.15 (caps refitted with the film's shape)
-
-
-@pytest.mark.xfail(strict=True, reason="tail 0.1 px not reached on 6 frames (0.110 px: the nose fusion of "
-                                       "FilmReader.finish predicts a frame's length from too few neighbours); "
-                                       "16 frames: 0.078-0.084 px, tests/test_reader_fusion.py, "
-                                       "benchmarks/bench_extract.py")
-def test_mild_film_meets_issue_targets(mild_films, tmp_path):
-    _, e = _errors(mild_films[0], tmp_path)
-    assert e["tail"] < 0.1 and e["length"] < 0.2
+    assert e["axis"] < 0.02            # the target
+    assert e["tail"] < 0.1             # the target (luma: 0.110-0.130; in colour ~0.04)
+    assert e["length"] < 0.2           # the target
 
 
 def test_gray16_tiff_accuracy(tmp_path_factory, tmp_path):
@@ -105,10 +95,16 @@ def test_damaged_film(tmp_path_factory, tmp_path):
     assert bad == [7] and t.reason[list(t.frame).index(7)] == "decode-error"
 
 
-@pytest.mark.xfail(strict=True, reason="harsh film (contrast 0.25, 8 % noise, JPEG 70, dust): the store is "
-                                       "lost in several frames; the first-frame search and cap fits need work")
 def test_harsh_film_no_frame_lost(tmp_path_factory, tmp_path):
-    film = _render(tmp_path_factory, "harsh", "harsh", {"frames": 6}, seed=11)
-    t = extract_film(film, tmp_path / "t.csv").trajectory
+    # contrast 0.25, 6 % grain, 2 % noise, JPEG 70, dust, clouds, shaking camera: in luma the store
+    # was lost in every frame (its colour against the sky is plain: read in colour); in frames 13-16
+    # the roundel patch's phase correlation failed (peaks 0.03-0.12) and the roundel, then the store,
+    # were found 40-130 px off (now: a weak peak is no shift, and the roundel is sought nearby first)
+    film = _render(tmp_path_factory, "harsh", "harsh", {"frames": 16}, seed=11)
+    t, e = _errors(film, tmp_path)
     T = _truth(film, t.frame)
-    assert np.all(t.usable[T["gate_pass"].astype(bool)])
+    assert np.all(t.usable[T["gate_pass"].astype(bool)]), list(t.reason)
+    # beyond the issue's heavy case (blur, grain and noise only; 3x the mild targets, in
+    # benchmarks/bench_extract.py): the measured level over these 16 frames (seed 11: centre
+    # 0.062 px, tail 0.70 px, axis 0.14 deg, length 0.79 px) is asserted
+    assert e["centre"] < 0.1 and e["axis"] < 0.2 and e["length"] < 1.0 and e["tail"] < 0.9, e

@@ -30,7 +30,8 @@ def _cmd_extract(args) -> int:
     summary = extract_film(Path(args.film), Path(args.output),
                            overlays=Path(args.overlays) if args.overlays else None,
                            template=Path(args.template) if args.template and not first else None,
-                           progress=not args.quiet, template_from_first_frame=first)
+                           progress=not args.quiet, template_from_first_frame=first,
+                           store_colour=args.store_colour)
     print(summary.text())
     return 0
 
@@ -134,6 +135,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--overlays", metavar="DIR", help="write QA images with the detections drawn")
     p.add_argument("--template", metavar="IMAGE", help="roundel template image, or 'first-frame': cut it from the first "
                                                        "frame where the ring model finds the roundel (default: the ring model)")
+    p.add_argument("--store-colour", choices=("auto", "luma"), default="auto",
+                   help="auto (default): on colour film, read the store in the colour projection that best "
+                        "separates it from the sky, if that beats luma's contrast-to-noise by 1.5x; luma: always "
+                        "in luma (grey)")
     _add_common(p)
     p.set_defaults(func=_cmd_extract)
 

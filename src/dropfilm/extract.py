@@ -1,12 +1,15 @@
 """``dropfilm extract``: measure every frame of a film folder and write trajectory.csv.
 
-The frames are streamed (decoded one ahead in a background thread), each is
+The frames are streamed (decoded ahead in background threads), each is
 measured by :class:`dropfilm.locate.track.FilmReader` into a
 :class:`~dropfilm.trajectory.FrameMeasurement`, and the film's measurements are
 reduced (:func:`dropfilm.reduce.reduce`: seed Eqs. 1-4 and the length gate) and
 written (:func:`dropfilm.trajectory.write_trajectory_csv`). A frame that cannot
 be decoded becomes a row with reason ``decode-error``; peak memory does not grow
-with the number of frames (two decoded frames at a time).
+with the number of frames (a few decoded frames at a time). A colour film's frames
+are kept in colour beside their grey: the store is read in the colour projection
+that best separates it from the sky (:mod:`dropfilm.locate.colour`) when that
+beats luma, the roundel and the aircraft's axis in luma.
 """
 
 from __future__ import annotations
@@ -40,11 +43,18 @@ class ExtractSummary:
     n_usable: int
     trajectory: Trajectory
     reasons: dict = field(default_factory=dict)
+    store_in_colour: bool | None = None    # None: a grey film (or no store found in a colour frame)
+    colour_gain: float | None = None       # the colour projection's contrast-to-noise over luma's
+    luma_cnr: float | None = None          # luma's edge contrast-to-noise per pixel
 
     def text(self) -> str:
         why = ", ".join(f"{k} {v}" for k, v in sorted(self.reasons.items()))
+        how = ""
+        if self.store_in_colour is not None:
+            how = (f"; store read in {'colour' if self.store_in_colour else 'luma'} (edge contrast-to-noise "
+                   f"{self.luma_cnr:.0f} per pixel in luma, {self.colour_gain:.1f}x that in colour)")
         return (f"{self.film}: {self.n_frames} frames, {self.n_usable} usable"
-                + (f" (not usable: {why})" if why else "") + f" -> {self.output}")
+                + (f" (not usable: {why})" if why else "") + how + f" -> {self.output}")
 
 
 
@@ -57,35 +67,44 @@ def measure_frame(image: np.ndarray, cfg, *, reader: FilmReader | None = None, f
     """
     reader = reader if reader is not None else FilmReader(cfg)
     gray = image if image.dtype == np.float32 and image.ndim == 2 else to_gray(image)
-    return reader.measure(frame, gray, file).measurement
+    colour = image if image.ndim == 3 and image.shape[2] >= 3 else None
+    return reader.measure(frame, gray, file, colour).measurement
 
 
 def measure_frames(film_dir: str | Path, cfg, *, template: np.ndarray | None = None,
                    overlays: Path | None = None, progress: bool = False, max_pixels: int = MAX_PIXELS,
-                   template_from_first_frame: bool = False):
-    """Measure every frame on disk in frame order: a list of FrameMeasurement (one per file)."""
+                   template_from_first_frame: bool = False, info: dict | None = None,
+                   store_colour: str = "auto"):
+    """Measure every frame on disk in frame order: a list of FrameMeasurement (one per file).
+
+    ``info`` (a dict), if given, receives how the store was read (``store_in_colour``,
+    ``colour_gain``, ``luma_cnr``: :mod:`dropfilm.locate.colour`)."""
     files = list_frames(film_dir)
     reader = FilmReader(cfg, template=template, template_from_first_frame=template_from_first_frame)
+    keep = store_colour != "luma"
     out: list[FrameMeasurement] = []
     if overlays is not None:
         Path(overlays).mkdir(parents=True, exist_ok=True)
     with ProgressBar(total=len(files), label=Path(film_dir).name, enabled=progress) as bar:
-        for fr in iter_frames(files, max_pixels=max_pixels, convert=to_gray):
+        for fr in iter_frames(files, max_pixels=max_pixels, convert=to_gray, keep_colour=keep):
             if fr.image is None:
                 log.warning("%s: frame %d not decoded: %s", fr.path.name, fr.frame, fr.error)
                 out.append(FrameMeasurement(frame=fr.frame, file=fr.path.name, reason="decode-error"))
             else:
-                res = reader.measure(fr.frame, fr.image, fr.path.name)
+                res = reader.measure(fr.frame, fr.image, fr.path.name, fr.colour)
                 out.append(res.measurement)
                 if overlays is not None:
                     cv2.imwrite(str(Path(overlays) / f"overlay_{fr.frame:05d}.png"), draw_overlay(fr.image, res))
             bar.update()
+    if info is not None:
+        info.update(store_in_colour=reader.store_in_colour, colour_gain=reader.colour_gain,
+                    luma_cnr=reader.luma_cnr)
     return reader.finish(out)
 
 
 def extract_film(film_dir: str | Path, out_csv: str | Path, *, overlays: str | Path | None = None,
                  template: str | Path | None = None, progress: bool = False,
-                 template_from_first_frame: bool = False) -> ExtractSummary:
+                 template_from_first_frame: bool = False, store_colour: str = "auto") -> ExtractSummary:
     """Measure a film folder (film.toml + frames) and write trajectory.csv.
 
     Parameters
@@ -103,7 +122,12 @@ def extract_film(film_dir: str | Path, out_csv: str | Path, *, overlays: str | P
         a search with ``template`` or the ring model) and use it for the later searches.
     progress : bool
         Show a progress bar on a terminal.
+    store_colour : {"auto", "luma"}
+        ``auto``: a colour film's store is read in its colour projection when that beats luma
+        (:mod:`dropfilm.locate.colour`); ``luma``: in grey, as a grey film's.
     """
+    if store_colour not in ("auto", "luma"):
+        raise ValueError(f"store_colour must be 'auto' or 'luma', not {store_colour!r}")
     film_dir = Path(film_dir)
     cfg = load_config(film_dir / "film.toml")
     tmpl = None
@@ -112,10 +136,13 @@ def extract_film(film_dir: str | Path, out_csv: str | Path, *, overlays: str | P
             tmpl = to_gray(read_frame(template))
         except (ValueError, OSError) as exc:
             raise InputError(f"{template}: cannot read the roundel template ({exc})") from None
+    info: dict = {}
     ms = measure_frames(film_dir, cfg, template=tmpl, overlays=Path(overlays) if overlays else None,
-                        progress=progress, template_from_first_frame=template_from_first_frame)
+                        progress=progress, template_from_first_frame=template_from_first_frame, info=info,
+                        store_colour=store_colour)
     traj = reduce(ms, cfg, name=film_dir.name)
     write_trajectory_csv(out_csv, traj)
     reasons = Counter(str(r) for r, u in zip(traj.reason, traj.usable) if not u)
     return ExtractSummary(film=film_dir, output=Path(out_csv), n_frames=len(traj),
-                          n_usable=int(np.count_nonzero(traj.usable)), trajectory=traj, reasons=dict(reasons))
+                          n_usable=int(np.count_nonzero(traj.usable)), trajectory=traj, reasons=dict(reasons),
+                          **info)

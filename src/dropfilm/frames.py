@@ -55,6 +55,7 @@ class Frame:
     path: Path
     image: np.ndarray | None
     error: str = ""
+    colour: np.ndarray | None = None     # the decoded colour frame (``keep_colour``), when it is one
 
 
 def frame_number(name: str) -> int | None:
@@ -210,7 +211,7 @@ DECODE_DEPTH = 2
 
 
 def iter_frames(files: list[FrameFile], *, max_pixels: int = MAX_PIXELS, prefetch: bool | None = None,
-                convert=None) -> Iterator[Frame]:
+                convert=None, keep_colour: bool = False) -> Iterator[Frame]:
     """Decode the frames one by one, in order (a generator: a bounded number of frames alive).
 
     With ``prefetch`` (default: the module's ``DECODE_AHEAD``) up to ``DECODE_DEPTH``
@@ -218,12 +219,14 @@ def iter_frames(files: list[FrameFile], *, max_pixels: int = MAX_PIXELS, prefetc
     the caller works on the current one (OpenCV releases the GIL while decoding);
     ``convert`` (e.g. :func:`to_gray`) is applied to each image in those threads too. The
     frames come out in the order of ``files`` and are the same as without ``prefetch``
-    (then everything runs in the caller's thread, one frame alive at a time).
+    (then everything runs in the caller's thread, one frame alive at a time). ``keep_colour``:
+    a colour frame's decoded image is kept beside the converted one (``Frame.colour``).
     """
     def load(ff: FrameFile) -> Frame:
         try:
             img = read_frame(ff.path, max_pixels=max_pixels)
-            return Frame(ff.frame, ff.path, convert(img) if convert is not None else img)
+            col = img if keep_colour and img.ndim == 3 and img.shape[2] >= 3 else None
+            return Frame(ff.frame, ff.path, convert(img) if convert is not None else img, colour=col)
         except (ValueError, OSError) as exc:
             return Frame(ff.frame, ff.path, None, str(exc))
 

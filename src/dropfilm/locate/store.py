@@ -211,6 +211,9 @@ def _edges_of_store(gray, pose: StorePose, half: int, s_lo: float, s_hi: float, 
     return split(rows, fit, ok), refit_sides, replace(profiles, cols=cols.astype(float), step=int(step))
 
 
+MIN_EDGE_CONTRAST = 0.4   # an edge point's contrast, at least this fraction of the stronger side's median
+
+
 def cylinder_width(widths: np.ndarray, tol: float, expected: float, min_count: int = 15) -> float:
     """The silhouette's width over its cylinder, from the widths measured column by column.
 
@@ -322,6 +325,14 @@ def _axis_from_edges(top, bottom, pose: StorePose, flying_left: bool, step: int)
     or a StoreFailure; ``axis_pose``'s origin is the foot of ``pose``'s tail point."""
     (u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b) = top, bottom
     both = ok_t & ok_b & (np.sign(f_t.contrast) == np.sign(f_b.contrast))
+    if np.count_nonzero(both) < 20:
+        return StoreFailure("no-store")
+    # an edge of a small fraction of the silhouette's contrast is not the silhouette's: where the
+    # store still hangs under the pylon, the top edge's background is the pylon, of nearly the
+    # store's colour (in a colour projection that separates the store from the sky, nearly its level)
+    ct, cb = np.abs(f_t.contrast), np.abs(f_b.contrast)
+    ref = max(float(np.median(ct[both])), float(np.median(cb[both])))
+    both &= (ct >= MIN_EDGE_CONTRAST * ref) & (cb >= MIN_EDGE_CONTRAST * ref)
     if np.count_nonzero(both) < 20:
         return StoreFailure("no-store")
     width = v_b - v_t
@@ -483,12 +494,18 @@ def refit_caps(fit: StoreFit, tail_ratio: float, nose_ratio: float, *, residuals
 
 
 def _coarse_end(gray, pose: StorePose, s_end: float, direction: float, span: float) -> float:
-    """Where the body ends along its axis, to a pixel or so: the outermost half-way crossing
-    between the body's level (just inside the predicted end) and the sky's (beyond it)."""
+    """Where the body ends along its axis, to a pixel or so: the strongest step of the body's
+    sign (body level inside, sky level beyond) in the mean profile of the lines within 0.3 b
+    of the axis.
+
+    A step detector (the difference of the means of STEP_HALF_PX samples on either side)
+    rather than the outermost half-way crossing: on a low-contrast, grainy film the crossing
+    rule is carried outward by every dip of the sky's noise (harsh film: 33 px too long).
+    """
     s = s_end + np.arange(-span, span + 1.0, 1.0)
     e = pose.e
     nv = np.array([-e[1], e[0]])
-    n = np.array([-0.2, 0.0, 0.2]) * pose.radius
+    n = np.linspace(-0.3, 0.3, 7) * pose.radius
     mu = (pose.tail_u + s[None, :] * e[0] + n[:, None] * nv[0]).astype(np.float32)
     mv = (pose.tail_v + s[None, :] * e[1] + n[:, None] * nv[1]).astype(np.float32)
     prof = cv2.remap(gray, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).mean(axis=0)
@@ -496,13 +513,17 @@ def _coarse_end(gray, pose: StorePose, s_end: float, direction: float, span: flo
         prof, s = prof[::-1], s[::-1]               # from inside the body outward
     k = max(3, len(prof) // 8)
     body, sky = float(np.median(prof[:k])), float(np.median(prof[-k:]))
-    if abs(body - sky) < 1e-3:
+    if abs(body - sky) < 1e-3 or len(prof) < 2 * STEP_HALF_PX + 2:
         return s_end
-    beyond = (prof - 0.5 * (body + sky)) * np.sign(sky - body) > 0
-    # the first sample from which the profile stays on the sky's side
-    stay = np.flatnonzero(~beyond)
-    i = int(stay[-1]) + 1 if len(stay) else 0
-    return float(s[min(i, len(s) - 1)])
+    c = np.concatenate([[0.0], np.cumsum(prof)])
+    w = STEP_HALF_PX
+    j = np.arange(w, len(prof) - w + 1)              # a step between samples j-1 and j
+    step = ((c[j + w] - c[j]) - (c[j] - c[j - w])) / w * np.sign(sky - body)
+    i = int(j[np.argmax(step)])
+    return float(0.5 * (s[i - 1] + s[i]))
+
+
+STEP_HALF_PX = 5         # samples on each side of the coarse end's step detector
 
 
 @dataclass(frozen=True)

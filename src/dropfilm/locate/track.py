@@ -11,6 +11,7 @@ searched at the first frame and whenever a prediction fails (recovery).
 from __future__ import annotations
 
 import logging
+from contextlib import nullcontext
 from dataclasses import dataclass, replace
 
 import cv2
@@ -18,6 +19,7 @@ import numpy as np
 
 from dropfilm.config import FilmConfig
 from dropfilm.locate import axis as axis_mod
+from dropfilm.locate import colour as colour_mod
 from dropfilm.locate import roundel as roundel_mod
 from dropfilm.locate import store as store_mod
 from dropfilm.locate import uncertainty
@@ -31,6 +33,10 @@ MIN_FRAMES_FOR_CAPS = 4      # frames measured before the film's cap shape is tr
 CAP_ACF_LAGS = 6             # cap lines (1 px apart) over which their residuals' autocorrelation is estimated
 FUSE_GATE = 2.5              # a frame's length agrees with the film's within this many standard errors
 FUSE_LINE_POINTS = 5         # ... by a local weighted line (zoom drift and yaw are slow) from this many frames
+TRACK_GATE_PX = 6.0                # a tracked store fit is accepted within this many px of the prediction,
+TRACK_GATE_LENGTHS = 0.04          # ... or this fraction of the store's length if larger
+PHASE_MIN_RESPONSE = 0.3           # the roundel patch's phase correlation peak, at least, to be trusted as the shift
+ROUNDEL_RECOVERY_DIAMETERS = 3.0   # a lost roundel is searched for within this many diameters of the last one first
 FUSE_HALF_FRAMES = 12        # the film's length at a frame is predicted from the frames within +- this many
 
 
@@ -78,6 +84,11 @@ class FilmReader:
         self.roundel_patch = None
         self._hann = None
         self.store_fits: dict[int, store_mod.StoreFit] = {}   # frame -> fit, for finish() (small: no pixels)
+        # the store read in colour (locate.colour): None until decided on the first frame whose store is
+        # found in a colour frame, then True or False (colour.use_colour), for the film
+        self.store_in_colour: bool | None = None
+        self.colour_gain: float | None = None
+        self.luma_cnr: float | None = None
 
     # ------------------------------------------------------------------ roundel
     def _roundel(self, gray: np.ndarray):
@@ -86,13 +97,21 @@ class FilmReader:
             # the view's jitter from phase correlation of the roundel's neighbourhood, then the fit
             (u0, v0, u1, v1), prev = self.roundel_patch
             cur = gray[v0:v1, u0:u1]
+            # (a weak correlation peak is no shift: a jolt, flicker or dust across the patch; on the harsh
+            # film two frames' peaks of 0.03-0.12 were 10-40 px off, where good ones are 0.55-1.0)
+            resp = 0.0
             if cur.shape == prev.shape:
-                (du, dv), _ = cv2.phaseCorrelate(prev, cur, self._hann)
+                (du, dv), resp = cv2.phaseCorrelate(prev, cur, self._hann)
+            if resp >= PHASE_MIN_RESPONSE:
                 half = int(np.clip(np.ceil(3 * r.blur), 5, 10))     # the fit window spans +-3 blur
                 fit = roundel_mod.refine_roundel(gray, r.u + du, r.v + dv, r.diameter / 2.0, self.fractions,
                                                  half=half, combine_rings=True)
                 if fit and abs(fit.diameter / r.diameter - 1) < 0.1 and np.hypot(fit.u - r.u - du, fit.v - r.v - dv) < 2:
                     return fit
+        if r is not None:
+            fit = self._roundel_nearby(gray, r)
+            if fit:
+                return fit
         fit, fractions = roundel_mod.locate_roundel(gray, template=self.template)
         if fit:
             # refit with a window matched to the blur, then keep the measured ring ratios
@@ -105,6 +124,30 @@ class FilmReader:
                 if cut is not None:
                     self.template, self.cut_template = cut, False
         return fit
+
+    def _roundel_nearby(self, gray: np.ndarray, r):
+        """Recovery near the last roundel before the whole frame: the roundel is painted on the parent
+        aircraft, which the chase camera keeps in view, so a frame where the tracked refit fails (a
+        scratch or a dust speck across the rings, a jolt of the camera) still has it within a few
+        diameters of where it was, at about its size. A whole-frame search there can latch onto
+        another ring-like blob (the harsh film: 40 px off for three frames, and the store with it)."""
+        m = int(np.ceil(ROUNDEL_RECOVERY_DIAMETERS * r.diameter))
+        H, W = gray.shape
+        u0, v0 = max(int(r.u) - m, 0), max(int(r.v) - m, 0)
+        u1, v1 = min(int(r.u) + m + 1, W), min(int(r.v) + m + 1, H)
+        if u1 - u0 < r.diameter * 1.5 or v1 - v0 < r.diameter * 1.5:
+            return roundel_mod.RoundelFailure("roundel-out-of-frame")
+        rad = r.diameter / 2.0
+        found, _ = roundel_mod.locate_roundel(gray[v0:v1, u0:u1], template=self.template,
+                                              radius_range=(0.85 * rad, 1.2 * rad))
+        if not found:
+            return found
+        half = int(np.clip(np.ceil(3 * r.blur), 5, 10))
+        fit = roundel_mod.refine_roundel(gray, found.u + u0, found.v + v0, found.diameter / 2.0, self.fractions,
+                                         half=half, combine_rings=True)
+        if fit and abs(fit.diameter / r.diameter - 1) < 0.1:
+            return fit
+        return roundel_mod.RoundelFailure("no-roundel")
 
     def _keep_roundel_patch(self, gray: np.ndarray, fit) -> None:
         H, W = gray.shape
@@ -169,15 +212,40 @@ class FilmReader:
         return replace(last, tail_u=float(q[0] + roundel_uv[0]), tail_v=float(q[1] + roundel_uv[1]),
                        phi_deg=float(q[2]))
 
-    def _store(self, gray, frame, roundel_uv, roundel_diam, exclude_above):
+    def _store_image(self, gray, colour, pose, blur):
+        """The image the store is fitted in near ``pose`` (a context: ``with ... as img``): luma, or (a
+        colour film whose store reads better in colour: :func:`dropfilm.locate.colour.use_colour`) the
+        frame with the store's region replaced by the colour projection while the fit runs
+        (:func:`dropfilm.locate.colour.projected_in_place`)."""
+        if colour is None or self.store_in_colour is False or pose is None:
+            return nullcontext(gray)
+        proj = colour_mod.store_projection(colour, pose, blur=blur)
+        if proj is None:
+            return nullcontext(gray)
+        if self.store_in_colour is None:
+            self.store_in_colour = colour_mod.use_colour(proj, pose.radius)
+            self.colour_gain, self.luma_cnr = proj.gain, proj.luma_cnr
+            log.info("store read in %s (luma's edge contrast-to-noise %.0f per pixel, the colour projection's "
+                     "%.2fx that; store radius %.1f px)", "colour" if self.store_in_colour else "luma",
+                     proj.luma_cnr, proj.gain, pose.radius)
+            if not self.store_in_colour:
+                return nullcontext(gray)
+        return colour_mod.projected_in_place(gray, colour, proj, colour_mod.store_region(pose, gray.shape))
+
+    def _store(self, gray, frame, roundel_uv, roundel_diam, exclude_above, colour=None):
         pred = self._predict_store(frame, roundel_uv)
+        blur = self.store_fits[max(self.store_fits)].blur if self.store_fits else 1.0
         if pred is not None:
-            fit = store_mod.measure_store(gray, pred, flying_left=self.flying_left)
-            if fit and (np.hypot(fit.pose.tail_u - pred.tail_u, fit.pose.tail_v - pred.tail_v) > 1.0
-                        or abs(fit.pose.phi_deg - pred.phi_deg) > 0.3):
-                fit2 = store_mod.measure_store(gray, fit.pose, flying_left=self.flying_left)
-                fit = fit2 if fit2 else fit
-            if fit and np.hypot(fit.pose.tail_u - pred.tail_u, fit.pose.tail_v - pred.tail_v) < 6.0:
+            with self._store_image(gray, colour, pred, blur) as img:
+                fit = store_mod.measure_store(img, pred, flying_left=self.flying_left)
+                if fit and (np.hypot(fit.pose.tail_u - pred.tail_u, fit.pose.tail_v - pred.tail_v) > 1.0
+                            or abs(fit.pose.phi_deg - pred.phi_deg) > 0.3):
+                    fit2 = store_mod.measure_store(img, fit.pose, flying_left=self.flying_left)
+                    fit = fit2 if fit2 else fit
+            # (the prediction extrapolates the last three frames: on a shaking camera with grainy frames
+            # it is a few px off, which a fit that kept the store's length has simply corrected)
+            gate = max(TRACK_GATE_PX, TRACK_GATE_LENGTHS * pred.length)
+            if fit and np.hypot(fit.pose.tail_u - pred.tail_u, fit.pose.tail_v - pred.tail_v) < gate:
                 return fit
             if not fit and fit.reason == "store-out-of-frame":
                 return fit
@@ -189,7 +257,8 @@ class FilmReader:
                                            exclude_above=exclude_above)
             if not found:
                 continue
-            fit = store_mod.locate_store(gray, found, flying_left=self.flying_left)
+            with self._store_image(gray, colour, found, blur) as img:
+                fit = store_mod.locate_store(img, found, flying_left=self.flying_left)
             if fit and (best is None or fit.quality > best.quality):
                 best = fit
         if best is None:
@@ -197,8 +266,9 @@ class FilmReader:
         return best
 
     # ------------------------------------------------------------------ one frame
-    def measure(self, frame: int, gray: np.ndarray, file: str = "") -> FrameResult:
-        """Measure one grey float frame (H, W) in [0, 1]."""
+    def measure(self, frame: int, gray: np.ndarray, file: str = "", colour: np.ndarray | None = None) -> FrameResult:
+        """Measure one grey float frame (H, W) in [0, 1]; ``colour``: the decoded colour frame (BGR, any
+        dtype) of a colour film, in which the store is read where that beats luma (:mod:`.colour`)."""
         prev = self.roundel
         rfit = self._roundel(gray)
         if not rfit:
@@ -213,7 +283,8 @@ class FilmReader:
                                                 roundel_u_px=rfit.u, roundel_v_px=rfit.v,
                                                 roundel_diam_px=rfit.diameter), rfit, None, None)
         self.edge = efit
-        sfit = self._store(gray, frame, np.array([rfit.u, rfit.v]), rfit.diameter, (efit.v_mid, efit.slope))
+        sfit = self._store(gray, frame, np.array([rfit.u, rfit.v]), rfit.diameter, (efit.v_mid, efit.slope),
+                           colour)
         psi = efit.angle_deg + (180.0 if self.flying_left else 0.0)
         base = dict(frame=frame, file=file, roundel_u_px=rfit.u, roundel_v_px=rfit.v,
                     roundel_diam_px=rfit.diameter, aircraft_axis_deg=psi, sigma_roundel_px=rfit.sigma)

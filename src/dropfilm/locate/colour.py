@@ -1,0 +1,187 @@
+"""The store seen in colour: the projection of a colour frame that best separates it from the sky.
+
+A grey store against a blue sky can have nearly the sky's luminance: in luma its
+outline is a faint step under the grain (the ``harsh`` film: 25 % contrast, 6 %
+grain), while in colour a person sees it at once. Film grain multiplies all three
+channels alike, and a neutral store's shading too, so a colour difference such as
+blue minus red is nearly free of both on the store and carries the sky's colour
+as contrast.
+
+The projection is Fisher's linear discriminant: with the mean colours of the
+store's body and of the sky around it (mu_b, mu_s) and the pixel noise's colour
+covariance Sn (grain and scan noise: from differences of neighbouring pixels along
+the axis, which cancel the body's shading and the sky's gradient, both modelled by
+the edge fits), w = Sn^-1 (mu_s - mu_b) maximises the edge's contrast-to-noise
+(w . (mu_s - mu_b))^2 / (w' Sn w). Both classes are sampled in each frame around
+the store's predicted (or found) pose, so the projection follows the sky behind
+the store. A blurred step edge is a blurred step at the same place in every
+channel, so any projection leaves the outline where it is; only its contrast and
+noise change.
+
+Whether a film's store is read so is decided once, on the first frame where it is
+found (:func:`use_colour`): the projection must beat luma's contrast-to-noise by
+MIN_GAIN, and the store must not be small (below MIN_RADIUS_PX its edge windows
+reach the limb and highlight that only luma's shading model describes).
+
+The projected region is scaled and offset so that its sky and body levels are
+luma's (contrast at least MIN_CONTRAST): every level-based rule of the store fit
+behaves as on a luma frame, with less noise. The roundel and the fuselage edge
+stay in luma (their colours are the aircraft's, not the sky's).
+"""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from dropfilm.frames import full_scale
+from dropfilm.locate.store import SHARED_SHAPE_MAX_RADIUS_PX
+
+LUMA_BGR = np.array([0.114, 0.587, 0.299])   # Rec. 601, as frames.to_gray (cv2.COLOR_BGR2GRAY)
+MIN_GAIN = 1.5          # the film's store is read in colour only if the projection's edge contrast-to-noise
+                        # beats luma's by this factor on the first frame where the store is found
+MIN_RADIUS_PX = SHARED_SHAPE_MAX_RADIUS_PX   # ... and only if the store's radius (px) is at least this
+MIN_CONTRAST = 0.1      # the projected body-sky contrast, at least (luma's if larger)
+SKY_GAP_PX = 3.0        # the sky band starts this far (plus three blurs) outside the edge
+SKY_BAND_PX = 14.0      # ... and is this wide
+MARGIN_PX = 40          # the projected region reaches this far beyond the store's outline (cap and edge windows)
+
+
+@dataclass(frozen=True)
+class Projection:
+    """grey = weights . (bgr - sky_bgr) + sky_level, on the decoded colour values (BGR, the frame's dtype
+    scale: weights per unit of it), grey on luma's [0, 1] scale."""
+
+    weights: np.ndarray      # (3,) BGR
+    sky_bgr: np.ndarray      # (3,)
+    sky_level: float
+    gain: float              # the projection's edge contrast-to-noise over luma's (pixel noise)
+    contrast: float = 0.0    # the projected sky-body contrast
+    luma_cnr: float = 0.0    # luma's edge contrast over its pixel noise
+
+
+def _samples(colour: np.ndarray, pose, s: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """Pixels (lines n across the axis, columns s along it) of a colour frame: (len(n), len(s), 3), NaN outside."""
+    e = pose.e
+    nv = np.array([-e[1], e[0]])
+    mu = (pose.tail_u + s[None, :] * e[0] + n[:, None] * nv[0]).astype(np.float32)
+    mv = (pose.tail_v + s[None, :] * e[1] + n[:, None] * nv[1]).astype(np.float32)
+    H, W = colour.shape[:2]
+    inside = (mu >= 0) & (mu <= W - 1) & (mv >= 0) & (mv <= H - 1)
+    px = cv2.remap(colour[..., :3], mu, mv, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE).astype(float)
+    px[~inside] = np.nan
+    return px
+
+
+def _noise_cov(px: np.ndarray) -> np.ndarray:
+    """The pixel noise's colour covariance from differences of neighbours along the axis: the
+    body's shading (a function of n only) and the sky's gradient drop out, grain and scan noise
+    stay (var(a - b) = 2 var for independent neighbours)."""
+    d = (px[:, 1:] - px[:, :-1]).reshape(-1, 3)
+    d = d[np.all(np.isfinite(d), axis=1)]
+    return np.cov(d.T) / 2.0
+
+
+def store_projection(colour: np.ndarray, pose, *, blur: float = 1.0) -> Projection | None:
+    """Fisher's projection for the store at ``pose`` in a decoded colour frame (BGR, any dtype).
+
+    The body is sampled over the cylinder (0.15-0.85 of the length, |n| < 0.6 b), the sky in a
+    band beyond the outline on the side away from the aircraft (the store hangs below it; above
+    it, at release, is the pylon). The within-class covariance is the pixel noise's (neighbour
+    differences along the axis: not the shading, which the edge fits model). None if either
+    sample is too small or the covariance singular.
+    """
+    if colour is None or colour.ndim != 3 or colour.shape[2] < 3:
+        return None
+    L, b = float(pose.length), float(pose.radius)
+    s = np.arange(0.15 * L, 0.85 * L, 1.0)
+    body = _samples(colour, pose, s, np.arange(-np.floor(0.6 * b), np.floor(0.6 * b) + 1.0))
+    # the side away from the aircraft: +v in the image (n along (-e_v, e_u); e_u > 0 flying right)
+    away = 1.0 if pose.e[0] > 0 else -1.0
+    gap = b + SKY_GAP_PX + 3.0 * blur
+    sky = _samples(colour, pose, s, away * np.arange(gap, gap + SKY_BAND_PX))
+    scale = 1.0 / full_scale(colour.dtype)
+    fb, fs = body.reshape(-1, 3), sky.reshape(-1, 3)
+    fb, fs = fb[np.all(np.isfinite(fb), axis=1)], fs[np.all(np.isfinite(fs), axis=1)]
+    if len(fb) < 200 or len(fs) < 200:
+        return None
+    mb, ms = fb.mean(axis=0) * scale, fs.mean(axis=0) * scale
+    d = ms - mb
+    Sn = 0.5 * (_noise_cov(body) + _noise_cov(sky)) * scale**2
+    if not np.all(np.isfinite(Sn)):
+        return None
+    try:
+        w = np.linalg.solve(Sn + 1e-9 * max(np.trace(Sn), 1e-12) * np.eye(3), d)
+    except np.linalg.LinAlgError:
+        return None
+    if not np.all(np.isfinite(w)) or abs(w @ d) < 1e-12:
+        return None
+
+    def cnr(v):       # edge contrast over the pixel noise along v
+        return abs(v @ d) / np.sqrt(max(v @ Sn @ v, 1e-30))
+
+    gain = cnr(w) / max(cnr(LUMA_BGR), 1e-12)
+    # levels: the sky at luma's sky level, the body at luma's body level (contrast >= MIN_CONTRAST)
+    c_luma = float(LUMA_BGR @ d)
+    c = np.sign(c_luma if c_luma != 0 else 1.0) * max(abs(c_luma), MIN_CONTRAST)
+    w = w * (c / (w @ d))
+    return Projection(weights=w * scale, sky_bgr=ms / scale, sky_level=float(LUMA_BGR @ ms), gain=float(gain),
+                      contrast=float(c), luma_cnr=float(cnr(LUMA_BGR)))
+
+
+def use_colour(proj: Projection, radius_px: float) -> bool:
+    """Read the film's store in colour: the projection's contrast-to-noise beats luma's by MIN_GAIN,
+    and the store is not small (radius at least MIN_RADIUS_PX).
+
+    A small store's edge windows reach its limb and the highlight band a few pixels inside
+    the outline; the long edges' limb shape is then fitted (:func:`dropfilm.locate.store.film_edge_shape`),
+    a model of luma's shading. In the projection that shading is mostly cancelled but the
+    highlight (white, added to the metal's colour) is not, and on the bundled 640 x 480 films
+    (radius 8.4 px) the projection moved the mid-line by ~0.15 px and z by 1-2 mm.
+    """
+    return proj.gain >= MIN_GAIN and radius_px >= MIN_RADIUS_PX
+
+
+def store_region(pose, shape, margin: int = MARGIN_PX) -> tuple[int, int, int, int]:
+    """The pixel box (v0, v1, u0, u1) the store fit at ``pose`` samples, clipped to the frame."""
+    H, W = shape[:2]
+    L, b = float(pose.length), float(pose.radius)
+    p0, p1 = pose.point(-0.1 * L), pose.point(1.1 * L)
+    u0 = int(max(0, np.floor(min(p0[0], p1[0])) - margin))
+    u1 = int(min(W, np.ceil(max(p0[0], p1[0])) + margin + 1))
+    v0 = int(max(0, np.floor(min(p0[1], p1[1]) - b) - margin))
+    v1 = int(min(H, np.ceil(max(p0[1], p1[1]) + b) + margin + 1))
+    return v0, v1, u0, u1
+
+
+def _projected_roi(colour: np.ndarray, proj: Projection, box) -> np.ndarray:
+    """The box's colour projection (float32)."""
+    v0, v1, u0, u1 = box
+    roi = colour[v0:v1, u0:u1, :3].astype(np.float32)
+    w = proj.weights.astype(np.float32)
+    off = np.float32(proj.sky_level - float(proj.weights @ proj.sky_bgr))
+    return roi @ w + off
+
+
+def projected_frame(gray: np.ndarray, colour: np.ndarray, proj: Projection, box) -> np.ndarray:
+    """A copy of the grey frame with ``box`` (v0, v1, u0, u1) replaced by the colour projection."""
+    v0, v1, u0, u1 = box
+    out = gray.copy()
+    out[v0:v1, u0:u1] = _projected_roi(colour, proj, box)
+    return out
+
+
+@contextmanager
+def projected_in_place(gray: np.ndarray, colour: np.ndarray, proj: Projection, box):
+    """The grey frame itself with ``box`` replaced by the colour projection while the block runs,
+    restored after it (the same pixels as :func:`projected_frame`, without a copy of the frame)."""
+    v0, v1, u0, u1 = box
+    saved = gray[v0:v1, u0:u1].copy()
+    try:
+        gray[v0:v1, u0:u1] = _projected_roi(colour, proj, box)
+        yield gray
+    finally:
+        gray[v0:v1, u0:u1] = saved
