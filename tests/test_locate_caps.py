@@ -67,3 +67,38 @@ def test_refit_with_film_cap_shape_is_more_precise():
     # the length are more precise than the free per-frame fits (here by ~1.2-2x)
     assert rms_fixed[0] < rms_free[0] and rms_fixed[1] < rms_free[1]
     assert all(ratios)                   # the reported error shrinks too
+
+
+def _cap_lines(s_v, a, b, sig, rng, speck=()):
+    """A nose cap's crossings s(n) = s_v + a (sqrt(1 - n^2/b^2) - 1)... as the reader samples them."""
+    from dropfilm.locate.store import CapLines
+    n = np.arange(-np.floor(0.8 * b), np.floor(0.8 * b) + 1)
+    g = np.sqrt(1 - (n / b) ** 2)
+    s = s_v - a * (1 - g) + sig * rng.standard_normal(len(n))
+    for k, shift in speck:
+        s[list(n).index(k)] += shift
+    return CapLines(direction=1.0, n=n, s_obs=s, sig=np.full(len(n), sig), ok=np.ones(len(n), bool), radius=b, blur=0.0)
+
+
+def test_known_cap_fit_rejects_a_dust_speck_on_the_vertex():
+    from dropfilm.locate.store import _fit_cap
+    rng = np.random.default_rng(4)
+    a, b = 30.0, 8.4
+    clean = [_fit_cap(_cap_lines(100.0, a, b, 0.05, rng), a, fixed_a=True)[0] for _ in range(20)]
+    # clean lines: the vertex to the lines' precision (0.05 / sqrt(13) ~ 0.014 px)
+    assert np.sqrt(np.mean((np.array(clean) - 100.0) ** 2)) < 0.03
+    # a speck 1.7 px beyond the vertex over the three lines nearest the axis (the bundled clean-c
+    # film's frame 29): those lines are rejected and the vertex stays (it moved ~0.4 px before)
+    speck = ((-1.0, 1.7), (0.0, 1.7), (1.0, 1.7))
+    hit = [_fit_cap(_cap_lines(100.0, a, b, 0.05, rng, speck), a, fixed_a=True)[0] for _ in range(20)]
+    assert np.max(np.abs(np.array(hit) - 100.0)) < 0.08, hit
+
+
+def test_bundled_film_frame_with_dust_on_the_nose_passes_the_gate(tmp_path):
+    from pathlib import Path
+    from dropfilm.extract import extract_film
+    film = Path(__file__).resolve().parents[1] / "fixtures" / "clean-c"
+    t = extract_film(film, tmp_path / "t.csv").trajectory
+    T = np.genfromtxt(film / "truth.csv", delimiter=",", names=True)
+    assert T["gate_pass"].all() and t.usable.all(), [(f, r) for f, r in zip(t.frame, t.reason) if r]
+    assert np.max(np.abs(t.length_px - T["length_px"])) < 0.25        # frame 29 was +1.7 px

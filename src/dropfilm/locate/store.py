@@ -668,6 +668,8 @@ def _fit_cap(lines: CapLines, a_guess: float, fixed_a: bool = False, out: dict |
             corr = direction * blur**2 * kappa / (2.0 * np.maximum(cb, 0.25))
         known = 0.0 if not fixed_a else direction * a * (g - 1.0)
         y = s_obs + corr - known
+        if fixed_a and it == 0:
+            w = _robust_start(y, sig, ok, w)
         for _ in range(3):
             Aw = A * w[:, None]
             N = Aw.T @ A
@@ -695,6 +697,31 @@ def _fit_cap(lines: CapLines, a_guess: float, fixed_a: bool = False, out: dict |
     if out is not None:
         out.update(A=A, w=w * sig**2, r=(y - A @ p) / sig, scale2=max(chi2, 1.0))
     return s_v, float(np.sqrt(max(var_v, 0.0))), a
+
+
+CAP_CONTAMINATED_SCALE = 4.0   # a cap's lines are contaminated when, about the weighted mean, their normalised
+                               # residuals' robust scale exceeds this (clean caps: 1-3.5; a dust speck on the tip: ~11)
+
+
+def _robust_start(y, sig, ok, w):
+    """The weights to start a known-shape cap fit from: the usual (1 / sigma^2) unless the lines
+    about the weighted mean are contaminated (robust scale over CAP_CONTAMINATED_SCALE), in
+    which case the Huber weights about the lines' median. A dust speck on the vertex moves a few
+    of the best-determined lines (those nearest the axis) by its size; they outweigh the rest,
+    the weighted mean follows them, every residual is then large and none is rejected (the
+    bundled clean-c film's frame 29: +1.7 px of length, gated although it passes)."""
+    from dropfilm.locate.edges import median
+    if np.count_nonzero(ok) < 5:
+        return w
+    p = float(np.sum(w * y) / max(np.sum(w), 1e-30))
+    ar = np.abs((y - p) / sig)
+    scale = 1.4826 * float(median(ar[ok]))
+    if scale <= CAP_CONTAMINATED_SCALE:
+        return w
+    p = float(median(y[ok]))
+    ar = np.abs((y - p) / sig)
+    scale = max(1.4826 * float(median(ar[ok])), 1.0)
+    return ok * (ar < 4.0 * scale) * np.where(ar < 2 * scale, 1.0, 2 * scale / np.maximum(ar, 1e-12)) / sig**2
 
 
 def _cap_vertex(gray, pose: StorePose, s_end: float, a_guess: float, direction: float, half: int, blur: float,
