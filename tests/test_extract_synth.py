@@ -106,5 +106,5 @@ def test_harsh_film_no_frame_lost(tmp_path_factory, tmp_path):
     assert np.all(t.usable[T["gate_pass"].astype(bool)]), list(t.reason)
     # beyond the heavy case (blur, grain and noise only; 3x the mild targets, in
     # benchmarks/bench_extract.py): the measured level over these 16 frames (seed 11: centre
-    # 0.062 px, tail 0.79 px, axis 0.13 deg, length 0.78 px) is asserted
+    # 0.062 px, tail 0.70 px, axis 0.14 deg, length 0.79 px) is asserted
     assert e["centre"] < 0.1 and e["axis"] < 0.2 and e["length"] < 1.0 and e["tail"] < 0.9, e

@@ -211,6 +211,9 @@ def _edges_of_store(gray, pose: StorePose, half: int, s_lo: float, s_hi: float, 
     return split(rows, fit, ok), refit_sides, replace(profiles, cols=cols.astype(float), step=int(step))
 
 
+MIN_EDGE_CONTRAST = 0.4   # an edge point's contrast, at least this fraction of the stronger side's median
+
+
 def cylinder_width(widths: np.ndarray, tol: float, expected: float, min_count: int = 15) -> float:
     """The silhouette's width over its cylinder, from the widths measured column by column.
 
@@ -322,6 +325,14 @@ def _axis_from_edges(top, bottom, pose: StorePose, flying_left: bool, step: int)
     or a StoreFailure; ``axis_pose``'s origin is the foot of ``pose``'s tail point."""
     (u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b) = top, bottom
     both = ok_t & ok_b & (np.sign(f_t.contrast) == np.sign(f_b.contrast))
+    if np.count_nonzero(both) < 20:
+        return StoreFailure("no-store")
+    # an edge of a small fraction of the silhouette's contrast is not the silhouette's: where the
+    # store still hangs under the pylon, the top edge's background is the pylon, of nearly the
+    # store's colour (in a colour projection that separates the store from the sky, nearly its level)
+    ct, cb = np.abs(f_t.contrast), np.abs(f_b.contrast)
+    ref = max(float(np.median(ct[both])), float(np.median(cb[both])))
+    both &= (ct >= MIN_EDGE_CONTRAST * ref) & (cb >= MIN_EDGE_CONTRAST * ref)
     if np.count_nonzero(both) < 20:
         return StoreFailure("no-store")
     width = v_b - v_t
