@@ -95,16 +95,18 @@ def synth_film(out: Path, n: int, scenario: str, seed=0, overrides=None):
     synth.render_film(scenario, out, seed=seed, overrides=ov)
 
 
-def synth_accuracy(film: Path):
-    """Measure a synth film frame by frame (FilmReader, to see each fit's SNR and blur) vs truth.csv."""
+def synth_accuracy(film: Path, use_colour: bool = True):
+    """Measure a synth film frame by frame (FilmReader, to see each fit's SNR and blur) vs truth.csv;
+    ``use_colour``: the reader is given the colour frames (as extract_film does), else luma only."""
     from dropfilm.config import load_config
     from dropfilm.frames import iter_frames, list_frames, to_gray
     from dropfilm.locate.track import FilmReader
     from dropfilm.reduce import reduce
     cfg = load_config(film / "film.toml")
     reader = FilmReader(cfg)
-    res = [reader.measure(f.frame, f.image, f.path.name) if f.image is not None else None
-           for f in iter_frames(list_frames(film), convert=to_gray)]
+    res = [reader.measure(f.frame, f.image, f.path.name, f.colour if use_colour else None)
+           if f.image is not None else None
+           for f in iter_frames(list_frames(film), convert=to_gray, keep_colour=use_colour)]
     ms = reader.finish([r.measurement for r in res if r is not None])
     traj = reduce(ms, cfg)
     tab = np.genfromtxt(film / "truth.csv", delimiter=",", names=True)
@@ -136,7 +138,7 @@ def synth_accuracy(film: Path):
         cr_l = np.sqrt(2.0) * edge / np.sqrt(n_lines)
     else:
         cr_a = cr_t = cr_l = float("nan")
-    return dict(n=len(traj), usable=int(ok.sum()), lost=int(np.sum(truth_pass & ~ok)),
+    return dict(n=len(traj), usable=int(ok.sum()), lost=int(np.sum(truth_pass & ~ok)), colour=reader.store_in_colour,
                 gate_agree=bool(np.array_equal(ok, truth_pass)), **err, cr=(cr_c, cr_t, cr_a, cr_l))
 
 
@@ -276,26 +278,33 @@ def main() -> None:
 
         nf = 8 if args.quick else 16
         print(f"\n3. accuracy, {nf} frames each (RMS vs truth; CR = Cramer-Rao reference; ratio = RMS/CR)")
-        print("   case              usable lost  centre px (CR,ratio)     tail px (CR,ratio)      "
+        print("   case                     usable lost  centre px (CR,ratio)     tail px (CR,ratio)      "
               "axis deg (CR,ratio)        length px (CR,ratio)")
         if use_synth:
             mild = {"degrade": {"blur_sigma_px": 1.0, "grain_percent": 3.0}}
             left = {"camera": {"flight_direction": "left", "roll_deg": 3.0, "zoom_rate_per_s": 0.08,
                                "jitter_px": 1.0}}
             cases = [("mild right", "clean-a", mild), ("mild left+roll", "clean-b", {**mild, **left}),
+                     ("mild right 16-bit", "clean-a", {**mild, "film": {"bit_depth": 16}}),
                      ("gray16", "gray16", {}), ("heavy (harsh)", "harsh", {}),
                      ("heavy right", "clean-c", {"degrade": {"blur_sigma_px": 1.6, "grain_percent": 6.0,
                                                              "noise_percent": 2.0}})]
             for name, scen, ov in cases:
                 f = Path(tmp) / name.replace(" ", "_")
                 synth_film(f, nf, scen, seed=11, overrides=ov)
+                # as extract_film reads it (a colour film's store in colour where that helps) and, for
+                # a film read in colour, in luma only as well (the baseline, on the same frames)
                 a = synth_accuracy(f)
-                cr = a["cr"]
-                print(f"   {name:16s} {a['usable']:3d}/{a['n']:<3d} {a['lost']:3d}  "
-                      f"{a['rc']:.4f} ({cr[0]:.4f},{a['rc'] / cr[0]:4.1f})  "
-                      f"{a['tl']:.4f} ({cr[1]:.4f},{a['tl'] / cr[1]:4.1f})  "
-                      f"{a['ax']:.5f} ({cr[2]:.5f},{a['ax'] / cr[2]:4.1f})  "
-                      f"{a['ln']:.4f} ({cr[3]:.4f},{a['ln'] / cr[3]:4.1f})")
+                rows = [(name + (" [colour]" if a["colour"] else ""), a)]
+                if a["colour"]:
+                    rows.append((name + " [luma]", synth_accuracy(f, use_colour=False)))
+                for label, a in rows:
+                    cr = a["cr"]
+                    print(f"   {label:24s} {a['usable']:3d}/{a['n']:<3d} {a['lost']:3d}  "
+                          f"{a['rc']:.4f} ({cr[0]:.4f},{a['rc'] / cr[0]:4.1f})  "
+                          f"{a['tl']:.4f} ({cr[1]:.4f},{a['tl'] / cr[1]:4.1f})  "
+                          f"{a['ax']:.5f} ({cr[2]:.5f},{a['ax'] / cr[2]:4.1f})  "
+                          f"{a['ln']:.4f} ({cr[3]:.4f},{a['ln'] / cr[3]:4.1f})")
         else:
             cases = [("mild right", False, 1.0, 0.02), ("mild left", True, 1.0, 0.02),
                      ("heavy right", False, 2.0, 0.05), ("heavy left", True, 2.0, 0.05)]

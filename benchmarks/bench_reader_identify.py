@@ -12,7 +12,11 @@ reader's per-frame sigmas as relative weights, scaled by the residual noise) and
 ``covariance_alt`` (corrected for coloured residuals). The ratio is pooled over seeds
 as sqrt(mean err^2) / sqrt(mean bound^2), as tests/test_identify.py does.
 
-    .venv/bin/python benchmarks/bench_reader_identify.py --seeds 4 --size 1600x1200
+    .venv/bin/python benchmarks/bench_reader_identify.py --seeds 4 --size 1600x1200 [--store-colour both]
+
+Each campaign is read twice by default: as extract_film does (``auto``: colour films'
+stores in their colour projection where it helps) and in luma (the baseline), from the
+same rendered frames.
 
 Also reports the reader's per-frame tail sigma against its actual error (the
 optimism factor of the weights) and the timing with the load average.
@@ -45,8 +49,9 @@ def _truth(film: Path, frames) -> dict:
 
 
 def campaign(workdir: Path, seed: int, *, width: int = 800, height: int = 600, frames: int = 40,
-             degrade: dict | None = None) -> dict:
-    """Render, extract and identify one campaign; errors, bounds and reader diagnostics."""
+             degrade: dict | None = None, store_colour: str = "auto") -> dict:
+    """Render (unless already rendered in ``workdir``), extract and identify one campaign; errors,
+    bounds and reader diagnostics. ``store_colour``: extract_film's (auto: colour where it helps)."""
     workdir = Path(workdir)
     csvs, truths, reader = [], [], []
     for k, name in enumerate(SCENARIOS):
@@ -54,15 +59,16 @@ def campaign(workdir: Path, seed: int, *, width: int = 800, height: int = 600, f
         ov = {"camera": {"width_px": width, "height_px": height}, "frames": frames}
         if degrade:
             ov["degrade"] = dict(degrade)
-        synth.render_film(name, film, seed=1000 * seed + k, overrides=ov)
-        out = film / "trajectory.csv"
-        s = extract_film(film, out)
+        if not (film / "truth.csv").exists():
+            synth.render_film(name, film, seed=1000 * seed + k, overrides=ov)
+        out = film / f"trajectory-{store_colour}.csv"
+        s = extract_film(film, out, store_colour=store_colour)
         t = s.trajectory
         T = _truth(film, t.frame)
         u = t.usable
         err_tail = np.hypot(t.tail_u_px - T["tail_u_px"], t.tail_v_px - T["tail_v_px"])[u]
         # sigma_tail_px is per coordinate: the 2-D error's expected square is 2 sigma^2
-        reader.append(dict(film=name, n_usable=int(u.sum()), n_frames=len(t),
+        reader.append(dict(film=name, n_usable=int(u.sum()), n_frames=len(t), in_colour=s.store_in_colour,
                            tail_rms=float(np.sqrt(np.mean(err_tail**2))),
                            tail_sigma_rms=float(np.sqrt(np.mean(2 * t.sigma_tail_px[u] ** 2))),
                            axis_rms=float(np.sqrt(np.mean((t.axis_deg - T["axis_deg"])[u] ** 2))),
@@ -118,28 +124,40 @@ def main(argv=None) -> int:
     ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--size", default="800x600")
     ap.add_argument("--frames", type=int, default=40)
+    ap.add_argument("--store-colour", choices=("auto", "luma", "both"), default="both",
+                    help="how the store is read (extract_film's store_colour); both: auto, with luma as the "
+                         "baseline, on the same rendered films (default)")
     args = ap.parse_args(argv)
     w, h = (int(x) for x in args.size.lower().split("x"))
-    runs = []
+    modes = ("auto", "luma") if args.store_colour == "both" else (args.store_colour,)
+    runs = {m: [] for m in modes}
     print(f"campaign {SCENARIOS} at {w}x{h}, {args.frames} frames, seeds "
           f"{args.first_seed}..{args.first_seed + args.seeds - 1}; load {os.getloadavg()}")
     for seed in range(args.first_seed, args.first_seed + args.seeds):
-        t0 = time.perf_counter()
         with tempfile.TemporaryDirectory() as tmp:
-            r = campaign(Path(tmp), seed, width=w, height=h, frames=args.frames)
-        runs.append(r)
-        rd = "; ".join(f"{x['film']} {x['n_usable']}/{x['n_frames']} tail {x['tail_rms']:.3f} "
-                       f"(sigma {x['tail_sigma_rms']:.3f}) axis {x['axis_rms']:.4f} (sigma {x['axis_sigma_rms']:.4f})"
-                       for x in r["reader"])
-        print(f"seed {seed}: C_L err {r['cl_rms']:.4f} bound white {r['cl_white']:.4f} coloured "
-              f"{r['cl_coloured']:.4f}; C_M err {r['cm_rms']:.5f} bound white {r['cm_white']:.5f} coloured "
-              f"{r['cm_coloured']:.5f}; ok={r['success']} chi2/dof {r['chi2']:.2f}  "
-              f"[{time.perf_counter() - t0:.0f} s, load {os.getloadavg()[0]:.2f}]")
-        print(f"   reader: {rd}")
-        sys.stdout.flush()
-    p = pooled(runs)
-    print(f"pooled over {len(runs)} seeds: C_L err/bound white {p['cl_white']:.2f} coloured {p['cl_coloured']:.2f}; "
-          f"C_M err/bound white {p['cm_white']:.2f} coloured {p['cm_coloured']:.2f} (target <= 1.5)")
+            for mode in modes:
+                t0 = time.perf_counter()
+                r = campaign(Path(tmp), seed, width=w, height=h, frames=args.frames, store_colour=mode)
+                runs[mode].append(r)
+                rd = "; ".join(f"{x['film']} {x['n_usable']}/{x['n_frames']}"
+                               f"{' colour' if x['in_colour'] else ''} tail {x['tail_rms']:.3f} "
+                               f"(sigma {x['tail_sigma_rms']:.3f}) axis {x['axis_rms']:.4f} "
+                               f"(sigma {x['axis_sigma_rms']:.4f})" for x in r["reader"])
+                print(f"seed {seed} [{mode}]: C_L err {r['cl_rms']:.4f} bound white {r['cl_white']:.4f} coloured "
+                      f"{r['cl_coloured']:.4f}; C_M err {r['cm_rms']:.5f} bound white {r['cm_white']:.5f} coloured "
+                      f"{r['cm_coloured']:.5f}; ok={r['success']} chi2/dof {r['chi2']:.2f}  "
+                      f"[{time.perf_counter() - t0:.0f} s, load {os.getloadavg()[0]:.2f}]")
+                print(f"   reader: {rd}")
+                sys.stdout.flush()
+    for mode in modes:
+        p = pooled(runs[mode])
+        print(f"[{mode}] pooled over {len(runs[mode])} seeds: C_L err {p['cl_err']:.4f}, err/bound white "
+              f"{p['cl_white']:.2f} coloured {p['cl_coloured']:.2f}; C_M err {p['cm_err']:.5f}, err/bound white "
+              f"{p['cm_white']:.2f} coloured {p['cm_coloured']:.2f} (target <= 1.5)")
+    if len(modes) == 2:
+        a, b = pooled(runs["auto"]), pooled(runs["luma"])
+        print(f"auto / luma pooled coefficient error: C_L {a['cl_err'] / b['cl_err']:.2f}, "
+              f"C_M {a['cm_err'] / b['cm_err']:.2f}")
     return 0
 
 

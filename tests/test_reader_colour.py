@@ -65,6 +65,15 @@ def test_projection_keeps_luma_levels_and_gains():
     assert proj[sky].std() < gray[sky].std()
 
 
+def test_projection_of_8_and_16_bit_frames_is_the_same():
+    img = _patch(2)
+    p8 = colour_mod.store_projection(np.round(img * 255.0).astype(np.uint8), _pose(), blur=1.2)
+    p16 = colour_mod.store_projection(np.round(img * 65535.0).astype(np.uint16), _pose(), blur=1.2)
+    # the same projection on the [0, 1] scale (8-bit quantisation aside)
+    assert np.allclose(p8.weights * 255.0, p16.weights * 65535.0, rtol=0.05, atol=0.02)
+    assert p8.sky_level == pytest.approx(p16.sky_level, abs=2e-3) and p8.gain == pytest.approx(p16.gain, rel=0.1)
+
+
 def test_projection_leaves_the_edge_in_place_and_reads_it_better():
     luma_err, col_err = [], []
     for seed in range(6):

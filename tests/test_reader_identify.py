@@ -9,7 +9,7 @@ points of its C_L, C_M standard deviation), pooled over the seeds as in
 tests/test_identify.py: a single seed's ratio scatters (few effective degrees of freedom;
 three seeds' pooled C_M ratio moved between 1.6 and 2.4 with small changes of the reader).
 The issue's target is 1.5x. Measured (benchmarks/bench_reader_identify.py --seeds 6, the
-colour films' stores read in colour where that helps, as extract_film does): C_L 1.14x
+colour films' stores read in colour where that helps, as extract_film does): C_L 1.15x
 the white and 1.41x the coloured bound; C_M 1.82x white, 1.90x coloured (read in luma:
 C_L 1.38 / 1.68, C_M 1.79 / 1.70; the coefficient errors in colour are 0.83x (C_L) and
 0.89x (C_M) luma's). The reader's sigmas are corrected for the grain's spatial
@@ -64,8 +64,8 @@ def test_cm_measured_level(runs):
 
 
 @pytest.mark.xfail(strict=True, reason="C_M error 1.82x its white bound pooled over 6 seeds (1.90x the coloured "
-                                       "one): the reader's axis errors are correlated frame to frame; "
-                                       "benchmarks/bench_reader_identify.py")
+                                       "one; 1.79x / 1.70x in luma): the reader's axis errors are correlated "
+                                       "frame to frame; benchmarks/bench_reader_identify.py")
 def test_cm_within_1p5_bound(runs):
     p = pooled(runs)
     assert p["cm_white"] <= 1.5 and p["cm_coloured"] <= 1.5, p
