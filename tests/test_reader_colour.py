@@ -55,7 +55,8 @@ def test_projection_keeps_luma_levels_and_gains():
     p = colour_mod.store_projection(img, _pose(), blur=1.2)
     assert p is not None and p.gain > 2.0, p                # grain cancels on the neutral store
     gray = to_gray(img)
-    proj = colour_mod.projected_frame(gray, img, p, (0, 200, 0, 400))
+    with colour_mod.projected_in_place(gray.copy(), img, p, (0, 200, 0, 400)) as proj:
+        proj = proj.copy()
     # levels: the sky's and the body's means are luma's (within the grain's noise of the means)
     sky = (slice(130, 190), slice(40, 360))
     body = (slice(90, 110), slice(40, 360))
@@ -80,7 +81,8 @@ def test_projection_leaves_the_edge_in_place_and_reads_it_better():
         img = _patch(seed)
         p = colour_mod.store_projection(img, _pose(), blur=1.2)
         gray = to_gray(img)
-        proj = colour_mod.projected_frame(gray, img, p, (0, 200, 0, 400))
+        with colour_mod.projected_in_place(gray.copy(), img, p, (0, 200, 0, 400)) as proj:
+            proj = proj.copy()
         # the true lower edge: V_AXIS + B on the pixel-centre grid (row r covers r-0.5 .. r+0.5)
         luma_err.append(_bottom_edge(gray) - (V_AXIS + B))
         col_err.append(_bottom_edge(proj) - (V_AXIS + B))

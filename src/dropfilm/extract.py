@@ -24,7 +24,7 @@ import numpy as np
 
 from dropfilm.config import load_config
 from dropfilm.errors import InputError
-from dropfilm.frames import MAX_PIXELS, iter_frames, list_frames, read_frame, to_gray
+from dropfilm.frames import MAX_PIXELS, is_colour, iter_frames, list_frames, read_frame, to_gray
 from dropfilm.locate.track import FilmReader, draw_overlay
 from dropfilm.progress import ProgressBar
 from dropfilm.reduce import reduce
@@ -67,7 +67,7 @@ def measure_frame(image: np.ndarray, cfg, *, reader: FilmReader | None = None, f
     """
     reader = reader if reader is not None else FilmReader(cfg)
     gray = image if image.dtype == np.float32 and image.ndim == 2 else to_gray(image)
-    colour = image if image.ndim == 3 and image.shape[2] >= 3 else None
+    colour = image if is_colour(image) else None
     return reader.measure(frame, gray, file, colour).measurement
 
 

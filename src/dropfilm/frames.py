@@ -225,7 +225,7 @@ def iter_frames(files: list[FrameFile], *, max_pixels: int = MAX_PIXELS, prefetc
     def load(ff: FrameFile) -> Frame:
         try:
             img = read_frame(ff.path, max_pixels=max_pixels)
-            col = img if keep_colour and img.ndim == 3 and img.shape[2] >= 3 else None
+            col = img if keep_colour and is_colour(img) else None
             return Frame(ff.frame, ff.path, convert(img) if convert is not None else img, colour=col)
         except (ValueError, OSError) as exc:
             return Frame(ff.frame, ff.path, None, str(exc))
@@ -254,6 +254,11 @@ def iter_frames(files: list[FrameFile], *, max_pixels: int = MAX_PIXELS, prefetc
     finally:
         # a generator closed early (or an exception): drop the frames not yet started
         pool.shutdown(wait=True, cancel_futures=True)
+
+
+def is_colour(img: np.ndarray) -> bool:
+    """A decoded colour frame (three channels or more, BGR[A])."""
+    return img.ndim == 3 and img.shape[2] >= 3
 
 
 def full_scale(dtype: np.dtype) -> float:

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from dropfilm.frames import full_scale
+from dropfilm.frames import full_scale, is_colour
 from dropfilm.locate.store import SHARED_SHAPE_MAX_RADIUS_PX
 
 LUMA_BGR = np.array([0.114, 0.587, 0.299])   # Rec. 601, as frames.to_gray (cv2.COLOR_BGR2GRAY)
@@ -59,7 +59,6 @@ class Projection:
     sky_bgr: np.ndarray      # (3,)
     sky_level: float
     gain: float              # the projection's edge contrast-to-noise over luma's (pixel noise)
-    contrast: float = 0.0    # the projected sky-body contrast
     luma_cnr: float = 0.0    # luma's edge contrast over its pixel noise
 
 
@@ -94,7 +93,7 @@ def store_projection(colour: np.ndarray, pose, *, blur: float = 1.0) -> Projecti
     differences along the axis: not the shading, which the edge fits model). None if either
     sample is too small or the covariance singular.
     """
-    if colour is None or colour.ndim != 3 or colour.shape[2] < 3:
+    if colour is None or not is_colour(colour):
         return None
     L, b = float(pose.length), float(pose.radius)
     s = np.arange(0.15 * L, 0.85 * L, 1.0)
@@ -129,7 +128,7 @@ def store_projection(colour: np.ndarray, pose, *, blur: float = 1.0) -> Projecti
     c = np.sign(c_luma if c_luma != 0 else 1.0) * max(abs(c_luma), MIN_CONTRAST)
     w = w * (c / (w @ d))
     return Projection(weights=w * scale, sky_bgr=ms / scale, sky_level=float(LUMA_BGR @ ms), gain=float(gain),
-                      contrast=float(c), luma_cnr=float(cnr(LUMA_BGR)))
+                      luma_cnr=float(cnr(LUMA_BGR)))
 
 
 def use_colour(proj: Projection, radius_px: float) -> bool:
@@ -166,18 +165,10 @@ def _projected_roi(colour: np.ndarray, proj: Projection, box) -> np.ndarray:
     return roi @ w + off
 
 
-def projected_frame(gray: np.ndarray, colour: np.ndarray, proj: Projection, box) -> np.ndarray:
-    """A copy of the grey frame with ``box`` (v0, v1, u0, u1) replaced by the colour projection."""
-    v0, v1, u0, u1 = box
-    out = gray.copy()
-    out[v0:v1, u0:u1] = _projected_roi(colour, proj, box)
-    return out
-
-
 @contextmanager
 def projected_in_place(gray: np.ndarray, colour: np.ndarray, proj: Projection, box):
     """The grey frame itself with ``box`` replaced by the colour projection while the block runs,
-    restored after it (the same pixels as :func:`projected_frame`, without a copy of the frame)."""
+    restored after it (no copy of the frame)."""
     v0, v1, u0, u1 = box
     saved = gray[v0:v1, u0:u1].copy()
     try:

@@ -685,7 +685,7 @@ def _fit_cap(lines: CapLines, a_guess: float, fixed_a: bool = False, out: dict |
             p = cov @ (Aw.T @ y)
             ar = np.abs((y - A @ p) / sig)
             scale = max(1.4826 * float(median(ar[ok])), 1.0)
-            w = ok * (ar < 4.0 * scale) * np.where(ar < 2 * scale, 1.0, 2 * scale / np.maximum(ar, 1e-12)) / sig2
+            w = _huber_weights(ar, scale, ok, sig2)
         if not fixed_a:
             # near the vertex the lines barely see the cap's length: keep it in a sane range
             a = float(np.clip(p[1], 0.3 * b, 6 * b)) if np.isfinite(p[1]) else np.nan
@@ -697,6 +697,12 @@ def _fit_cap(lines: CapLines, a_guess: float, fixed_a: bool = False, out: dict |
     if out is not None:
         out.update(A=A, w=w * sig**2, r=(y - A @ p) / sig, scale2=max(chi2, 1.0))
     return s_v, float(np.sqrt(max(var_v, 0.0))), a
+
+
+def _huber_weights(ar, scale, ok, sig2):
+    """A cap fit's line weights: Huber's (full within 2 robust scales, then falling as 1/r), none
+    beyond 4 scales (gross outliers), over the lines' variances ``sig2``; ``ar`` the |normalised residuals|."""
+    return ok * (ar < 4.0 * scale) * np.where(ar < 2 * scale, 1.0, 2 * scale / np.maximum(ar, 1e-12)) / sig2
 
 
 CAP_CONTAMINATED_SCALE = 4.0   # a cap's lines are contaminated when, about the weighted mean, their normalised
@@ -721,7 +727,7 @@ def _robust_start(y, sig, ok, w):
     p = float(median(y[ok]))
     ar = np.abs((y - p) / sig)
     scale = max(1.4826 * float(median(ar[ok])), 1.0)
-    return ok * (ar < 4.0 * scale) * np.where(ar < 2 * scale, 1.0, 2 * scale / np.maximum(ar, 1e-12)) / sig**2
+    return _huber_weights(ar, scale, ok, sig**2)
 
 
 def _cap_vertex(gray, pose: StorePose, s_end: float, a_guess: float, direction: float, half: int, blur: float,
