@@ -94,7 +94,9 @@ def test_yaw_film_gated_frames_not_fused(tmp_path):
     ratios = reader.cap_ratios()
     assert any(not g for g in gate.values())
     for m in out:
-        ref = store_mod.refit_caps(reader.store_fits[m.frame], *ratios).pose
+        # the frame's fit as finish refits it (the film's limb shape, pixel-phase bias and cylinder), then its caps
+        edges = store_mod.refit_edges(reader.store_fits[m.frame], reader.edge_shape, reader.phase_bias, ratios)
+        ref = store_mod.refit_caps(edges, *ratios).pose
         # yawing beyond the gate (>= 0.5 % shorter, ~2 px): never fused, the tail is the refit's
         if not gate[m.frame]:
             assert (m.tail_u_px, m.tail_v_px) == (ref.tail_u, ref.tail_v), m.frame

@@ -11,10 +11,15 @@ took for physics. The reader now refits every frame's edges with the film's limb
 Measured, the mean across-axis tail error of frames 1-6 less that of the clear frames (9 on),
 against the clear frames' frame-to-frame scatter (px):
 
-    fixture   old     new     clear-frame std (new)
-    clean-a   0.108   0.031   0.021
-    clean-b   0.147   0.009   0.008
-    clean-c   0.091   0.011   0.007
+    fixture   old     film shape   + phase bias, bottom edge over the cylinder   clear-frame std (now)
+    clean-a   0.108   0.031        -0.010                                        0.005
+    clean-b   0.147   0.009        -0.016                                        0.004
+    clean-c   0.091   0.011        -0.010                                        0.004
+
+(The pixel-phase correction brought the clear frames' scatter down 2-4x, which tightened the
+tolerance below to its floor; the pylon frames' offset was 0.022 px on clean-a with the phase
+correction alone, and fell within it once the bottom edge was fitted over the whole cylinder and
+the top edge's columns next to the pylon were left out: dropfilm.locate.store._axis_from_edges.)
 
 Tolerance: the pylon frames' mean offset from the clear frames within 3 of the clear frames'
 per-frame standard deviations (a single frame's precision; a mean of six frames within it

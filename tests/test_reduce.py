@@ -24,7 +24,7 @@ def _cfg(direction="right", release=3, print_px_per_mm=None):
                                           print_px_per_mm=print_px_per_mm))
 
 
-def _measurements(frames, px, psi, diam=None):
+def _measurements(frames, px, psi, diam=None, sigma_roundel=float("nan")):
     out = []
     for i, f in enumerate(frames):
         out.append(FrameMeasurement(
@@ -32,7 +32,8 @@ def _measurements(frames, px, psi, diam=None):
             tail_u_px=float(px["tail_u_px"][i]), tail_v_px=float(px["tail_v_px"][i]),
             axis_deg=float(px["axis_deg"][i]), length_px=float(px["length_px"][i]),
             aircraft_axis_deg=float(psi[i]),
-            roundel_diam_px=float(px["roundel_diam_px"][i]) if diam is not None else float("nan")))
+            roundel_diam_px=float(px["roundel_diam_px"][i]) if diam is not None else float("nan"),
+            sigma_roundel_px=sigma_roundel))
     return out
 
 
@@ -46,7 +47,9 @@ def test_round_trip(direction, px_per_m, zoom, roll_deg):
     np.testing.assert_allclose(t, (frames - 3) / 64.0, rtol=0, atol=1e-15)   # Eq. 4 keeps the gaps
     sim = simulate(STORE, FLIGHT, [SEED_TRUTH], InitialState(x_m=0.4, z_m=0.1, theta_deg=1.8), t)
     n = len(frames)
-    k = px_per_m * (1.0 + 0.02 * np.arange(n) if zoom else np.ones(n))   # chase camera zooming in
+    # chase camera zooming in, smoothly in time (the reduction takes the zoom from the film's roundel
+    # diameter, a local line in the frame number through the neighbouring frames')
+    k = px_per_m * (1.0 + 0.02 * (frames - frames[0]) if zoom else np.ones(n))
     base = 0.0 if direction == "right" else 180.0
     psi = base + roll_deg + 0.3 * np.sin(np.arange(n))                   # camera roll, varying per frame
     roundel = np.stack([800 + 3 * np.arange(n), 400 - 2 * np.arange(n)], axis=-1).astype(float)
@@ -119,3 +122,52 @@ def test_measurement_dataclass_is_frozen():
     m = FrameMeasurement(frame=1)
     with pytest.raises(dataclasses.FrozenInstanceError):
         m.frame = 2  # type: ignore[misc]
+
+
+def _zoom_film(k, diam_noise_px=0.0, seed=0, sigma_roundel=float("nan")):
+    """A 30-frame film at px_per_m k (n,) with the roundel (0.6 m) measured with the given noise."""
+    cfg = _cfg("right", release=1)
+    frames = np.arange(1, 31)
+    t = frame_times(frames, cfg)
+    sim = simulate(STORE, FLIGHT, [SEED_TRUTH], InitialState(x_m=0.4, z_m=0.1, theta_deg=1.8), t)
+    n = len(frames)
+    psi = np.zeros(n)
+    roundel = np.stack([800 + 3 * np.arange(n), 400 - 2 * np.arange(n)], axis=-1).astype(float)
+    px = project(t, sim.x_m, sim.z_m, sim.theta_deg, cfg, px_per_m=k, roundel_uv=roundel,
+                 aircraft_axis_deg=psi, roundel_diam_m=0.6)
+    px = dict(px)
+    px["roundel_diam_px"] = px["roundel_diam_px"] + np.random.default_rng(seed).normal(0.0, diam_noise_px, n)
+    return cfg, sim, reduce(_measurements(frames, px, psi, diam=0.6, sigma_roundel=sigma_roundel), cfg, name="zoom")
+
+
+def test_zoom_ratio_from_the_film_diameter():
+    """One frame's roundel diameter error would scale that frame's whole position (1.5e-4 of a
+    42 px roundel is 0.3 mm at 2 m below the aircraft): the zoom ratio is the film's diameter at
+    the frame, a local line through the neighbours'. With 0.01 px of diameter noise (2.4e-4 of it;
+    the centre's sigma a third of it, as the reader's) the scale's frame-to-frame scatter (its first
+    differences / sqrt 2) is a fraction of one frame's (a 25-frame line: about 0.1x; held to 0.3x)."""
+    k = np.full(30, 70.0)
+    _, _, traj = _zoom_film(k, diam_noise_px=0.01, seed=3, sigma_roundel=0.01 / 3.0)
+    assert traj.usable.all()
+    rel = traj.scale_m_per_px * 70.0 - 1.0
+    jitter = float(np.std(np.diff(rel)) / np.sqrt(2.0))
+    assert jitter < 0.3 * 0.01 / 42.0, jitter
+    # without the centre's sigma the reduction cannot judge a frame's diameter and keeps each frame's
+    _, _, own = _zoom_film(k, diam_noise_px=0.01, seed=3)
+    assert float(np.std(np.diff(own.scale_m_per_px * 70.0)) / np.sqrt(2.0)) > 0.6 * 0.01 / 42.0
+
+
+def test_zoom_step_keeps_the_frames_own_diameter():
+    """A zoom that is not smooth in time (a 3 % step between frames 15 and 16, exact diameters):
+    the frames whose diameter departs from the film's line by more than ZOOM_GATE of its standard
+    error keep their own, so no frame's scale is off by more than that (4 x 0.009 px of 42 px,
+    8.6e-4; a frame under it may take the line's), and every frame stays usable."""
+    from dropfilm.reduce import DIAMETER_PER_CENTRE_SIGMA, ZOOM_GATE
+    k = np.where(np.arange(30) < 15, 70.0, 72.1)
+    cfg, sim, traj = _zoom_film(k, sigma_roundel=0.003)
+    assert traj.usable.all()
+    bound = ZOOM_GATE * DIAMETER_PER_CENTRE_SIGMA * 0.003 / (0.6 * 70.0)
+    err = np.abs(traj.scale_m_per_px * k - 1.0)
+    assert float(err.max()) < bound, (float(err.max()), bound)
+    # the frames away from the step (their +-12 frames all on one side) within 5e-5 (the reference length)
+    assert float(err[:3].max()) < 5e-5 and float(err[-2:].max()) < 5e-5, err

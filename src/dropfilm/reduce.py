@@ -13,7 +13,9 @@ e_x turned +90 deg for a right-flying aircraft and -90 deg for a left-flying one
 with the scale s_i = l / (l-hat_0 k_i) metres per pixel: l-hat_0 the apparent length
 in the reference (first usable) frame and k_i = D-hat_i / D-hat_0 the zoom ratio
 from the roundel's apparent diameter (k_i = 1 when the roundel diameter is not
-measured, which is the seed's constant scale). Frame times t = (F_N - F_release)/N
+measured, which is the seed's constant scale). D-hat_i is the film's diameter at the
+frame, a local line through the neighbouring frames' (the zoom and the range change
+smoothly), where the frame's own agrees with it within ZOOM_GATE standard errors. Frame times t = (F_N - F_release)/N
 (Eq. 4), so a dropped frame keeps its place.
 
 The store is rigid, so its zoom-corrected apparent length is the film's, not each frame's:
@@ -44,6 +46,8 @@ from dropfilm.smooth import local_line
 from dropfilm.trajectory import FrameMeasurement, Trajectory
 
 ASSUMED_PRINT_STORE_LENGTH_MM = 100.0
+ZOOM_GATE = 4.0                  # a frame's roundel diameter within this many standard errors of the film's
+DIAMETER_PER_CENTRE_SIGMA = 3.0  # the diameter's error / the centre's sigma (measured 2.6-3.2 on rendered film)
 FILM_LENGTH_HALF_FRAMES = 12     # the film's length at a frame: a local line through the frames within +- this many
 REFERENCE_FRAMES = 16            # the reference length: the mean length over the first this many usable frames
 REFERENCE_GATE = 2.5             # ... of those agreeing with the first frame's within this many standard errors
@@ -126,7 +130,20 @@ def reduce(measurements: Sequence[FrameMeasurement], cfg: FilmConfig, name: str 
         D = c["roundel_diam_px"]
         zoom = np.ones(n)
         if np.isfinite(D[i0]) and D[i0] > 0:
-            zoom = np.where(np.isfinite(D) & (D > 0), D / D[i0], np.nan)
+            # the zoom ratio from the film's roundel diameter at the frame (a local line through the
+            # neighbouring frames', as the store's length): one frame's diameter error (1.5e-4 of it)
+            # would scale that frame's whole position, 0.3 mm at 2 m below the aircraft, the most at
+            # the frames that set C_L
+            # (a frame whose diameter departs from the line by more than ZOOM_GATE of its standard error
+            # keeps its own: a zoom that is not smooth in time over +-FILM_LENGTH_HALF_FRAMES frames; the
+            # diameter's error is taken as DIAMETER_PER_CENTRE_SIGMA times the centre's; a frame without
+            # one keeps its own too)
+            have = measured & np.isfinite(D) & (D > 0)
+            sD = DIAMETER_PER_CENTRE_SIGMA * c["sigma_roundel_px"]
+            Dfilm = film_length(frame, D, sD, have)
+            Dfilm = np.where(np.isfinite(sD) & (np.abs(D - Dfilm) <= ZOOM_GATE * sD), Dfilm, D)
+            Dfilm = np.where(np.isfinite(Dfilm), Dfilm, D)
+            zoom = np.where(np.isfinite(D) & (D > 0), Dfilm / Dfilm[i0], np.nan)
             bad_zoom = measured & ~np.isfinite(zoom)
             usable &= ~bad_zoom
             reason = np.where(bad_zoom & (reason == ""), "no-roundel-size", reason)

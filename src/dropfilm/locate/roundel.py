@@ -45,6 +45,9 @@ class RoundelFit:
     n_points: int
     blur: float
     snr: float
+    outer_diameter: float = float("nan")     # the outer ring's alone (``diameter`` may combine the rings)
+    sigma_outer: float = float("nan")
+    ring_chi2: float = float("nan")          # combine_rings: the rings' disagreement, chi-square per dof
 
 
 @dataclass(frozen=True)
@@ -253,6 +256,7 @@ def refine_roundel(img: np.ndarray, u: float, v: float, radius: float, fractions
     sigma = float(np.sqrt(0.5 * (cov[0, 0] + cov[1, 1])))
     quality = float(np.clip(frac_in, 0, 1) * np.clip(snr_all / 10.0, 0, 1))
     diameter, sigma_d = 2.0 * radii[0], 2.0 * float(np.sqrt(cov[2, 2]))
+    outer, sigma_outer, ring_chi2 = diameter, sigma_d, float("nan")
     if combine_rings:
         var = np.array([cov[2 + k, 2 + k] for k in range(len(radii))]) / np.square(fractions)
         est = np.array(radii) / np.array(fractions)
@@ -261,8 +265,12 @@ def refine_roundel(img: np.ndarray, u: float, v: float, radius: float, fractions
             w = 1.0 / var[good]
             diameter = 2.0 * float(np.sum(w * est[good]) / np.sum(w))
             sigma_d = 2.0 / float(np.sqrt(np.sum(w)))
+            n_good = int(np.count_nonzero(good))
+            if n_good >= 2:
+                ring_chi2 = float(np.sum(w * (est[good] - diameter / 2.0) ** 2)) / (n_good - 1)
     return RoundelFit(u=cu + origin[0], v=cv_ + origin[1], diameter=diameter,
-                      sigma=sigma, sigma_diameter=sigma_d, quality=quality,
+                      sigma=sigma, sigma_diameter=sigma_d, quality=quality, outer_diameter=outer,
+                      sigma_outer=sigma_outer, ring_chi2=ring_chi2,
                       radii=tuple(radii), n_points=int(np.count_nonzero(inl)),
                       blur=blur_px, snr=snr_all)
 

@@ -35,6 +35,7 @@ from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
+from scipy.special import ndtr
 
 from dropfilm.locate.edges import EdgeFit, column_profiles, fit_edges_shared_shape, fit_erf_edges, robust_line
 from dropfilm.locate.uncertainty import integrated_time, residual_acf, sandwich_variance
@@ -130,6 +131,17 @@ def _silhouette_edges(gray, cols, centre_rows, sides, search: int, out: int = 6,
     win = np.take_along_axis(prof, idx, axis=1)
     x = np.arange(out + inn, dtype=float)
     fit = fit_erf_edges(win, x, ramp=True)
+    # the sky is not flat across the edge where a cloud is behind it: its slope, measured beyond the
+    # window, is taken out of the profile (the blurred sky-side ramp about the fitted edge)
+    g = _sky_gradient(gray, cols, first, lo, below, search, sides, fit.contrast)
+    if np.any(g != 0.0):
+        raw = win
+        for _ in range(SKY_ROUNDS):
+            fine = np.isfinite(fit.x0) & np.isfinite(fit.s)             # (a failed fit: nothing to correct)
+            ramp_sky = _sky_ramp(x[None, :] - np.where(fine, fit.x0, 0.0)[:, None],
+                                 np.where(fine, fit.s, 1.0)[:, None])
+            win = raw - np.where(fine, g, 0.0)[:, None] * ramp_sky
+            fit = fit_erf_edges(win, x, ramp=True)
     ramp = np.zeros(len(cols))
     for sd in (-1.0, 1.0):
         m = (sides == sd) & fit.ok
@@ -149,8 +161,63 @@ def _silhouette_edges(gray, cols, centre_rows, sides, search: int, out: int = 6,
         return rows_of(fit_edges_shared_shape(win, x, sides, ramp0=ramp, usable=fit.ok & usable))
 
     profiles = EdgeProfiles(win=win, x=x, lo=lo, first=first, below=below, inside=inside, sides=sides,
-                            search=search)
+                            search=search, ramp=ramp)
     return (*rows_of(fit), refit, profiles)
+
+
+SKY_SAMPLES = 9      # sky pixels beyond an edge's fit window (with its first three) that give the sky's slope
+SKY_SMOOTH = 15      # ... as the running median over this many neighbouring profiles of a side
+SKY_ROUNDS = 2       # refits of the edges with the sky's slope taken out
+
+
+def _sky_gradient(gray, cols, first, lo, below, search: int, sides, contrast) -> np.ndarray:
+    """The sky's slope (grey levels per px along each profile's scan, from the sky into the body)
+    across each long-edge profile, or 0 where it cannot be measured.
+
+    A cloud behind the store makes the sky brighter or darker toward the edge (1-2 % of the edge's
+    contrast per px, over the 6 px of sky in a fit window): the flat sky level of the erf model
+    then sits where the sky is at the window's middle, and the edge moves by up to 0.1 px where the
+    cloud's gradient is, which tilts the axis by tens of mdeg while the cloud drifts past. The slope
+    is the least-squares line through the SKY_SAMPLES px beyond the window and its first three
+    (all sky: at least 3 blur widths from the edge); a profile whose sky samples are not a line
+    within max(2 x their noise, 2 % of the edge's contrast) (the pylon, the wing, a dust speck) gives
+    none, and each side's slopes are the running median over SKY_SMOOTH profiles (the gradient of a
+    cloud changes slowly along the edge; at least half of them measured, else 0).
+    """
+    H, W = gray.shape
+    p = lo[:, None] + np.arange(-SKY_SAMPLES, 3)[None, :]          # scan positions (the window starts at 0)
+    rows = np.where(below[:, None], first[:, None] + 2 * search - p, first[:, None] + p)
+    inside = np.all((rows >= 0) & (rows < H), axis=1) & (cols >= 0) & (cols < W)
+    vals = gray[np.clip(rows, 0, H - 1), np.clip(cols, 0, W - 1)[:, None]].astype(float)
+    pc = p - p.mean(axis=1, keepdims=True)
+    vc = vals - vals.mean(axis=1, keepdims=True)
+    g = np.sum(pc * vc, axis=1) / np.sum(pc * pc, axis=1)
+    rms = np.sqrt(np.mean((vc - g[:, None] * pc) ** 2, axis=1))
+    noise = np.median(np.abs(np.diff(vals, axis=1)), axis=1) / (0.6745 * np.sqrt(2.0))
+    ref = float(np.median(noise[inside])) if np.any(inside) else 0.0
+    good = inside & np.isfinite(contrast) & (rms < np.maximum(2.0 * ref, 0.02 * np.abs(contrast)))
+    out = np.zeros(len(g))
+    h = SKY_SMOOTH // 2
+    for sd in (-1.0, 1.0):
+        m = np.flatnonzero(sides == sd)
+        if len(m) == 0:
+            continue
+        gs = np.pad(np.where(good[m], g[m], np.nan), h, constant_values=np.nan)
+        wv = np.lib.stride_tricks.sliding_window_view(gs, SKY_SMOOTH)
+        cnt = np.count_nonzero(np.isfinite(wv), axis=1)
+        srt = np.sort(wv, axis=1)                                  # NaN sorts last
+        lo_i = np.maximum((cnt - 1) // 2, 0)
+        hi_i = np.maximum(cnt // 2, 0)
+        med = 0.5 * (np.take_along_axis(srt, lo_i[:, None], 1)[:, 0] + np.take_along_axis(srt, hi_i[:, None], 1)[:, 0])
+        out[m] = np.where(cnt >= (SKY_SMOOTH + 1) // 2, med, 0.0)
+    return out
+
+
+def _sky_ramp(y, s):
+    """A unit slope on the sky side (y < 0, y the distance past the edge into the body) blurred by s:
+    E[Y 1(Y < 0)] for Y ~ N(y, s^2)."""
+    z = y / s
+    return y * ndtr(-z) - s * np.exp(-0.5 * z * z) / np.sqrt(2.0 * np.pi)
 
 
 @dataclass(frozen=True)
@@ -169,10 +236,13 @@ class EdgeProfiles:
     cols: np.ndarray | None = None      # (n,) the columns (u) of each side's edge points
     step: int = 1
     shape: tuple | None = None          # (d_top, q_top, d_bottom, q_bottom): the frame's own shared shape
+    ramp: np.ndarray | None = None      # (E,) the far-side slopes of the frame's own fit (each side's median)
 
-    def rows(self, d, q):
-        """Edge rows and fits with the far-side shape known: d, q per edge profile (E,)."""
-        f = fit_erf_edges(self.win, self.x, ramp=np.asarray(d, float), curve=np.asarray(q, float))
+    def rows(self, d, q=None):
+        """Edge rows and fits with the far-side shape known: d, q per edge profile (E,) (q None: a
+        straight ramp, as the frame's own fit without a shared shape)."""
+        f = fit_erf_edges(self.win, self.x, ramp=np.asarray(d, float),
+                          curve=None if q is None else np.asarray(q, float))
         pos_scan = self.lo + f.x0
         rows = np.where(self.below, self.first + 2 * self.search - pos_scan, self.first + pos_scan)
         return rows, f, f.ok & self.inside
@@ -285,7 +355,7 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
     ax = _axis_from_edges((u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b), pose, flying_left, step)
     if isinstance(ax, StoreFailure):
         return ax
-    lt, lb, cyl, m, var_m, uref, e, axis_pose, edge_rho, edge_tau = ax
+    lt, lb, cyl, m, var_m, uref, e, axis_pose, edge_rho, edge_tau, _, _ = ax
     phi, radius = axis_pose.phi_deg, axis_pose.radius
     blur = float(np.median(np.concatenate([f_t.s[cyl], f_b.s[cyl]])))
     half_cap = max(half, int(np.ceil(3 * blur)))
@@ -319,10 +389,19 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
                     edge_rho=edge_rho, edge_tau=float(edge_tau), edge_profiles=replace(profiles, shape=shape))
 
 
-def _axis_from_edges(top, bottom, pose: StorePose, flying_left: bool, step: int):
+def _axis_from_edges(top, bottom, pose: StorePose, flying_left: bool, step: int, span=None):
     """The axis from the two long edges' points: the cylinder's columns, a robust line per edge,
-    their mid-line. Returns (lt, lb, cyl, slope, var_slope, uref, e, axis_pose, edge_rho, edge_tau)
-    or a StoreFailure; ``axis_pose``'s origin is the foot of ``pose``'s tail point."""
+    their mid-line. Returns (lt, lb, cyl, slope, var_slope, uref, e, axis_pose, edge_rho, edge_tau,
+    cyl_bottom, lb_full) or a StoreFailure; ``axis_pose``'s origin is the foot of ``pose``'s tail point.
+
+    ``cyl``: the columns where both edges are the cylinder's (the top edge's line is fitted on
+    them). ``span``: the columns that lie on the cylinder by the film's cap shape
+    (:func:`cylinder_span`), or None; with it the bottom edge's line is fitted on every such
+    column where the bottom edge is the silhouette's, also where the top edge is not (the store
+    under the pylon, whose outline hides the middle of the top edge: requiring both edges left
+    the bottom edge only its two ends, near the caps' tangent points, and its slope a short lever).
+    ``cyl_bottom``, ``lb_full``: the bottom line's columns and the line over them, which enters the
+    axis's slope; ``lb`` is the bottom edge's line over ``cyl``, which with ``lt`` places the axis."""
     (u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b) = top, bottom
     both = ok_t & ok_b & (np.sign(f_t.contrast) == np.sign(f_b.contrast))
     if np.count_nonzero(both) < 20:
@@ -343,8 +422,26 @@ def _axis_from_edges(top, bottom, pose: StorePose, flying_left: bool, step: int)
     cyl = both & (np.abs(width - wm) < tol)
     if np.count_nonzero(cyl) < 15:
         return StoreFailure("no-store")
+    cyl_b = cyl
+    if span is not None:
+        # the top edge where it is the silhouette's against the sky only: not within a fit window of
+        # a long gap in the cylinder's columns (the pylon, whose outline enters the sky side of the
+        # neighbouring columns' profiles and pulls their top edge down by 0.05-0.3 px: the mid-line,
+        # and the tail across the axis, with it)
+        idx = np.flatnonzero(cyl)
+        gaps = np.zeros(len(cyl), bool)
+        gaps[idx[0]:idx[-1] + 1] = ~cyl[idx[0]:idx[-1] + 1]
+        gaps = _long_runs(gaps, int(np.ceil(GAP_MIN_PX / step)))   # the pylon's, not a speck's or one noisy width
+        k = int(np.ceil(GAP_MARGIN_PX / step))
+        near = np.convolve(gaps.astype(float), np.ones(2 * k + 1), mode="same") > 0
+        clean = cyl & ~near
+        if np.count_nonzero(clean) >= MIN_CLEAN_COLUMNS:
+            cyl = clean
+        ref_b = float(np.median(cb[cyl]))
+        cyl_b = cyl | (span & ok_b & (cb >= MIN_EDGE_CONTRAST * ref_b)
+                       & (np.sign(f_b.contrast) == np.sign(np.median(f_b.contrast[cyl]))))
     lt = robust_line(u_t[cyl], v_t[cyl], f_t.sigma_x0[cyl])
-    lb = robust_line(u_b[cyl], v_b[cyl], f_b.sigma_x0[cyl])
+    lb = robust_line(u_b[cyl_b], v_b[cyl_b], f_b.sigma_x0[cyl_b])
     if lt is None or lb is None:
         return StoreFailure("no-store")
     # neighbouring columns see the same (spatially correlated) grain: the line fits' formal
@@ -352,13 +449,22 @@ def _axis_from_edges(top, bottom, pose: StorePose, flying_left: bool, step: int)
     # (both edges' residual autocorrelations averaged: one factor for the frame, which leaves the
     # two edges' relative weights as they were; FilmReader.finish pools it over the film)
     edge_rho = 0.5 * (_edge_acf(lt, u_t[cyl], v_t[cyl], f_t.sigma_x0[cyl], step)
-                      + _edge_acf(lb, u_b[cyl], v_b[cyl], f_b.sigma_x0[cyl], step))
+                      + _edge_acf(lb, u_b[cyl_b], v_b[cyl_b], f_b.sigma_x0[cyl_b], step))
     edge_tau = integrated_time(edge_rho)
     lt, lb = replace(lt, cov=lt.cov * edge_tau), replace(lb, cov=lb.cov * edge_tau)
     wt, wb = 1.0 / lt.cov[1, 1], 1.0 / lb.cov[1, 1]
     m = (lt.slope * wt + lb.slope * wb) / (wt + wb)
     var_m = 1.0 / (wt + wb)
-    uref = 0.5 * (lt.u_ref + lb.u_ref)
+    # the mid-line's position from the two edges over the same columns: the caps' narrowing near
+    # their tangent points (inside the width test's tolerance) pulls the edges inward alike and
+    # cancels in their mean, which a bottom line over other columns would not do
+    lb_full, lb = lb, lb
+    if cyl_b is not cyl and np.any(cyl_b != cyl):
+        lb = robust_line(u_b[cyl], v_b[cyl], f_b.sigma_x0[cyl])
+        if lb is None:
+            return StoreFailure("no-store")
+        lb = replace(lb, cov=lb.cov * edge_tau)
+    uref = 0.5 * (lt.u_ref + lb.u_ref)      # the two lines over the same columns: about the same
     c_mid = 0.5 * (lt.at(uref) + lb.at(uref))
     radius = 0.5 * abs(lb.at(uref) - lt.at(uref)) / np.sqrt(1 + m * m)
     phi = np.degrees(np.arctan(m)) + (180.0 if flying_left else 0.0)
@@ -369,7 +475,7 @@ def _axis_from_edges(top, bottom, pose: StorePose, flying_left: bool, step: int)
     t_foot = a0 + np.dot(t_old - a0, e) * e
     axis_pose = replace(pose, tail_u=float(t_foot[0]), tail_v=float(t_foot[1]), phi_deg=float(phi),
                         radius=float(radius))
-    return lt, lb, cyl, m, var_m, uref, e, axis_pose, edge_rho, edge_tau
+    return lt, lb, cyl, m, var_m, uref, e, axis_pose, edge_rho, edge_tau, cyl_b, lb_full
 
 
 def film_edge_shape(fits) -> tuple | None:
@@ -383,32 +489,189 @@ def film_edge_shape(fits) -> tuple | None:
     return tuple(float(v) for v in np.median(np.array(shapes), axis=0))
 
 
-def refit_edges(fit: StoreFit, shape: tuple) -> StoreFit:
-    """The same frame's long edges refitted with a known limb shape (the film's: :func:`film_edge_shape`),
-    and the axis, the tail point across it (at the same distance along it) and their errors with them.
+PHASE_HARMONICS = 2            # Fourier terms of the edge locator's pixel-phase bias
+MIN_PHASE_TRAVEL_PX = 2.0      # an edge's rows must sweep this many px along it to calibrate the bias
+MIN_PHASE_POINTS = 400         # edge points (per side, over the film) for a calibration
+
+
+@dataclass(frozen=True)
+class PhaseBias:
+    """The edge locator's bias as a function of where the edge falls between pixel centres.
+
+    Every column's edge position comes from a model profile (an erf step onto the limb's
+    shading) fitted to the pixels across it; where the model and the profile that the optics
+    and the pixel grid make differ, the fitted position is pulled toward or away from the pixel
+    boundaries, by an amount periodic in the edge's subpixel phase (peak locking, in PIV's
+    terms): about +-0.02 px at 0.6 px blur. A tilted edge sweeps the phases along its length
+    and its line fit averages the bias out; a store flying level keeps one phase along its
+    whole edge, and the bias of the two edges becomes a slope error of the axis (30-50 mdeg
+    on a 210 px store, at the frames where the axis crosses the pixel rows).
+
+    ``coef[side]`` (side -1: the top edge, +1: the bottom edge): the cosine and sine
+    coefficients (px) of harmonics 1..PHASE_HARMONICS of the bias as a function of the row's
+    fractional part; ``sigma``: their standard errors.
+    """
+
+    coef: dict
+    sigma: dict
+    n_points: dict
+
+    def __call__(self, sides: np.ndarray, rows: np.ndarray) -> np.ndarray:
+        """The bias (px) at each edge point's row (``sides`` -1/+1 per point)."""
+        out = np.zeros(len(rows))
+        for side, c in self.coef.items():
+            m = np.asarray(sides) == side
+            out[m] = _phase_basis(np.asarray(rows, float)[m]) @ c
+        return out
+
+
+def _phase_basis(rows: np.ndarray) -> np.ndarray:
+    w = 2.0 * np.pi * np.mod(rows, 1.0)
+    return np.column_stack([f(k * w) for k in range(1, PHASE_HARMONICS + 1) for f in (np.cos, np.sin)])
+
+
+def _film_rows(fit: StoreFit, shape: tuple | None):
+    """One frame's long-edge rows and fits, from its kept profiles, with the film's limb shape (or the
+    frame's own straight ramps without one)."""
+    pr = fit.edge_profiles
+    if shape is None:
+        if pr.ramp is None:
+            return None
+        return pr.rows(pr.ramp)
+    top = pr.sides < 0
+    return pr.rows(np.where(top, shape[0], shape[2]), np.where(top, shape[1], shape[3]))
+
+
+CYLINDER_MARGIN_PX = 1.0       # columns this close to a cap's tangent point are not the cylinder's
+GAP_MARGIN_PX = 6.0            # top-edge columns this close to a gap in the cylinder's (the pylon) are left out
+GAP_MIN_PX = 12.0              # ... a gap at least this long
+MIN_CLEAN_COLUMNS = 10         # ... where at least this many columns are left
+
+
+def _long_runs(mask: np.ndarray, min_len: int) -> np.ndarray:
+    """``mask`` with its runs of True shorter than ``min_len`` cleared."""
+    out = np.zeros_like(mask)
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)):
+        if b - a >= min_len:
+            out[a:b] = True
+    return out
+
+
+def cylinder_span(fit: StoreFit, caps: tuple[float, float] | None):
+    """The columns of a frame's kept edge profiles that lie on the cylinder by the film's cap shape
+    (semi-axes as fractions of the length, :meth:`FilmReader.cap_ratios`), or None without it."""
+    if caps is None:
+        return None
+    pr, pose = fit.edge_profiles, fit.pose
+    s = (pr.cols - pose.tail_u) / pose.e[0]          # along the axis from the tail (axis nearly horizontal)
+    return (s >= caps[0] * pose.length + CYLINDER_MARGIN_PX) & (s <= (1.0 - caps[1]) * pose.length
+                                                                 - CYLINDER_MARGIN_PX)
+
+
+def _refit_axis(fit: StoreFit, rows, f, ok, caps=None):
+    pr = fit.edge_profiles
+    n = len(pr.cols)
+    t, b = slice(0, n), slice(n, 2 * n)
+    flying_left = float(np.cos(np.radians(fit.pose.phi_deg))) < 0
+    return _axis_from_edges((pr.cols, rows[t], _take(f, t), ok[t]), (pr.cols, rows[b], _take(f, b), ok[b]),
+                            fit.axis_pose, flying_left, pr.step, span=cylinder_span(fit, caps))
+
+
+def edge_phase_bias(fits, shape: tuple | None, caps: tuple[float, float] | None = None) -> PhaseBias | None:
+    """The film's pixel-phase bias of the long edges (:class:`PhaseBias`), calibrated on its own frames.
+
+    Each side's bias is fitted to the edge points of every frame at once (each side on its own:
+    the two edges' profiles differ, the limb's shading and the scan direction): the points' rows
+    are one line per frame plus the bias's Fourier terms in the point's subpixel phase, shared by
+    the film, by weighted least squares (weights from the points' own standard errors, the inliers
+    of the frame's robust line). The lines are projected out frame by frame (Frisch-Waugh), so
+    the bias is not attenuated by what a frame's line absorbs of it; a frame whose edge sweeps
+    less than MIN_PHASE_TRAVEL_PX of rows along its columns says little about it and is left out.
+    None where the film offers too few points (a store level in every frame cannot calibrate it).
+    """
+    acc = {-1: [], 1: []}
+    for fit in fits:
+        pr = fit.edge_profiles
+        if pr is None or pr.cols is None or fit.axis_pose is None:
+            continue
+        got = _film_rows(fit, shape)
+        if got is None:
+            continue
+        rows, f, ok = got
+        if not np.all(np.isfinite(rows[ok])):
+            continue
+        ax = _refit_axis(fit, rows, f, ok, caps)
+        if isinstance(ax, StoreFailure):
+            continue
+        lt = ax[0]
+        n = len(pr.cols)
+        for side, line, sl, cyl in ((-1, lt, slice(0, n), ax[2]), (1, ax[11], slice(n, 2 * n), ax[10])):
+            u, v, sg = pr.cols[cyl], rows[sl][cyl], f.sigma_x0[sl][cyl]
+            if len(line.inliers) != len(u) or abs(line.slope) * (u.max() - u.min()) < MIN_PHASE_TRAVEL_PX:
+                continue
+            k = line.inliers
+            u, v, w = u[k], v[k], 1.0 / np.maximum(sg[k], 1e-4) ** 2
+            # the frame's weighted line projected out of the rows and of the Fourier terms
+            L = np.column_stack([np.ones(len(u)), u - np.average(u, weights=w)])
+            X = _phase_basis(v)
+            G = L.T @ (L * w[:, None])
+            proj = lambda y: y - L @ np.linalg.solve(G, L.T @ (w[:, None] * y if y.ndim == 2 else w * y))
+            acc[side].append((proj(X), proj(v), w))
+    coef, sigma, count = {}, {}, {}
+    for side, parts in acc.items():
+        if not parts:
+            continue
+        X = np.concatenate([p[0] for p in parts])
+        r = np.concatenate([p[1] for p in parts])
+        w = np.concatenate([p[2] for p in parts])
+        if len(r) < MIN_PHASE_POINTS:
+            continue
+        A = X.T @ (X * w[:, None])
+        c = np.linalg.solve(A, X.T @ (w * r))
+        dof = max(len(r) - X.shape[1] - 2 * len(parts), 1)
+        chi2 = float(np.sum(w * (r - X @ c) ** 2)) / dof
+        coef[side] = c
+        sigma[side] = np.sqrt(np.diag(np.linalg.inv(A)) * max(chi2, 1.0))
+        count[side] = len(r)
+    if not coef:
+        return None
+    return PhaseBias(coef=coef, sigma=sigma, n_points=count)
+
+
+def refit_edges(fit: StoreFit, shape: tuple | None, bias: PhaseBias | None = None,
+                caps: tuple[float, float] | None = None) -> StoreFit:
+    """The same frame's long edges refitted with a known limb shape (the film's: :func:`film_edge_shape`)
+    and corrected for the film's pixel-phase bias (:func:`edge_phase_bias`), and the axis, the tail
+    point across it (at the same distance along it) and their errors with them.
     Uses the kept edge profiles (no image); the caps' crossings are left as they were (the axis moves
     by a fraction of a pixel, which moves a vertex fitted over symmetric lines only to second order).
     The frame's fit is returned unchanged where the refit loses edge points or the axis."""
     pr = fit.edge_profiles
-    if pr is None or pr.cols is None or fit.axis_pose is None or shape is None:
+    if pr is None or pr.cols is None or fit.axis_pose is None or (shape is None and bias is None and caps is None):
         return fit
-    n = len(pr.cols)
-    top = pr.sides < 0
-    d = np.where(top, shape[0], shape[2])
-    q = np.where(top, shape[1], shape[3])
-    rows, f, ok = pr.rows(d, q)
+    got = _film_rows(fit, shape)
+    if got is None:
+        return fit
+    rows, f, ok = got
     if not (np.all(np.isfinite(rows[ok]))):
         return fit
-    t, b = slice(0, n), slice(n, 2 * n)
-    flying_left = float(np.cos(np.radians(fit.pose.phi_deg))) < 0
-    ax = _axis_from_edges((pr.cols, rows[t], _take(f, t), ok[t]), (pr.cols, rows[b], _take(f, b), ok[b]),
-                          fit.axis_pose, flying_left, pr.step)
+    if bias is not None:
+        rows = rows - bias(pr.sides, rows)
+    # the refit must keep the frame's edge points (over the columns the frame's own fit chose) ...
+    ax = _refit_axis(fit, rows, f, ok)
     if isinstance(ax, StoreFailure):
         return fit
-    lt, lb, cyl, m, var_m, uref, e, axis_pose, edge_rho, edge_tau = ax
-    n_pts = int(np.count_nonzero(lt.inliers) + np.count_nonzero(lb.inliers))
+    n_pts = int(np.count_nonzero(ax[0].inliers) + np.count_nonzero(ax[1].inliers))
     if n_pts < 0.9 * fit.n_edge_points:
         return fit
+    if caps is not None:
+        # ... and the axis is then taken from the columns the film's cap shape says are the cylinder's
+        ax = _refit_axis(fit, rows, f, ok, caps)
+        if isinstance(ax, StoreFailure):
+            return fit
+        n_pts = int(np.count_nonzero(ax[0].inliers) + np.count_nonzero(ax[11].inliers))
+    lt, lb, cyl, m, var_m, uref, e, axis_pose, edge_rho, edge_tau, _, _ = ax
     old = fit.axis_pose
     s_tail = float(np.dot(np.array([fit.pose.tail_u, fit.pose.tail_v]) - old.point(0.0), old.e))
     tail_pt = axis_pose.point(s_tail)

@@ -37,6 +37,8 @@ TRACK_GATE_PX = 6.0                # a tracked store fit is accepted within this
 TRACK_GATE_LENGTHS = 0.04          # ... or this fraction of the store's length if larger
 PHASE_MIN_RESPONSE = 0.3           # the roundel patch's phase correlation peak, at least, to be trusted as the shift
 ROUNDEL_RECOVERY_DIAMETERS = 3.0   # a lost roundel is searched for within this many diameters of the last one first
+RING_AGREEMENT_CHI2 = 25.0         # the rings' diameters (radius / ratio) agree on the first tracked frame within
+                                   # this chi-square per dof (5 sigma), or the film's diameter is the outer ring's
 FUSE_HALF_FRAMES = 12        # the film's length at a frame is predicted from the frames within +- this many
 
 
@@ -89,6 +91,10 @@ class FilmReader:
         self.store_in_colour: bool | None = None
         self.colour_gain: float | None = None
         self.luma_cnr: float | None = None
+        self.phase_bias: store_mod.PhaseBias | None = None   # the long edges' pixel-phase bias (finish)
+        self.edge_shape: tuple | None = None                  # the film's limb shape (finish)
+        # the roundel's diameter from all its rings (None: not decided until the first tracked frame)
+        self.combine_rings: bool | None = None
 
     # ------------------------------------------------------------------ roundel
     def _roundel(self, gray: np.ndarray):
@@ -271,6 +277,15 @@ class FilmReader:
         dtype) of a colour film, in which the store is read where that beats luma (:mod:`.colour`)."""
         prev = self.roundel
         rfit = self._roundel(gray)
+        if rfit and np.isfinite(rfit.ring_chi2):
+            # the ring ratios are the first frame's: on the first tracked frame they must give one diameter
+            # (a first frame whose inner rings were fitted off their edges gave ratios that made every later
+            # diameter 1-2 % large: the zoom ratio with it, and the length gate rejected the whole film);
+            # the choice is the film's, so that the zoom ratio is one estimator's throughout
+            if self.combine_rings is None:
+                self.combine_rings = bool(rfit.ring_chi2 <= RING_AGREEMENT_CHI2)
+            if not self.combine_rings:
+                rfit = replace(rfit, diameter=rfit.outer_diameter, sigma_diameter=rfit.sigma_outer)
         if not rfit:
             return FrameResult(FrameMeasurement(frame=frame, file=file, reason="no-roundel"), None, None, None)
         shift = np.array([rfit.u - prev.u, rfit.v - prev.v]) if prev is not None else np.zeros(2)
@@ -340,9 +355,10 @@ class FilmReader:
         todo = {m.frame: self.store_fits[m.frame] for m in measurements
                 if m.frame in self.store_fits and not m.reason and np.isfinite(m.tail_u_px)}
         # the film's limb shape for every frame's long edges (no frame on its own, pylon-misled shape)
-        shape = store_mod.film_edge_shape(todo.values())
-        if shape is not None:
-            todo = {f: store_mod.refit_edges(fit, shape) for f, fit in todo.items()}
+        shape = self.edge_shape = store_mod.film_edge_shape(todo.values())
+        # and the edge locator's pixel-phase bias, calibrated on the film's tilted frames
+        self.phase_bias = store_mod.edge_phase_bias(todo.values(), shape, ratios)
+        todo = {f: store_mod.refit_edges(fit, shape, self.phase_bias, ratios) for f, fit in todo.items()}
         todo = self._pool_edge_correlation(todo)
         pooled: dict[str, list] = {"tail": [], "nose": []}
         for fit in todo.values():
