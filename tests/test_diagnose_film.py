@@ -18,7 +18,7 @@ runs the full diagnosis (all candidates). Tolerances are the issue's targets:
   some films the true x error itself is 1.5-3x that floor. The benchmark reports
   RMS / floor.)
 * C_L and C_M over the visited (alpha, alpha-dot) closer to the truth after (measured C_L
-  0.0124 -> 0.0032, C_M 0.0030 -> 0.00034). With the previous reader C_L did not move closer (0.0146 -> 0.0154):
+  0.0129 -> 0.0031, C_M 0.0030 -> 0.00036). With the previous reader C_L did not move closer (0.0146 -> 0.0154):
   the zoom ratio's frame-to-frame noise (each frame's roundel diameter) was most of the z error
   and hid what leaving drag out does to C_L; the reader now takes the zoom from the film's
   diameter (dropfilm.reduce).
@@ -114,9 +114,9 @@ def test_concealed_drag_is_found_on_rendered_film(drag_campaign, drag_diagnosis)
     for c in CHANNELS:
         assert dg.final_rms[c] <= 1.5 * err[c], (c, dg.final_rms[c], err[c], dg.noise[c], dg.finding)
         assert dg.final_rms[c] < dg.baseline_rms[c] or c != "x_m"     # drag's channel: the fit improved
-    assert cm1 < cm0, (cm0, cm1)                   # measured 0.0030 -> 0.00034
+    assert cm1 < cm0, (cm0, cm1)                   # measured 0.0030 -> 0.00036
 
 
 def test_concealed_drag_refit_moves_cl_closer(drag_diagnosis):
     _, _, (cl0, _), (cl1, _) = drag_diagnosis
-    assert cl1 < cl0, (cl0, cl1)                   # measured 0.0124 -> 0.0032
+    assert cl1 < cl0, (cl0, cl1)                   # measured 0.0129 -> 0.0031
