@@ -141,8 +141,7 @@ def reduce(measurements: Sequence[FrameMeasurement], cfg: FilmConfig, name: str 
             have = measured & np.isfinite(D) & (D > 0)
             sD = DIAMETER_PER_CENTRE_SIGMA * c["sigma_roundel_px"]
             Dfilm = film_length(frame, D, sD, have)
-            Dfilm = np.where(np.isfinite(sD) & (np.abs(D - Dfilm) <= ZOOM_GATE * sD), Dfilm, D)
-            Dfilm = np.where(np.isfinite(Dfilm), Dfilm, D)
+            Dfilm = np.where(np.isfinite(sD) & (np.abs(D - Dfilm) <= ZOOM_GATE * sD), Dfilm, D)   # (NaN line: own)
             zoom = np.where(np.isfinite(D) & (D > 0), Dfilm / Dfilm[i0], np.nan)
             bad_zoom = measured & ~np.isfinite(zoom)
             usable &= ~bad_zoom

@@ -530,10 +530,14 @@ def _phase_basis(rows: np.ndarray) -> np.ndarray:
     return np.column_stack([f(k * w) for k in range(1, PHASE_HARMONICS + 1) for f in (np.cos, np.sin)])
 
 
-def _film_rows(fit: StoreFit, shape: tuple | None):
+def film_rows(fit: StoreFit, shape: tuple | None):
     """One frame's long-edge rows and fits, from its kept profiles, with the film's limb shape (or the
-    frame's own straight ramps without one)."""
+    frame's own straight ramps without one): (rows, fits, ok), or None without kept profiles. One
+    batched erf fit: FilmReader.finish computes it once a frame for :func:`edge_phase_bias` and
+    :func:`refit_edges` (``rows``)."""
     pr = fit.edge_profiles
+    if pr is None or pr.cols is None:
+        return None
     if shape is None:
         if pr.ramp is None:
             return None
@@ -578,7 +582,8 @@ def _refit_axis(fit: StoreFit, rows, f, ok, caps=None):
                             fit.axis_pose, flying_left, pr.step, span=cylinder_span(fit, caps))
 
 
-def edge_phase_bias(fits, shape: tuple | None, caps: tuple[float, float] | None = None) -> PhaseBias | None:
+def edge_phase_bias(fits, shape: tuple | None, caps: tuple[float, float] | None = None,
+                    rows=None) -> PhaseBias | None:
     """The film's pixel-phase bias of the long edges (:class:`PhaseBias`), calibrated on its own frames.
 
     Each side's bias is fitted to the edge points of every frame at once (each side on its own:
@@ -589,14 +594,15 @@ def edge_phase_bias(fits, shape: tuple | None, caps: tuple[float, float] | None 
     the bias is not attenuated by what a frame's line absorbs of it; a frame whose edge sweeps
     less than MIN_PHASE_TRAVEL_PX of rows along its columns says little about it and is left out.
     None where the film offers too few points (a store level in every frame cannot calibrate it).
+    ``rows``: the frames' :func:`film_rows` (in the order of ``fits``), if already computed.
     """
+    fits = list(fits)
+    if rows is None:
+        rows = [film_rows(fit, shape) for fit in fits]
     acc = {-1: [], 1: []}
-    for fit in fits:
+    for fit, got in zip(fits, rows):
         pr = fit.edge_profiles
-        if pr is None or pr.cols is None or fit.axis_pose is None:
-            continue
-        got = _film_rows(fit, shape)
-        if got is None:
+        if got is None or fit.axis_pose is None:
             continue
         rows, f, ok = got
         if not np.all(np.isfinite(rows[ok])):
@@ -640,17 +646,18 @@ def edge_phase_bias(fits, shape: tuple | None, caps: tuple[float, float] | None 
 
 
 def refit_edges(fit: StoreFit, shape: tuple | None, bias: PhaseBias | None = None,
-                caps: tuple[float, float] | None = None) -> StoreFit:
+                caps: tuple[float, float] | None = None, rows=None) -> StoreFit:
     """The same frame's long edges refitted with a known limb shape (the film's: :func:`film_edge_shape`)
     and corrected for the film's pixel-phase bias (:func:`edge_phase_bias`), and the axis, the tail
     point across it (at the same distance along it) and their errors with them.
     Uses the kept edge profiles (no image); the caps' crossings are left as they were (the axis moves
     by a fraction of a pixel, which moves a vertex fitted over symmetric lines only to second order).
-    The frame's fit is returned unchanged where the refit loses edge points or the axis."""
+    The frame's fit is returned unchanged where the refit loses edge points or the axis.
+    ``rows``: the frame's :func:`film_rows` with ``shape``, if already computed."""
     pr = fit.edge_profiles
     if pr is None or pr.cols is None or fit.axis_pose is None or (shape is None and bias is None and caps is None):
         return fit
-    got = _film_rows(fit, shape)
+    got = film_rows(fit, shape) if rows is None else rows
     if got is None:
         return fit
     rows, f, ok = got

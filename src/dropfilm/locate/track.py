@@ -357,8 +357,9 @@ class FilmReader:
         # the film's limb shape for every frame's long edges (no frame on its own, pylon-misled shape)
         shape = self.edge_shape = store_mod.film_edge_shape(todo.values())
         # and the edge locator's pixel-phase bias, calibrated on the film's tilted frames
-        self.phase_bias = store_mod.edge_phase_bias(todo.values(), shape, ratios)
-        todo = {f: store_mod.refit_edges(fit, shape, self.phase_bias, ratios) for f, fit in todo.items()}
+        rows = {f: store_mod.film_rows(fit, shape) for f, fit in todo.items()}     # one edge refit a frame
+        self.phase_bias = store_mod.edge_phase_bias(todo.values(), shape, ratios, rows=list(rows.values()))
+        todo = {f: store_mod.refit_edges(fit, shape, self.phase_bias, ratios, rows=rows[f]) for f, fit in todo.items()}
         todo = self._pool_edge_correlation(todo)
         pooled: dict[str, list] = {"tail": [], "nose": []}
         for fit in todo.values():
