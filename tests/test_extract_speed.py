@@ -154,3 +154,51 @@ def test_extraction_with_and_without_decode_ahead_is_identical(tmp_path, monkeyp
     monkeypatch.setattr(roundel, "SEARCH_THREADS", 1)
     extract_film(tmp_path / "film", tmp_path / "b.csv")
     assert (tmp_path / "a.csv").read_text() == (tmp_path / "b.csv").read_text()
+
+
+def test_step_function_approximation_is_within_its_bound():
+    # the erf step's Phi from the density's exponential (Abramowitz & Stegun 7.1.26): 7.5e-8 at most
+    from scipy.special import ndtr
+    from dropfilm.locate.edges import _phi_from_exp
+    z = np.linspace(-12.0, 12.0, 480001)
+    err = np.abs(_phi_from_exp(z, np.exp(-0.5 * z * z)) - ndtr(z))
+    assert err.max() < 7.5e-8
+    assert _phi_from_exp(np.zeros(1), np.ones(1))[0] == pytest.approx(0.5, abs=1e-9)
+
+
+def _noisy_steps(rng, n=400, ramp=0.0):
+    from scipy.special import ndtr
+    x = np.arange(12.0)
+    x0 = 5.5 + rng.uniform(-1, 1, n)
+    y = x[None, :] - x0[:, None]
+    s = 0.9
+    prof = 0.25 + 0.4 * ndtr(y / s) + ramp * (y * ndtr(y / s) + s * np.exp(-0.5 * (y / s) ** 2) / np.sqrt(2 * np.pi))
+    return x, x0, prof + rng.normal(0, 0.01, prof.shape)
+
+
+def test_warm_started_refit_converges_where_the_cold_one_does():
+    # a refit started from a fit of nearly the same profiles (FilmReader.finish, the sky's slope taken
+    # out) lands where a cold start does, well within the edges' own errors
+    rng = np.random.default_rng(4)
+    x, x0, prof = _noisy_steps(rng, ramp=-0.02)
+    first = fit_erf_edges(prof, x, ramp=True)
+    d = np.full(len(prof), float(np.median(first.ramp[first.ok])))
+    cold = fit_erf_edges(prof, x, ramp=d)
+    warm = fit_erf_edges(prof, x, ramp=d, start=first)
+    ok = cold.ok & warm.ok
+    assert ok.mean() > 0.95
+    assert np.max(np.abs(warm.x0[ok] - cold.x0[ok]) / cold.sigma_x0[ok]) < 0.05
+    np.testing.assert_allclose(warm.sigma_x0[ok], cold.sigma_x0[ok], rtol=1e-2)
+    assert np.sqrt(np.mean((warm.x0[ok] - x0[ok]) ** 2)) < 1.5 * np.median(cold.sigma_x0[ok])
+
+
+def test_threaded_store_search_finds_what_a_sequential_one_does(tmp_path, monkeypatch):
+    from dropfilm.locate.store import search_store
+    make_film(tmp_path / "film", n=1)
+    gray = to_gray(frames.read_frame(list_frames(tmp_path / "film")[0].path))
+    H, W = gray.shape
+    monkeypatch.setattr(roundel, "SEARCH_THREADS", 1)
+    seq = search_store(gray, length_px=W / 3.0, radius_px=W / 60.0, flying_left=False)
+    monkeypatch.setattr(roundel, "SEARCH_THREADS", 2)
+    par = search_store(gray, length_px=W / 3.0, radius_px=W / 60.0, flying_left=False)
+    assert seq and par and seq == par

@@ -40,6 +40,7 @@ class EdgeFit:
     ok: np.ndarray
     ramp: np.ndarray | None = None
     curve: np.ndarray | None = None
+    level: np.ndarray | None = None     # a, the near side's level
 
 
 def median(a) -> float:
@@ -90,7 +91,7 @@ def _solve_lists(A, b) -> list:
 
 def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, iterations: int = 4,
                   s_bounds: tuple[float, float] = (0.25, 6.0), ramp=False, fix_s: bool = False,
-                  curve=None) -> EdgeFit:
+                  curve=None, start: EdgeFit | None = None) -> EdgeFit:
     """Fit an erf step to each row of ``profiles`` (E, J) sampled at ``x`` (J,) or (E, J).
 
     The initial edge is the centroid of the absolute finite-difference gradient,
@@ -108,6 +109,13 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
     q/2 [((x - x0)^2 + s^2) Phi(z) + (x - x0) s phi(z)]). ``True``: q is fitted (needs
     ``ramp=True``); an array (E,): q known (with known slopes ``ramp``). A limb-shaded body
     of a few px radius curves within the window, and a straight ramp then biases the edge.
+    ``start``: a fit of the same profiles (or of nearly the same: the sky's slope taken out,
+    the far side's shape fixed) to start from instead of the centroid (its non-finite
+    entries start cold); a refit then converges in a step or two.
+
+    Each profile's Gauss-Newton steps stop once its edge moves by less than 1e-3 px (the
+    others go on, up to ``iterations`` steps); the standard errors are evaluated at the
+    final parameters of all.
     """
     # layout (J, E): the sums over a profile's samples run over contiguous rows (fast)
     P = np.ascontiguousarray(np.asarray(profiles, float).T)
@@ -128,71 +136,58 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
     free_q = curve is True
     use_q = curve is not None and curve is not False
     qc = np.asarray(curve, float) * np.ones(E) if (use_q and not free_q) else np.zeros(E)
+    if start is not None:
+        warm = (np.asarray(start.ok, bool) & np.isfinite(start.x0) & np.isfinite(start.contrast) & np.isfinite(start.s)
+                & (start.x0 > lo) & (start.x0 < hi))
+        if free_d and start.ramp is not None:
+            warm &= np.isfinite(start.ramp)
+        if free_q and start.curve is not None:
+            warm &= np.isfinite(start.curve)
+        if np.any(warm):
+            x0 = np.where(warm, start.x0, x0)
+            c = np.where(warm, start.contrast, c)
+            if not fix_s:
+                s = np.where(warm, start.s, s)
+            if free_d and start.ramp is not None:
+                d = np.where(warm, start.ramp, d)
+            if free_q and start.curve is not None:
+                qc = np.where(warm, start.curve, qc)
+            a = np.where(warm, start.level if start.level is not None else
+                         _level(P, X, x0, s, c, d, qc, free_d or fixed_d, use_q), a)
     names = (["a", "c", "x0"] + ([] if fix_s else ["s"]) + (["d"] if free_d else [])
              + (["q"] if free_q else []))
     npar = len(names)
     col = {nm: i for i, nm in enumerate(names)}
-    # the Jacobian columns d model / d (a, c, x0[, s][, d][, q]) as one (npar, J, E) array, so
-    # that the normal equations are one contraction (column "a" is all ones)
-    Jm = np.empty((npar, J, E))
-    Jm[0] = 1.0
     has_d = free_d or fixed_d
-    for it in range(iterations + 1):
-        y = X - x0
-        z = y / s
-        phi = Jm[1]                               # d model / d c, written in place
-        erf(z * (1.0 / _SQRT2), out=phi)
-        phi += 1.0
-        phi *= 0.5
-        dens = z * -0.5
-        dens *= z
-        np.exp(dens, out=dens)
-        dens *= _INV_SQRT2PI
-        dcs = dens * (-c / s)                     # d model / d x0 of the step
-        if use_q or has_d:
-            rampc = Jm[col["d"]] if free_d else np.empty_like(y)
-            np.multiply(y, phi, out=rampc)
-            rampc += s * dens
-        if use_q:
-            parab = Jm[col["q"]] if free_q else np.empty_like(y)
-            np.multiply(0.5, (y * y + s * s) * phi + y * s * dens, out=parab)
-            r = P - (a + c * phi + d * rampc + qc * parab)
-            # d/dx0 of the blurred parabola is minus the blurred ramp; d/ds of a blurred f is s (f'' blurred)
-            np.subtract(dcs - d * phi, qc * rampc, out=Jm[2])
-            if not fix_s:
-                np.multiply(dcs, z, out=Jm[3])
-                Jm[3] += d * dens
-                Jm[3] += qc * s * phi
-        elif has_d:
-            r = P - (a + c * phi + d * rampc)
-            np.subtract(dcs, d * phi, out=Jm[2])
-            if not fix_s:
-                np.multiply(dcs, z, out=Jm[3])
-                Jm[3] += d * dens
-        else:
-            r = P - (a + c * phi)
-            Jm[2] = dcs
-            if not fix_s:
-                np.multiply(dcs, z, out=Jm[3])
-        # normal equations: A = Jm^T Jm and b = Jm^T r for every profile at once
-        A = np.einsum("pje,qje->pqe", Jm, Jm)
-        bb = np.einsum("pje,je->pe", Jm, r)
-        if it == iterations:
-            break
+    # Gauss-Newton on the profiles still moving (``act``), then the normal equations of all at the end
+    # (a subset is taken only once most have converged: indexing the others out costs a pass's copy)
+    act = np.arange(E)
+    for it in range(iterations):
+        if 2 * len(act) > E:
+            act = np.arange(E)
+        sub = act if len(act) < E else slice(None)
+        A, bb, _ = _normal_equations(P[:, sub], X[:, sub], a[sub], c[sub], x0[sub], s[sub], d[sub], qc[sub],
+                                     fix_s, free_d, free_q, has_d, use_q, col)
         step = _solve_lists(A, bb)
         dx = np.minimum(np.maximum(step[2], -1.5), 1.5)          # np.clip, without its overhead
-        a = a + step[0]
-        c = c + step[1]
-        x0 = x0 + dx
+        a[sub] = a[sub] + step[0]
+        c[sub] = c[sub] + step[1]
+        x0[sub] = x0[sub] + dx
+        moving = ~(np.abs(dx) < 1e-3)            # (a NaN step stops: the fit has failed)
         if not fix_s:
-            s = np.minimum(np.maximum(s + np.minimum(np.maximum(step[3], -0.5 * s), 0.5 * s), s_bounds[0]),
-                           s_bounds[1])
+            ss = s[sub]
+            s[sub] = np.minimum(np.maximum(ss + np.minimum(np.maximum(step[3], -0.5 * ss), 0.5 * ss), s_bounds[0]),
+                                s_bounds[1])
+            moving |= np.abs(s[sub] - ss) >= 1e-3
         if free_d:
-            d = d + step[col["d"]]
+            d[sub] = d[sub] + step[col["d"]]
         if free_q:
-            qc = qc + step[col["q"]]
-        if np.max(np.abs(dx)) < 1e-3:
-            iterations = it + 1
+            qc[sub] = qc[sub] + step[col["q"]]
+        moving &= np.isfinite(dx)
+        act = act[moving]
+        if len(act) == 0:
+            break
+    A, _, r = _normal_equations(P, X, a, c, x0, s, d, qc, fix_s, free_d, free_q, has_d, use_q, col)
     dof = max(J - npar, 1)
     noise = np.sqrt(np.einsum("je,je->e", r, r) / dof)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -207,7 +202,100 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
     ok = (np.isfinite(x0) & (x0 > lo + 0.5) & (x0 < hi - 0.5) & np.isfinite(sig)
           & (np.abs(c) > 2.5 * np.maximum(pooled, 1e-12)) & (s < s_bounds[1] * 0.999))
     return EdgeFit(x0=x0, sigma_x0=sig, s=s, contrast=c, noise=noise, ok=ok, ramp=d,
-                   curve=qc if use_q else None)
+                   curve=qc if use_q else None, level=a)
+
+
+# Phi(z) = 1 - erfc(|z| / sqrt 2) / 2 for z >= 0 (by symmetry below), with erfc(x) ~ t P(t) exp(-x^2),
+# t = 1 / (1 + p x) (Abramowitz & Stegun 7.1.26: |error| <= 1.5e-7 in erf, 7.5e-8 in Phi, a millionth of
+# the grain's level); exp(-x^2) = exp(-z^2 / 2) is the density's exponential, already computed, so the
+# step costs a few multiplications instead of a special function (scipy's erf was a quarter of a fit)
+_AS_P = 0.3275911 / np.sqrt(2.0)
+_AS_A = (1.061405429, -1.453152027, 1.421413741, -0.284496736, 0.254829592)
+
+
+def _phi_from_exp(z: np.ndarray, ez: np.ndarray) -> np.ndarray:
+    """The standard normal CDF at z, given ez = exp(-z^2 / 2)."""
+    t = np.abs(z)
+    t *= _AS_P
+    t += 1.0
+    np.reciprocal(t, out=t)
+    h = _AS_A[0] * t
+    for coef in _AS_A[1:]:
+        h += coef
+        h *= t
+    h *= ez
+    h *= 0.5
+    out = 1.0 - h
+    np.copyto(out, h, where=z < 0)
+    return out
+
+
+def _shape_terms(X, x0, s, d, qc, has_d, use_q):
+    """The erf step's Phi(z), its density phi(z)/s-free part, and the blurred ramp and parabola."""
+    y = X - x0
+    z = y / s
+    dens = z * -0.5
+    dens *= z
+    np.exp(dens, out=dens)
+    phi = _phi_from_exp(z, dens)
+    dens *= _INV_SQRT2PI
+    rampc = parab = None
+    if use_q or has_d:
+        rampc = y * phi
+        rampc += s * dens
+    if use_q:
+        parab = 0.5 * ((y * y + s * s) * phi + y * s * dens)
+    return y, z, phi, dens, rampc, parab
+
+
+def _level(P, X, x0, s, c, d, qc, has_d, use_q):
+    """The near-side level a of each profile given the other parameters (least squares: a mean)."""
+    _, _, phi, _, rampc, parab = _shape_terms(X, x0, s, d, qc, has_d, use_q)
+    rest = c * phi
+    if has_d:
+        rest = rest + d * rampc
+    if use_q:
+        rest = rest + qc * parab
+    return np.mean(P - rest, axis=0)
+
+
+def _normal_equations(P, X, a, c, x0, s, d, qc, fix_s, free_d, free_q, has_d, use_q, col):
+    """A = J^T J, b = J^T r and the residuals r of the erf-step model, for every profile at once."""
+    J, E = P.shape
+    npar = len(col)
+    y, z, phi, dens, rampc, parab = _shape_terms(X, x0, s, d, qc, has_d, use_q)
+    # the Jacobian columns d model / d (a, c, x0[, s][, d][, q]) as one (npar, J, E) array, so
+    # that the normal equations are one contraction (column "a" is all ones)
+    Jm = np.empty((npar, J, E))
+    Jm[0] = 1.0
+    Jm[1] = phi
+    dcs = dens * (-c / s)                     # d model / d x0 of the step
+    if free_d:
+        Jm[col["d"]] = rampc
+    if free_q:
+        Jm[col["q"]] = parab
+    if use_q:
+        r = P - (a + c * phi + d * rampc + qc * parab)
+        # d/dx0 of the blurred parabola is minus the blurred ramp; d/ds of a blurred f is s (f'' blurred)
+        np.subtract(dcs - d * phi, qc * rampc, out=Jm[2])
+        if not fix_s:
+            np.multiply(dcs, z, out=Jm[3])
+            Jm[3] += d * dens
+            Jm[3] += qc * s * phi
+    elif has_d:
+        r = P - (a + c * phi + d * rampc)
+        np.subtract(dcs, d * phi, out=Jm[2])
+        if not fix_s:
+            np.multiply(dcs, z, out=Jm[3])
+            Jm[3] += d * dens
+    else:
+        r = P - (a + c * phi)
+        Jm[2] = dcs
+        if not fix_s:
+            np.multiply(dcs, z, out=Jm[3])
+    A = np.einsum("pje,qje->pqe", Jm, Jm)
+    bb = np.einsum("pje,je->pe", Jm, r)
+    return A, bb, r
 
 
 def column_profiles(img: np.ndarray, cols: np.ndarray, centre_rows: np.ndarray, half: int):
@@ -270,33 +358,40 @@ def robust_line(u: np.ndarray, v: np.ndarray, sigma: np.ndarray, *, huber: float
     res = (v - inter - slope * u) / sig
     scale = max(1.4826 * float(median(np.abs(res - median(res)))), 1.0)
     keep = np.abs(res) < max(reject * scale, 6.0)
-    w = keep / sig**2
+    inv2 = 1.0 / sig**2
+    w = keep * inv2
+    # (sums as dot products: the iterations run on a few hundred points, where each numpy call's
+    # overhead is most of its cost)
     for _ in range(iterations):
         if np.count_nonzero(w) < 3:
             return None
-        uref = float(np.sum(w * u) / np.sum(w))
+        S0 = float(w.sum())
+        uref = float(w @ u) / S0
         du = u - uref
-        S0, S1, S2 = np.sum(w), np.sum(w * du), np.sum(w * du * du)
+        wdu = w * du
+        S1, S2 = float(wdu.sum()), float(wdu @ du)
         if S2 <= 0:
             return None
-        b_ = np.sum(w * du * v) / S2
-        a_ = (np.sum(w * v) - b_ * S1) / S0
+        b_ = float(wdu @ v) / S2
+        a_ = (float(w @ v) - b_ * S1) / S0
         res = (v - a_ - b_ * du) / sig
-        keep = np.abs(res) < reject
-        hw = np.where(np.abs(res) <= huber, 1.0, huber / np.maximum(np.abs(res), 1e-12))
-        w_new = keep * hw / sig**2
+        ares = np.abs(res)
+        hw = np.minimum(huber / np.maximum(ares, 1e-12), 1.0)
+        w_new = (ares < reject) * hw * inv2
         converged = np.max(np.abs(w_new - w)) <= 1e-6 * np.max(w_new)
         w = w_new
         if converged:
             break
-    uref = float(np.sum(w * u) / np.sum(w))
+    S0 = float(w.sum())
+    uref = float(w @ u) / S0
     du = u - uref
-    S0, S2 = float(np.sum(w)), float(np.sum(w * du * du))
-    b_ = float(np.sum(w * du * v) / S2)
-    a_ = float(np.sum(w * v) / S0)
+    wdu = w * du
+    S2 = float(wdu @ du)
+    b_ = float(wdu @ v) / S2
+    a_ = float(w @ v) / S0
     res = (v - a_ - b_ * du) / sig
     keep = np.abs(res) < reject
-    chi2 = float(np.sum(keep * res**2) / max(np.count_nonzero(keep) - 2, 1))
+    chi2 = float(res[keep] @ res[keep]) / max(np.count_nonzero(keep) - 2, 1)
     infl = max(chi2, 1.0)  # the fit's own scatter when it exceeds the edge errors (shading, texture)
     cov = np.diag([infl / S0, infl / S2])
     inliers = np.zeros(len(good), bool)

@@ -31,6 +31,7 @@ angles about the flight direction.
 
 from __future__ import annotations
 
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
 import cv2
@@ -38,6 +39,7 @@ import numpy as np
 from scipy.special import ndtr
 
 from dropfilm.locate.edges import EdgeFit, column_profiles, fit_edges_shared_shape, fit_erf_edges, robust_line
+from dropfilm.locate import roundel as _roundel
 from dropfilm.locate.uncertainty import integrated_time, residual_acf, sandwich_variance
 
 
@@ -131,25 +133,23 @@ def _silhouette_edges(gray, cols, centre_rows, sides, search: int, out: int = 6,
     win = np.take_along_axis(prof, idx, axis=1)
     x = np.arange(out + inn, dtype=float)
     fit = fit_erf_edges(win, x, ramp=True)
-    # the sky is not flat across the edge where a cloud is behind it: its slope, measured beyond the
-    # window, is taken out of the profile (the blurred sky-side ramp about the fitted edge)
-    g = _sky_gradient(gray, cols, first, lo, below, search, sides, fit.contrast)
-    if np.any(g != 0.0):
-        raw = win
-        for _ in range(SKY_ROUNDS):
-            fine = np.isfinite(fit.x0) & np.isfinite(fit.s)             # (a failed fit: nothing to correct)
-            ramp_sky = _sky_ramp(x[None, :] - np.where(fine, fit.x0, 0.0)[:, None],
-                                 np.where(fine, fit.s, 1.0)[:, None])
-            win = raw - np.where(fine, g, 0.0)[:, None] * ramp_sky
-            fit = fit_erf_edges(win, x, ramp=True)
+    # the shading is the same all along the cylinder: each side's median slope, with which the edges
+    # are refitted below (that restores the precision of a 4-parameter fit)
     ramp = np.zeros(len(cols))
     for sd in (-1.0, 1.0):
         m = (sides == sd) & fit.ok
         if np.count_nonzero(m) >= 10:
             ramp[sides == sd] = np.median(fit.ramp[m])
-    # the shading is the same all along the cylinder: refit with each edge's median slope,
-    # which restores the precision of a 4-parameter fit
-    fit = fit_erf_edges(win, x, ramp=ramp)
+    # the sky is not flat across the edge where a cloud is behind it: its slope, measured beyond the
+    # window, is taken out of the profile (the blurred sky-side ramp about the fitted edge; the edge's
+    # error of at most a tenth of a pixel moves that ramp by a second-order amount, so once is enough)
+    g = _sky_gradient(gray, cols, first, lo, below, search, sides, fit.contrast)
+    if np.any(g != 0.0):
+        fine = np.isfinite(fit.x0) & np.isfinite(fit.s)             # (a failed fit: nothing to correct)
+        ramp_sky = _sky_ramp(x[None, :] - np.where(fine, fit.x0, 0.0)[:, None],
+                             np.where(fine, fit.s, 1.0)[:, None])
+        win = win - np.where(fine, g, 0.0)[:, None] * ramp_sky
+    fit = fit_erf_edges(win, x, ramp=ramp)      # (cold: a start from the free-ramp fit can keep a pylon's edge)
 
     def rows_of(f):
         pos_scan = lo + f.x0                           # along the scan from the sky
@@ -161,13 +161,12 @@ def _silhouette_edges(gray, cols, centre_rows, sides, search: int, out: int = 6,
         return rows_of(fit_edges_shared_shape(win, x, sides, ramp0=ramp, usable=fit.ok & usable))
 
     profiles = EdgeProfiles(win=win, x=x, lo=lo, first=first, below=below, inside=inside, sides=sides,
-                            search=search, ramp=ramp)
+                            search=search, ramp=ramp, fit=fit)
     return (*rows_of(fit), refit, profiles)
 
 
 SKY_SAMPLES = 9      # sky pixels beyond an edge's fit window (with its first three) that give the sky's slope
 SKY_SMOOTH = 15      # ... as the running median over this many neighbouring profiles of a side
-SKY_ROUNDS = 2       # refits of the edges with the sky's slope taken out
 
 
 def _sky_gradient(gray, cols, first, lo, below, search: int, sides, contrast) -> np.ndarray:
@@ -237,12 +236,17 @@ class EdgeProfiles:
     step: int = 1
     shape: tuple | None = None          # (d_top, q_top, d_bottom, q_bottom): the frame's own shared shape
     ramp: np.ndarray | None = None      # (E,) the far-side slopes of the frame's own fit (each side's median)
+    fit: EdgeFit | None = None          # the frame's own last fit of ``win`` (straight ramps ``ramp``)
 
     def rows(self, d, q=None):
         """Edge rows and fits with the far-side shape known: d, q per edge profile (E,) (q None: a
-        straight ramp, as the frame's own fit without a shared shape)."""
-        f = fit_erf_edges(self.win, self.x, ramp=np.asarray(d, float),
-                          curve=None if q is None else np.asarray(q, float))
+        straight ramp, as the frame's own fit without a shared shape, which is then reused)."""
+        d = np.asarray(d, float)
+        if q is None and self.fit is not None and self.ramp is not None and np.array_equal(d, self.ramp):
+            f = self.fit
+        else:
+            f = fit_erf_edges(self.win, self.x, ramp=d, curve=None if q is None else np.asarray(q, float),
+                              start=self.fit)
         pos_scan = self.lo + f.x0
         rows = np.where(self.below, self.first + 2 * self.search - pos_scan, self.first + pos_scan)
         return rows, f, f.ok & self.inside
@@ -250,7 +254,7 @@ class EdgeProfiles:
 
 def _take(fit: EdgeFit, m) -> EdgeFit:
     return EdgeFit(**{k: (getattr(fit, k)[m] if getattr(fit, k) is not None else None)
-                      for k in ("x0", "sigma_x0", "s", "contrast", "noise", "ok", "ramp", "curve")})
+                      for k in ("x0", "sigma_x0", "s", "contrast", "noise", "ok", "ramp", "curve", "level")})
 
 
 def _edges_of_store(gray, pose: StorePose, half: int, s_lo: float, s_hi: float, step: int, blur: float = 1.0):
@@ -665,13 +669,16 @@ def refit_edges(fit: StoreFit, shape: tuple | None, bias: PhaseBias | None = Non
         return fit
     if bias is not None:
         rows = rows - bias(pr.sides, rows)
-    # the refit must keep the frame's edge points (over the columns the frame's own fit chose) ...
-    ax = _refit_axis(fit, rows, f, ok)
-    if isinstance(ax, StoreFailure):
-        return fit
-    n_pts = int(np.count_nonzero(ax[0].inliers) + np.count_nonzero(ax[1].inliers))
-    if n_pts < 0.9 * fit.n_edge_points:
-        return fit
+    # the refit with the film's shape must keep the frame's edge points (over the columns the frame's own
+    # fit chose; without a film shape the rows are the frame's own, moved by the phase bias only) ...
+    ax = None
+    if shape is not None or caps is None:
+        ax = _refit_axis(fit, rows, f, ok)
+        if isinstance(ax, StoreFailure):
+            return fit
+        n_pts = int(np.count_nonzero(ax[0].inliers) + np.count_nonzero(ax[1].inliers))
+        if n_pts < 0.9 * fit.n_edge_points:
+            return fit
     if caps is not None:
         # ... and the axis is then taken from the columns the film's cap shape says are the cylinder's
         ax = _refit_axis(fit, rows, f, ok, caps)
@@ -712,8 +719,28 @@ def _edge_acf(line, u, v, sig, step: int) -> np.ndarray:
     return residual_acf([(idx, (v - line.at(u)) / sig)], lags)
 
 
+def caps_core(fit: StoreFit, tail_ratio: float, nose_ratio: float):
+    """The known-shape cap fits of :func:`refit_caps` (before their standard errors), to pass to it
+    as ``core`` when the same frame is refitted twice (residuals first, then with their correlation):
+    (tail, nose, info, length), or None where the frame keeps its fit."""
+    if fit.tail_lines is None or fit.nose_lines is None or fit.axis_pose is None:
+        return None
+    s_t0 = float(np.dot(np.array([fit.pose.tail_u, fit.pose.tail_v]) - fit.axis_pose.point(0.0), fit.axis_pose.e))
+    L = fit.pose.length
+    info = {"tail": {}, "nose": {}}
+    for _ in range(2):
+        tail = _fit_cap(fit.tail_lines, tail_ratio * L, fixed_a=True, out=info["tail"])
+        nose = _fit_cap(fit.nose_lines, nose_ratio * L, fixed_a=True, out=info["nose"])
+        if tail is None or nose is None:
+            return None
+        L = nose[0] - tail[0]
+    if abs(tail[0] - s_t0) > 3.0 * max(fit.sigma_tail, 0.1) + 0.5:
+        return None                                # the free fit is far off: keep it
+    return tail, nose, info, L
+
+
 def refit_caps(fit: StoreFit, tail_ratio: float, nose_ratio: float, *, residuals: dict | None = None,
-               rho: dict | None = None) -> StoreFit:
+               rho: dict | None = None, core=None) -> StoreFit:
     """The same frame's fit with the caps' semi-axes known: a = ratio x apparent length.
 
     The store is rigid, so its caps' semi-axes are a fixed fraction of its length (both
@@ -729,21 +756,14 @@ def refit_caps(fit: StoreFit, tail_ratio: float, nose_ratio: float, *, residuals
     sandwich estimate with that correlation between the crossings of neighbouring lines
     (:func:`dropfilm.locate.uncertainty.sandwich_variance`) instead of the formal ones,
     which assume independent lines (they are 1 px apart; the grain is correlated over ~2 px).
+    ``core``: this frame's :func:`caps_core` with the same ratios, if already computed.
     """
-    if fit.tail_lines is None or fit.nose_lines is None or fit.axis_pose is None:
+    if core is None:
+        core = caps_core(fit, tail_ratio, nose_ratio)
+    if core is None:
         return fit
-    s_t0 = float(np.dot(np.array([fit.pose.tail_u, fit.pose.tail_v]) - fit.axis_pose.point(0.0), fit.axis_pose.e))
-    L = fit.pose.length
-    info = {"tail": {}, "nose": {}}
-    for _ in range(2):
-        tail = _fit_cap(fit.tail_lines, tail_ratio * L, fixed_a=True, out=info["tail"])
-        nose = _fit_cap(fit.nose_lines, nose_ratio * L, fixed_a=True, out=info["nose"])
-        if tail is None or nose is None:
-            return fit
-        L = nose[0] - tail[0]
+    tail, nose, info, L = core
     (s_tail, sig_st, a_t), (s_nose, sig_sn, a_n) = tail, nose
-    if abs(s_tail - s_t0) > 3.0 * max(fit.sigma_tail, 0.1) + 0.5:
-        return fit                                 # the free fit is far off: keep it
     sigmas = []
     for key, lines, sig0 in (("tail", fit.tail_lines, sig_st), ("nose", fit.nose_lines, sig_sn)):
         d = info[key]
@@ -850,6 +870,8 @@ def _cap_lines(gray, pose: StorePose, s_end: float, a_guess: float, direction: f
         # the sky's level along the lines (a cloud behind the cap) as a known ramp on the sky side;
         # the body's side is flat (its shading depends on n only). The ramp model puts the slope
         # on the far side (x > x0): the tail's lines (sky at smaller s) are fitted reversed.
+        # (each from a cold start: started from the flat-sky fit, a line whose crossing the sky's slope moves
+        # stays near it and passes the test below, which on the harsh film made the tail 0.77 -> 1.13 px)
         if direction > 0:
             fit2 = fit_erf_edges(prof, ds, s0=blur * stretch, fix_s=True, ramp=slope)
             x0 = fit2.x0
@@ -1064,18 +1086,32 @@ def search_store(gray: np.ndarray, *, length_px: float, radius_px: float, flying
         rows = np.arange(H // factor)[:, None]
         edges = edges * (rows > vv[None, :] + 1)
     base = 180.0 if flying_left else 0.0
-    best = (0.0, None)
-    for d in np.arange(-max_theta_deg, max_theta_deg + 1e-9, 2.0):
-        phi = base + d
+
+    def match(phi):
         tmpl = capsule_outline(length_px / factor, radius_px / factor, phi, 1.5 * radius_px / factor)
         if tmpl.shape[0] >= edges.shape[0] or tmpl.shape[1] >= edges.shape[1]:
-            continue
+            return None
         res = cv2.matchTemplate(edges, tmpl, cv2.TM_CCOEFF_NORMED)
         strength = cv2.matchTemplate(edges, tmpl / tmpl.sum(), cv2.TM_CCORR)
         score = res * np.sqrt(np.maximum(strength, 0.0))
         _, mx, _, loc = cv2.minMaxLoc(score)
+        return mx, loc, tmpl.shape
+
+    # the angles matched in threads (OpenCV releases the GIL), taken in order: the same best as one by one
+    phis = [base + d for d in np.arange(-max_theta_deg, max_theta_deg + 1e-9, 2.0)]
+    threads = _roundel.SEARCH_THREADS if cv2.getNumThreads() > 1 else 1     # (the roundel search's setting)
+    if threads > 1:
+        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="dropfilm-store-search") as pool:
+            found = list(pool.map(match, phis))
+    else:
+        found = [match(phi) for phi in phis]
+    best = (0.0, None)
+    for phi, got in zip(phis, found):
+        if got is None:
+            continue
+        mx, loc, shape = got
         if mx > best[0]:
-            c = np.array([loc[0] + (tmpl.shape[1] - 1) / 2.0, loc[1] + (tmpl.shape[0] - 1) / 2.0]) * factor
+            c = np.array([loc[0] + (shape[1] - 1) / 2.0, loc[1] + (shape[0] - 1) / 2.0]) * factor
             c += (factor - 1) / 2.0
             best = (mx, (c, phi))
     if best[1] is None:

@@ -362,13 +362,14 @@ class FilmReader:
         todo = {f: store_mod.refit_edges(fit, shape, self.phase_bias, ratios, rows=rows[f]) for f, fit in todo.items()}
         todo = self._pool_edge_correlation(todo)
         pooled: dict[str, list] = {"tail": [], "nose": []}
-        for fit in todo.values():
+        cores = {f: store_mod.caps_core(fit, *ratios) for f, fit in todo.items()}     # the cap fits, once a frame
+        for f, fit in todo.items():
             res: dict = {}
-            store_mod.refit_caps(fit, *ratios, residuals=res)
+            store_mod.refit_caps(fit, *ratios, residuals=res, core=cores[f])
             for key, seq in res.items():
                 pooled[key].append(seq)
         rho = {key: uncertainty.residual_acf(seqs, CAP_ACF_LAGS) if seqs else None for key, seqs in pooled.items()}
-        refit = {f: store_mod.refit_caps(fit, *ratios, rho=rho) for f, fit in todo.items()}
+        refit = {f: store_mod.refit_caps(fit, *ratios, rho=rho, core=cores[f]) for f, fit in todo.items()}
         fused = self._fuse_tails(refit)
         out = []
         for m in measurements:
