@@ -143,11 +143,14 @@ def test_cli_extract(tmp_path, capsys):
 
 
 def test_peak_memory_independent_of_frame_count(tmp_path):
-    # the frames are streamed: tracing the extraction of 3 and of 9 frames must give the same peak
-    # (two decoded frames, the tracker's state and one row per frame of a few hundred bytes)
+    # the frames are streamed: tracing the extraction of 6 and of 14 frames must give the same peak
+    # (the frames decoded ahead, at most frames.DECODE_MAX_DEPTH, the tracker's state and one row per
+    # frame of a few hundred bytes); both films are longer than the frames decoded ahead
     import tracemalloc
+    from dropfilm import frames
     peaks = []
-    for n in (3, 9):
+    for n in (6, 14):
+        assert n > frames.DECODE_MAX_DEPTH + 1
         make_film(tmp_path / f"f{n}", n=n)
         tracemalloc.start()
         extract_film(tmp_path / f"f{n}", tmp_path / f"t{n}.csv")

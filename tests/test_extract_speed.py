@@ -1,10 +1,13 @@
-"""The reader's speed work changes no result: the decode-ahead pool, the banded grey
-conversion, the fast median and elimination, the threaded roundel search.
+"""The reader's speed work changes no result: the decode-ahead pool (and its nicer threads),
+the banded grey conversion, the fast median and elimination, the erf step from the density's
+exponential, warm-started refits, the threaded roundel and store searches.
 
 Small and fast: a few tiny images and one short drawn film (640 x 480).
 """
 
 from __future__ import annotations
+
+import sys
 
 import cv2
 import numpy as np
@@ -202,3 +205,52 @@ def test_threaded_store_search_finds_what_a_sequential_one_does(tmp_path, monkey
     monkeypatch.setattr(roundel, "SEARCH_THREADS", 2)
     par = search_store(gray, length_px=W / 3.0, radius_px=W / 60.0, flying_left=False)
     assert seq and par and seq == par
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="thread priorities are Linux's")
+def test_decoders_run_nicer_than_the_measuring_thread(tmp_path):
+    # the measurer is the critical path: the decode-ahead threads yield the cores to it
+    import os
+    import threading
+    files = _write_frames(tmp_path, n=4, broken=())
+    seen = []
+
+    def convert(img):
+        seen.append(os.getpriority(os.PRIO_PROCESS, threading.get_native_id()))
+        return to_gray(img)
+
+    mine = os.getpriority(os.PRIO_PROCESS, threading.get_native_id())
+    out = list(iter_frames(files, prefetch=True, convert=convert))
+    assert len(out) == 4 and len(seen) == 4
+    assert all(p == min(mine + frames.DECODE_NICE, 19) for p in seen)
+    assert os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) == mine     # the caller's is untouched
+
+
+SPEED_FRAMES = 12
+SPEED_BOUND = 2.0     # extraction / plain decode loop, best of 3 (benchmarks/bench_extract.py --speed-only:
+                      # 1.10-1.29x on 40 frames; 1.43-1.65x on these 12, where the first frame's whole-frame
+                      # searches weigh more; 2.0 leaves room for a loaded machine, not for a regression)
+
+
+def test_extraction_keeps_up_with_decoding(tmp_path):
+    """The small version of the speed benchmark: 12 frames of 1600 x 1200 colour PNG, the reader's
+    time against a plain cv2.imread loop over the same files, in the same process."""
+    import time
+    import synth
+    from dropfilm.extract import extract_film
+    film = tmp_path / "film"
+    synth.render_film("clean-a", film, seed=0, overrides={"camera": {"width_px": 1600, "height_px": 1200},
+                                                          "frames": SPEED_FRAMES,
+                                                          "degrade": {"blur_sigma_px": 1.0, "grain_percent": 3.0}})
+    files = sorted(film.glob("frame_*.png"))
+    ratios = []
+    for _ in range(3):
+        t0 = time.perf_counter()
+        for f in files:
+            cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
+        dec = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        s = extract_film(film, tmp_path / "t.csv")
+        ratios.append((time.perf_counter() - t0) / dec)
+    assert s.n_usable == SPEED_FRAMES
+    assert min(ratios) <= SPEED_BOUND, ratios

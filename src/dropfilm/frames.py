@@ -17,8 +17,11 @@ grey in [0, 1] so that the expensive conversion happens only where it is needed.
 from __future__ import annotations
 
 import logging
+import os
 import re
 import struct
+import sys
+import threading
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -202,12 +205,32 @@ def read_frame(path: str | Path, *, max_pixels: int = MAX_PIXELS) -> np.ndarray:
 # Decode ahead in background threads while the current frame is measured: one film in
 # one process then uses both cores of a 2-core machine (OpenCV releases the GIL while
 # decoding, so DECODE_THREADS decoders overlap each other and the measuring thread). At
-# most DECODE_DEPTH decoded frames wait ahead of the one being measured, so peak memory
+# most DECODE_DEPTH decoded frames wait ahead of the one being measured (DECODE_MAX_DEPTH
+# where they fit in DECODE_AHEAD_BYTES: the first frame's whole-frame searches take as
+# long as several decodes, and with room the decoders work through them), so peak memory
 # does not grow with the number of frames. A batch worker process turns this off
 # (dropfilm.batch): there the films are the parallel work, one core per worker.
 DECODE_AHEAD = True
 DECODE_THREADS = 2
 DECODE_DEPTH = 2
+DECODE_MAX_DEPTH = 4
+DECODE_AHEAD_BYTES = 64_000_000
+# The measuring thread is the critical path (it must see every frame in order, and the film's
+# refit after the last one is its alone): on Linux the decoders run DECODE_NICE steps nicer, so
+# that on a busy machine they take the cycles the measurer leaves rather than its own (measured:
+# 1.32x -> 1.17x of a plain decode loop on 2 cores). A thread's priority is its own there.
+DECODE_NICE = 5
+
+
+def _nicer_decoder() -> None:
+    """A decode thread's initializer: lower its own scheduling priority (Linux only; else nothing)."""
+    if not sys.platform.startswith("linux") or DECODE_NICE <= 0:
+        return
+    try:
+        tid = threading.get_native_id()
+        os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + int(DECODE_NICE))
+    except (OSError, AttributeError):
+        pass
 
 
 def iter_frames(files: list[FrameFile], *, max_pixels: int = MAX_PIXELS, prefetch: bool | None = None,
@@ -237,7 +260,9 @@ def iter_frames(files: list[FrameFile], *, max_pixels: int = MAX_PIXELS, prefetc
             yield load(ff)
         return
     depth = max(1, int(DECODE_DEPTH))
-    pool = ThreadPoolExecutor(max_workers=max(1, int(DECODE_THREADS)), thread_name_prefix="dropfilm-decode")
+    sized = False
+    pool = ThreadPoolExecutor(max_workers=max(1, int(DECODE_THREADS)), thread_name_prefix="dropfilm-decode",
+                              initializer=_nicer_decoder)
     pending: deque = deque()
     try:
         nxt = 0
@@ -246,7 +271,12 @@ def iter_frames(files: list[FrameFile], *, max_pixels: int = MAX_PIXELS, prefetc
             nxt += 1
         while pending:
             current = pending.popleft().result()
-            if nxt < len(files):          # keep `depth` frames decoding ahead of the current one
+            if not sized and current.image is not None:
+                # the depth the film's frames fit in the byte budget (a frame and what it is converted to)
+                size = current.image.nbytes + (current.colour.nbytes if current.colour is not None else 0)
+                depth = max(depth, min(int(DECODE_MAX_DEPTH), int(DECODE_AHEAD_BYTES // max(size, 1))))
+                sized = True
+            while nxt < len(files) and len(pending) < depth:   # keep `depth` frames decoding ahead
                 pending.append(pool.submit(load, files[nxt]))
                 nxt += 1
             yield current
