@@ -174,3 +174,45 @@ def test_small_store_stays_in_luma(tmp_path):
     s = extract_film(film, tmp_path / "t.csv")
     assert s.store_in_colour is False and s.colour_gain >= colour_mod.MIN_GAIN
     assert "store read in luma" in s.text()
+
+
+CLOUD_BGR = np.array([0.95, 0.94, 0.93])    # a white-grey cloud
+
+
+def _cloudy_patch(seed: int, *, blur=1.2):
+    """The patch with clouds behind the store's lower edge: a smooth random cover (scale ~8 px)."""
+    rng = np.random.default_rng(seed)
+    H, W = 200, 400
+    field = cv2.resize(rng.standard_normal((H // 8, W // 8)).astype(np.float32), (W, H),
+                       interpolation=cv2.INTER_CUBIC)
+    dens = np.clip(0.5 + 0.6 * field, 0.0, 1.0)[..., None]
+    sky = SKY_BGR[None, None, :] * (1 - dens) + CLOUD_BGR[None, None, :] * dens
+    v = np.arange(H)[:, None] + 0.5 - 0.5
+    cov = np.clip(B - np.abs(v - V_AXIS) + 0.5, 0.0, 1.0)[..., None] * np.ones((1, W, 1))
+    img = sky * (1 - cov) + BODY_BGR[None, None, :] * cov
+    img = cv2.GaussianBlur(img.astype(np.float32), (0, 0), blur)
+    # scan noise, each channel its own (no common grain, which the noise's covariance alone would
+    # already turn away from along with the clouds' brightness)
+    img = img + 0.01 * rng.standard_normal((H, W, 3)).astype(np.float32)
+    return np.round(np.clip(img, 0, 1) * 255.0).astype(np.uint8)
+
+
+def test_projection_turns_away_from_the_clouds():
+    # white clouds on the blue sky change luma across the edge windows as much as the store's edge
+    # does; they differ from the sky in a colour direction of their own, which the projection
+    # (noise plus the sky band's structure as its within-class covariance) turns away from: the
+    # edge found in the projection is several times closer to the truth than luma's
+    luma_err, col_err, gains = [], [], []
+    for seed in range(4):
+        img = _cloudy_patch(seed)
+        p = colour_mod.store_projection(img, _pose(), blur=1.2)
+        gray = to_gray(img)
+        with colour_mod.projected_in_place(gray.copy(), img, p, (0, 200, 0, 400)) as proj:
+            proj = proj.copy()
+        truth = V_AXIS + B
+        luma_err.append(np.sqrt(np.mean((_bottom_edge(gray) - truth) ** 2)))
+        col_err.append(np.sqrt(np.mean((_bottom_edge(proj) - truth) ** 2)))
+        gains.append(p.gain)
+    assert min(gains) > 3.0, gains                           # over luma, each against noise and clouds
+    assert colour_mod.use_colour(p, B)
+    assert np.mean(col_err) < 0.35 * np.mean(luma_err), (luma_err, col_err)

@@ -11,16 +11,15 @@ the same reader gave a C_M ratio of 1.46 pooled over seeds 0-5 and 1.99 over 0-1
 test pools twelve. The issue's target is 1.5x.
 
 Measured (benchmarks/bench_reader_identify.py --seeds 12, the colour films' stores read in
-colour where that helps, as extract_film does): C_L 2.19x the white and 1.91x the coloured
-bound, C_M 1.99x and 1.87x (luma: C_L 1.97 / 1.67, C_M 1.87 / 1.72). The coefficient errors
-themselves fell with this reader (pixel-phase bias, the bottom edge under the pylon, the sky's
-gradient behind the edges, the zoom ratio from the film's roundel diameter): on seeds 0-5,
-C_L 0.0419 -> 0.0311 and C_M 0.00544 -> 0.00323; but the bounds fell more (the zoom ratio's
-frame-to-frame noise, 1.6e-4 of the scale, had been most of the z residual), and what is left
-is the reader's bias that varies slowly with the scene behind the store (clouds drifting past
-its edges: 20-50 mdeg of axis error over 5-10 frames on some films), which no white or
-coloured bound computed from the residuals sees. Both targets are kept as strict xfails, and
-the measured levels are asserted.
+colour, as extract_film does): C_L 2.25x the white and 2.18x the coloured bound, C_M 1.25x and
+1.30x. The C_M target is met since the colour projection turns away from the clouds' colour
+(dropfilm.locate.colour: the sky band's structure beyond its noise in Fisher's within-class
+covariance): clouds drifting past the store's edges had given luma 20-50 mdeg of axis error over
+5-10 frames on some films, which no bound computed from the residuals sees; the axis error over
+the 36 films went 9.8 -> 8.0 mdeg RMS and C_M's error 0.0041 -> 0.0022. C_L's error went
+0.0329 -> 0.0285 but its bound fell with the residuals; what is left of it is the along-axis
+position (x): with x replaced by the truth, C_L's pooled error is 0.004. C_L's target stays a
+strict xfail, and the measured levels are asserted.
 """
 
 from __future__ import annotations
@@ -54,25 +53,20 @@ def test_every_frame_read_and_identification_converges(runs):
 
 def test_measured_levels(runs):
     p = pooled(runs)
-    assert p["cl_coloured"] <= 2.5 and p["cl_white"] <= 2.5, p        # measured 1.91 / 2.19 (12 seeds)
-    assert p["cm_coloured"] <= 2.5 and p["cm_white"] <= 2.5, p        # measured 1.87 / 1.99
+    assert p["cl_coloured"] <= 2.5 and p["cl_white"] <= 2.5, p        # measured 2.18 / 2.25 (12 seeds)
     # the bounds are not vacuous: well below the coefficients' spread over the visited points
     for r in runs:
         assert r["cl_white"] < 0.5 * r["spread"]["cl"], r
         assert r["cm_white"] < 0.1 * r["spread"]["cm"], r
 
 
-@pytest.mark.xfail(strict=True, reason="C_L error 2.19x its white bound pooled over 12 seeds (1.91x the coloured "
-                                       "one): the reader's slowly varying bias (clouds behind the edges); "
-                                       "benchmarks/bench_reader_identify.py")
+@pytest.mark.xfail(strict=True, reason="C_L error 2.25x its white bound pooled over 12 seeds (2.18x the coloured "
+                                       "one): the reader's along-axis (x) error; benchmarks/bench_reader_identify.py")
 def test_cl_within_1p5_bound(runs):
     p = pooled(runs)
     assert p["cl_white"] <= 1.5 and p["cl_coloured"] <= 1.5, p
 
 
-@pytest.mark.xfail(strict=True, reason="C_M error 1.99x its white bound pooled over 12 seeds (1.87x the coloured "
-                                       "one): the reader's slowly varying axis bias (clouds behind the edges); "
-                                       "benchmarks/bench_reader_identify.py")
 def test_cm_within_1p5_bound(runs):
-    p = pooled(runs)
+    p = pooled(runs)                                                   # measured 1.25 / 1.30
     assert p["cm_white"] <= 1.5 and p["cm_coloured"] <= 1.5, p

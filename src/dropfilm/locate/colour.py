@@ -8,20 +8,31 @@ blue minus red is nearly free of both on the store and carries the sky's colour
 as contrast.
 
 The projection is Fisher's linear discriminant: with the mean colours of the
-store's body and of the sky around it (mu_b, mu_s) and the pixel noise's colour
+store's body and of the sky around it (mu_b, mu_s) and the within-class colour
+covariance S, w = S^-1 (mu_s - mu_b) maximises the edge's contrast over what
+varies within the classes, (w . (mu_s - mu_b))^2 / (w' S w). S is the pixel noise's
 covariance Sn (grain and scan noise: from differences of neighbouring pixels along
 the axis, which cancel the body's shading and the sky's gradient, both modelled by
-the edge fits), w = Sn^-1 (mu_s - mu_b) maximises the edge's contrast-to-noise
-(w . (mu_s - mu_b))^2 / (w' Sn w). Both classes are sampled in each frame around
-the store's predicted (or found) pose, so the projection follows the sky behind
-the store. A blurred step edge is a blurred step at the same place in every
-channel, so any projection leaves the outline where it is; only its contrast and
-noise change.
+the edge fits) plus the sky's own structure, its clouds: the sky band's colour
+covariance beyond its noise. Clouds behind the store's edges bend the sky's level
+across the edge windows, which the edge model cannot tell from the edge (it moved
+the edges by hundredths of a pixel, the axis by 20-50 mdeg over the frames a cloud
+took to pass); white-grey clouds on a blue sky differ from it in a colour direction
+of their own, and the projection turns away from it. Measured on the cloudy 800 x 600
+campaigns of benchmarks/bench_reader_identify.py: luma's edge contrast over noise and
+clouds 3-8 where the projection's is 18-46, at the same contrast over the noise alone;
+the axis error over 36 films 9.8 -> 8.0 mdeg RMS, C_M's error halved. Both classes are
+sampled in each frame around the store's predicted (or found) pose, so the
+projection follows the sky behind the store. A blurred step edge is a blurred step
+at the same place in every channel, so any projection leaves the outline where it
+is; only its contrast and noise change.
 
 Whether a film's store is read so is decided once, on the first frame where it is
-found (:func:`use_colour`): the projection must beat luma's contrast-to-noise by
-MIN_GAIN, and the store must not be small (below MIN_RADIUS_PX its edge windows
-reach the limb and highlight that only luma's shading model describes).
+found (:func:`use_colour`): the projection must beat luma's contrast over the noise
+and the clouds (MIN_GAIN: at all), and the store must not be small (below
+MIN_RADIUS_PX its edge windows reach the limb and highlight that only luma's
+shading model describes). Where it barely beats luma on the first frame, later
+frames' clouds still favour it (three such campaign films: 11-14 -> 9-10 mdeg).
 
 The projected region is scaled and offset so that its sky and body levels are
 luma's (contrast at least MIN_CONTRAST): every level-based rule of the store fit
@@ -41,8 +52,10 @@ from dropfilm.frames import full_scale, is_colour
 from dropfilm.locate.store import SHARED_SHAPE_MAX_RADIUS_PX
 
 LUMA_BGR = np.array([0.114, 0.587, 0.299])   # Rec. 601, as frames.to_gray (cv2.COLOR_BGR2GRAY)
-MIN_GAIN = 1.5          # the film's store is read in colour only if the projection's edge contrast-to-noise
-                        # beats luma's by this factor on the first frame where the store is found
+MIN_GAIN = 1.001        # the film's store is read in colour only if the projection's edge contrast over the
+                        # noise and the sky's clouds beats luma's on the first frame where the store is found
+                        # (by more than a 3-weight projection's own sampling optimism over thousands of pixels,
+                        # ~3e-4: a neutral scene, whose projection is luma's, stays in luma)
 MIN_RADIUS_PX = SHARED_SHAPE_MAX_RADIUS_PX   # ... and only if the store's radius (px) is at least this
 MIN_CONTRAST = 0.1      # the projected body-sky contrast, at least (luma's if larger)
 SKY_GAP_PX = 3.0        # the sky band starts this far (plus three blurs) outside the edge
@@ -58,7 +71,7 @@ class Projection:
     weights: np.ndarray      # (3,) BGR
     sky_bgr: np.ndarray      # (3,)
     sky_level: float
-    gain: float              # the projection's edge contrast-to-noise over luma's (pixel noise)
+    gain: float              # the projection's edge contrast over luma's, each over the noise and the clouds
     luma_cnr: float = 0.0    # luma's edge contrast over its pixel noise
 
 
@@ -90,8 +103,9 @@ def store_projection(colour: np.ndarray, pose, *, blur: float = 1.0) -> Projecti
     The body is sampled over the cylinder (0.15-0.85 of the length, |n| < 0.6 b), the sky in a
     band beyond the outline on the side away from the aircraft (the store hangs below it; above
     it, at release, is the pylon). The within-class covariance is the pixel noise's (neighbour
-    differences along the axis: not the shading, which the edge fits model). None if either
-    sample is too small or the covariance singular.
+    differences along the axis: not the shading, which the edge fits model) plus the sky band's
+    structure beyond its noise (clouds). None if either sample is too small or the covariance
+    singular.
     """
     if colour is None or not is_colour(colour):
         return None
@@ -112,15 +126,21 @@ def store_projection(colour: np.ndarray, pose, *, blur: float = 1.0) -> Projecti
     Sn = 0.5 * (_noise_cov(body) + _noise_cov(sky)) * scale**2
     if not np.all(np.isfinite(Sn)):
         return None
+    # the sky's own structure (clouds) beyond its pixel noise: the band's colour covariance less the
+    # noise's, its negative part (sampling) dropped
+    Ssky = np.cov(fs.T) * scale**2
+    lam, V = np.linalg.eigh(Ssky - _noise_cov(sky) * scale**2) if np.all(np.isfinite(Ssky)) else (np.zeros(3), np.eye(3))
+    Sc = (V * np.maximum(lam, 0.0)) @ V.T
+    S = Sn + Sc
     try:
-        w = np.linalg.solve(Sn + 1e-9 * max(np.trace(Sn), 1e-12) * np.eye(3), d)
+        w = np.linalg.solve(S + 1e-9 * max(np.trace(S), 1e-12) * np.eye(3), d)
     except np.linalg.LinAlgError:
         return None
     if not np.all(np.isfinite(w)) or abs(w @ d) < 1e-12:
         return None
 
-    def cnr(v):       # edge contrast over the pixel noise along v
-        return abs(v @ d) / np.sqrt(max(v @ Sn @ v, 1e-30))
+    def cnr(v, C=S):       # edge contrast over the noise and the sky's clouds along v
+        return abs(v @ d) / np.sqrt(max(v @ C @ v, 1e-30))
 
     gain = cnr(w) / max(cnr(LUMA_BGR), 1e-12)
     # levels: the sky at luma's sky level, the body at luma's body level (contrast >= MIN_CONTRAST)
@@ -128,12 +148,12 @@ def store_projection(colour: np.ndarray, pose, *, blur: float = 1.0) -> Projecti
     c = np.sign(c_luma if c_luma != 0 else 1.0) * max(abs(c_luma), MIN_CONTRAST)
     w = w * (c / (w @ d))
     return Projection(weights=w * scale, sky_bgr=ms / scale, sky_level=float(LUMA_BGR @ ms), gain=float(gain),
-                      luma_cnr=float(cnr(LUMA_BGR)))
+                      luma_cnr=float(cnr(LUMA_BGR, Sn)))
 
 
 def use_colour(proj: Projection, radius_px: float) -> bool:
-    """Read the film's store in colour: the projection's contrast-to-noise beats luma's by MIN_GAIN,
-    and the store is not small (radius at least MIN_RADIUS_PX).
+    """Read the film's store in colour: the projection's contrast over the noise and the clouds beats
+    luma's (by MIN_GAIN), and the store is not small (radius at least MIN_RADIUS_PX).
 
     A small store's edge windows reach its limb and the highlight band a few pixels inside
     the outline; the long edges' limb shape is then fitted (:func:`dropfilm.locate.store.film_edge_shape`),
