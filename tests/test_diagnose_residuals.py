@@ -166,3 +166,17 @@ def test_yaw_out_of_the_film_plane_shows_in_the_length_channel():
 def test_no_lengths_no_length_channel():
     from dropfilm.diagnose import analyse_length
     assert analyse_length(_drops(0)) is None
+
+
+def test_a_drop_the_model_does_not_reach_is_left_out_not_a_crash():
+    # a fit whose model does not reach one drop's frames (all NaN there: output_error warns that it is not
+    # trustworthy) is described from the drops it does reach; a channel it reaches nowhere is left out
+    drops = _drops(3)
+    fit = _fit(drops, extra={"z_m": lambda d: 5e-3 * (d.t_s / d.t_s.max()) ** 2})
+    fit.resim[1].simulated["z_m"] = np.full(drops[1].t_s.size, np.nan)
+    out = {r.channel: r for r in analyse_residuals(fit, drops, SIG)}
+    assert set(out) == {"x_m", "z_m", "theta_deg"}
+    assert out["z_m"].n == 2 * drops[0].t_s.size and out["z_m"].shape == "t^2"
+    for d in range(3):
+        fit.resim[d].simulated["theta_deg"] = np.full(drops[d].t_s.size, np.nan)
+    assert {r.channel for r in analyse_residuals(fit, drops, SIG)} == {"x_m", "z_m"}

@@ -41,6 +41,15 @@ def _pose():
     return StorePose(tail_u=20.0, tail_v=V_AXIS, phi_deg=0.0, length=360.0, radius=B, tail_a=30.0, nose_a=30.0)
 
 
+def _project(img):
+    """The patch's projection, its luma and the patch in the projection (as the reader sees it)."""
+    p = colour_mod.store_projection(img, _pose(), blur=1.2)
+    gray = to_gray(img)
+    with colour_mod.projected_in_place(gray.copy(), img, p, (0, 200, 0, 400)) as proj:
+        proj = proj.copy()
+    return p, gray, proj
+
+
 def _bottom_edge(gray):
     """The lower edge row in every column (erf fit of the column profiles), and its mean."""
     cols = np.arange(40, 360)
@@ -78,11 +87,7 @@ def test_projection_of_8_and_16_bit_frames_is_the_same():
 def test_projection_leaves_the_edge_in_place_and_reads_it_better():
     luma_err, col_err = [], []
     for seed in range(6):
-        img = _patch(seed)
-        p = colour_mod.store_projection(img, _pose(), blur=1.2)
-        gray = to_gray(img)
-        with colour_mod.projected_in_place(gray.copy(), img, p, (0, 200, 0, 400)) as proj:
-            proj = proj.copy()
+        p, gray, proj = _project(_patch(seed))
         # the true lower edge: V_AXIS + B on the pixel-centre grid (row r covers r-0.5 .. r+0.5)
         luma_err.append(_bottom_edge(gray) - (V_AXIS + B))
         col_err.append(_bottom_edge(proj) - (V_AXIS + B))
@@ -204,11 +209,7 @@ def test_projection_turns_away_from_the_clouds():
     # edge found in the projection is several times closer to the truth than luma's
     luma_err, col_err, gains = [], [], []
     for seed in range(4):
-        img = _cloudy_patch(seed)
-        p = colour_mod.store_projection(img, _pose(), blur=1.2)
-        gray = to_gray(img)
-        with colour_mod.projected_in_place(gray.copy(), img, p, (0, 200, 0, 400)) as proj:
-            proj = proj.copy()
+        p, gray, proj = _project(_cloudy_patch(seed))
         truth = V_AXIS + B
         luma_err.append(np.sqrt(np.mean((_bottom_edge(gray) - truth) ** 2)))
         col_err.append(np.sqrt(np.mean((_bottom_edge(proj) - truth) ** 2)))

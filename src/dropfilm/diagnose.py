@@ -342,12 +342,17 @@ def analyse_residuals(fit, drops: Sequence, noise: dict, *, n_params: int | None
     out = []
     for c in CHANNELS:
         sigma = noise[c]
-        rr = [d[c] for d in res]
-        ok = [np.isfinite(r) for r in rr]
-        series = [r[m] / sigma for r, m in zip(rr, ok)]
-        tt = [d["t_s"][m] for d, m in zip(res, ok)]
-        ss = [d["separation_m"][m] for d, m in zip(res, ok)]
-        ff = [d["frame"][m] for d, m in zip(res, ok)]
+        # (a drop the model does not reach in this channel, all NaN, is left out of it; a channel no drop
+        # reaches has nothing to describe: output_error has warned that the fit is not trustworthy)
+        reached = [(d, np.isfinite(d[c])) for d in res if np.any(np.isfinite(d[c]))]
+        if not reached:
+            log.warning("diagnosis: the model reaches no frame in %s; the channel is not analysed", c)
+            continue
+        series = [d[c][m] / sigma for d, m in reached]
+        tt = [d["t_s"][m] for d, m in reached]
+        ss = [d["separation_m"][m] for d, m in reached]
+        ff = [d["frame"][m] for d, m in reached]
+        rr, ok = [d[c] for d, _ in reached], [m for _, m in reached]
         allr = np.concatenate([r[m] for r, m in zip(rr, ok)])
         n = allr.size
         rms = float(np.sqrt(np.mean(allr**2))) if n else math.nan

@@ -441,10 +441,20 @@ def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start
     prob = _safe_start(model, theta, free, fix)
 
     n_sim = 0
+    kept = None
     for passes in range(1, MAX_NOISE_PASSES + 1):
         sol = _minimise(prob)
         n_sim += prob.n_sim
         theta = prob.theta(sol.x)
+        if kept is not None and not np.isfinite(_start_cost(model, theta)):
+            # this pass's model reaches every frame only in the batch that fitted it (the pitch has stiffened:
+            # a noise estimate that made one channel's weight run away): the previous pass's is kept
+            log.log(logging.DEBUG if quiet else logging.WARNING,
+                    "output-error: noise pass %d ended in a model that does not reach every frame; "
+                    "pass %d's fit is kept", passes, passes - 1)
+            sol, theta, J, r, model.sigma, prob = kept
+            passes -= 1
+            break
         r_old, J, sims = prob._evaluate(sol.x)
         new_sigma = _noise_from_residuals(model, sims, rel, int(free.sum())) if refine_noise else model.sigma
         ratio = np.concatenate([(ns[:, 0] / os[:, 0]) for ns, os in zip(new_sigma, model.sigma)])
@@ -455,6 +465,7 @@ def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start
         r = np.concatenate([model.residual(d, s) for d, s in enumerate(sims)])
         if np.all(np.abs(np.log(ratio)) < np.log(1.2)) or passes == MAX_NOISE_PASSES:
             break
+        kept = (sol, theta, J, r, model.sigma, prob)
         prob = _Problem(model, theta, free)
     M = J.T @ J
     M_inv = np.linalg.pinv(M, rcond=1e-12, hermitian=True)
