@@ -92,9 +92,21 @@ def _noise_cov(px: np.ndarray) -> np.ndarray:
     """The pixel noise's colour covariance from differences of neighbours along the axis: the
     body's shading (a function of n only) and the sky's gradient drop out, grain and scan noise
     stay (var(a - b) = 2 var for independent neighbours)."""
-    d = (px[:, 1:] - px[:, :-1]).reshape(-1, 3)
-    d = d[np.all(np.isfinite(d), axis=1)]
-    return np.cov(d.T) / 2.0
+    return _cov((px[:, 1:] - px[:, :-1]).reshape(-1, 3)) / 2.0
+
+
+def _finite_rows(x: np.ndarray) -> np.ndarray:
+    """The rows of ``x`` (N, 3) without a NaN (``x`` itself when all are finite: the usual case)."""
+    return x if np.isfinite(x).all() else x[np.isfinite(x).all(axis=1)]
+
+
+def _cov(x: np.ndarray) -> np.ndarray:
+    """The (3, 3) covariance of the finite rows of ``x`` (N, 3) (np.cov's, with less overhead)."""
+    x = _finite_rows(x)
+    if len(x) < 2:
+        return np.full((3, 3), np.nan)
+    xc = x - x.mean(axis=0)
+    return (xc.T @ xc) / (len(x) - 1)
 
 
 def store_projection(colour: np.ndarray, pose, *, blur: float = 1.0) -> Projection | None:
@@ -117,19 +129,19 @@ def store_projection(colour: np.ndarray, pose, *, blur: float = 1.0) -> Projecti
     gap = b + SKY_GAP_PX + 3.0 * blur
     sky = _samples(colour, pose, s, away * np.arange(gap, gap + SKY_BAND_PX))
     scale = 1.0 / full_scale(colour.dtype)
-    fb, fs = body.reshape(-1, 3), sky.reshape(-1, 3)
-    fb, fs = fb[np.all(np.isfinite(fb), axis=1)], fs[np.all(np.isfinite(fs), axis=1)]
+    fb, fs = _finite_rows(body.reshape(-1, 3)), _finite_rows(sky.reshape(-1, 3))
     if len(fb) < 200 or len(fs) < 200:
         return None
     mb, ms = fb.mean(axis=0) * scale, fs.mean(axis=0) * scale
     d = ms - mb
-    Sn = 0.5 * (_noise_cov(body) + _noise_cov(sky)) * scale**2
+    Sn_sky = _noise_cov(sky) * scale**2
+    Sn = 0.5 * (_noise_cov(body) * scale**2 + Sn_sky)
     if not np.all(np.isfinite(Sn)):
         return None
     # the sky's own structure (clouds) beyond its pixel noise: the band's colour covariance less the
     # noise's, its negative part (sampling) dropped
-    Ssky = np.cov(fs.T) * scale**2
-    lam, V = np.linalg.eigh(Ssky - _noise_cov(sky) * scale**2) if np.all(np.isfinite(Ssky)) else (np.zeros(3), np.eye(3))
+    Ssky = _cov(fs) * scale**2
+    lam, V = np.linalg.eigh(Ssky - Sn_sky) if np.all(np.isfinite(Ssky)) else (np.zeros(3), np.eye(3))
     Sc = (V * np.maximum(lam, 0.0)) @ V.T
     S = Sn + Sc
     try:
