@@ -238,7 +238,8 @@ def iter_frames(files: list[FrameFile], *, max_pixels: int = MAX_PIXELS, prefetc
     """Decode the frames one by one, in order (a generator: a bounded number of frames alive).
 
     With ``prefetch`` (default: the module's ``DECODE_AHEAD``) up to ``DECODE_DEPTH``
-    following files are decoded by a pool of ``DECODE_THREADS`` background threads while
+    following files (``DECODE_MAX_DEPTH`` where the first frame's size fits them in
+    ``DECODE_AHEAD_BYTES``) are decoded by a pool of ``DECODE_THREADS`` background threads while
     the caller works on the current one (OpenCV releases the GIL while decoding);
     ``convert`` (e.g. :func:`to_gray`) is applied to each image in those threads too. The
     frames come out in the order of ``files`` and are the same as without ``prefetch``
