@@ -193,6 +193,10 @@ def test_warm_started_refit_converges_where_the_cold_one_does():
     assert np.max(np.abs(warm.x0[ok] - cold.x0[ok]) / cold.sigma_x0[ok]) < 0.05
     np.testing.assert_allclose(warm.sigma_x0[ok], cold.sigma_x0[ok], rtol=1e-2)
     assert np.sqrt(np.mean((warm.x0[ok] - x0[ok]) ** 2)) < 1.5 * np.median(cold.sigma_x0[ok])
+    # a start without its levels (an EdgeFit made elsewhere) takes them from the profiles
+    from dataclasses import replace
+    bare = fit_erf_edges(prof, x, ramp=d, start=replace(first, level=None))
+    assert np.max(np.abs(bare.x0[ok] - cold.x0[ok]) / cold.sigma_x0[ok]) < 0.05
 
 
 def test_threaded_store_search_finds_what_a_sequential_one_does(tmp_path, monkeypatch):
