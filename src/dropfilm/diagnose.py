@@ -352,8 +352,7 @@ def analyse_residuals(fit, drops: Sequence, noise: dict, *, n_params: int | None
         tt = [d["t_s"][m] for d, m in reached]
         ss = [d["separation_m"][m] for d, m in reached]
         ff = [d["frame"][m] for d, m in reached]
-        rr, ok = [d[c] for d, _ in reached], [m for _, m in reached]
-        allr = np.concatenate([r[m] for r, m in zip(rr, ok)])
+        allr = np.concatenate([d[c][m] for d, m in reached])
         n = allr.size
         rms = float(np.sqrt(np.mean(allr**2))) if n else math.nan
         dof = max(1.0, n - k * n / max(n_total, 1))

@@ -82,6 +82,27 @@ def ring_template(radius_px: float, model: RoundelModel) -> np.ndarray:
 SEARCH_THREADS = 2
 
 
+def search_map(fn, items) -> list:
+    """``fn`` over ``items``, on SEARCH_THREADS threads where OpenCV's are on; the results in the order
+    of ``items``, as one by one (the whole-frame searches' independent matchTemplate calls)."""
+    items = list(items)
+    threads = SEARCH_THREADS if cv2.getNumThreads() > 1 else 1
+    if threads > 1 and len(items) > 1:
+        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="dropfilm-search") as pool:
+            return list(pool.map(fn, items))
+    return [fn(i) for i in items]
+
+
+def weighted_match(edges: np.ndarray, tmpl: np.ndarray):
+    """A template's normalised correlation with an edge image, weighted by the edge strength under it
+    (so that faint texture, sky or clouds, that happens to correlate cannot win): the best weighted
+    score, its (u, v) corner and the unweighted correlation map."""
+    res = cv2.matchTemplate(edges, tmpl, cv2.TM_CCOEFF_NORMED)
+    strength = cv2.matchTemplate(edges, tmpl / tmpl.sum(), cv2.TM_CCORR)
+    _, mx, _, loc = cv2.minMaxLoc(res * np.sqrt(np.maximum(strength, 0.0)))
+    return mx, loc, res
+
+
 def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), radius_range=(8.0, 200.0),
                    template: np.ndarray | None = None, step: float = 1.1):
     """Find the roundel in a whole frame: returns (u, v, radius_px, score) or RoundelFailure.
@@ -115,12 +136,7 @@ def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), ra
             tmpl = ring_template(rs, model)
         if not (tmpl.shape[0] < edges.shape[0] and tmpl.shape[1] < edges.shape[1]):
             return None
-        res = cv2.matchTemplate(edges, tmpl, cv2.TM_CCOEFF_NORMED)
-        # weight the shape score by the edge strength on the rings, so that faint
-        # texture (sky, clouds) that happens to correlate cannot win
-        strength = cv2.matchTemplate(edges, tmpl / tmpl.sum(), cv2.TM_CCORR)
-        score = res * np.sqrt(np.maximum(strength, 0.0))
-        _, mx, _, loc = cv2.minMaxLoc(score)
+        mx, loc, res = weighted_match(edges, tmpl)
         if not res[loc[1], loc[0]] > 0.2:
             return None
         cu = (loc[0] + (tmpl.shape[1] - 1) / 2.0) * f + (f - 1) / 2.0
@@ -128,14 +144,8 @@ def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), ra
         return mx, cu, cv, r
 
     levels = sorted({f for _, f in scales})
-    threads = SEARCH_THREADS if cv2.getNumThreads() > 1 else 1
-    if threads > 1 and len(scales) > 1:
-        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="dropfilm-search") as pool:
-            pyramid = dict(zip(levels, pool.map(edges_at, levels)))
-            found = list(pool.map(lambda sc: match(sc[0], pyramid[sc[1]], sc[1]), scales))
-    else:
-        pyramid = {f: edges_at(f) for f in levels}
-        found = [match(r, pyramid[f], f) for r, f in scales]
+    pyramid = dict(zip(levels, search_map(edges_at, levels)))
+    found = search_map(lambda sc: match(sc[0], pyramid[sc[1]], sc[1]), scales)
     best = (-2.0, 0.0, 0.0, 0.0)
     for cand in found:                  # in the order of the scales, as a sequential search
         if cand is not None and cand[0] > best[0]:

@@ -31,7 +31,6 @@ angles about the flight direction.
 
 from __future__ import annotations
 
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, replace
 
 import cv2
@@ -671,7 +670,6 @@ def refit_edges(fit: StoreFit, shape: tuple | None, bias: PhaseBias | None = Non
         rows = rows - bias(pr.sides, rows)
     # the refit with the film's shape must keep the frame's edge points (over the columns the frame's own
     # fit chose; without a film shape the rows are the frame's own, moved by the phase bias only) ...
-    ax = None
     if shape is not None or caps is None:
         ax = _refit_axis(fit, rows, f, ok)
         if isinstance(ax, StoreFailure):
@@ -1091,20 +1089,12 @@ def search_store(gray: np.ndarray, *, length_px: float, radius_px: float, flying
         tmpl = capsule_outline(length_px / factor, radius_px / factor, phi, 1.5 * radius_px / factor)
         if tmpl.shape[0] >= edges.shape[0] or tmpl.shape[1] >= edges.shape[1]:
             return None
-        res = cv2.matchTemplate(edges, tmpl, cv2.TM_CCOEFF_NORMED)
-        strength = cv2.matchTemplate(edges, tmpl / tmpl.sum(), cv2.TM_CCORR)
-        score = res * np.sqrt(np.maximum(strength, 0.0))
-        _, mx, _, loc = cv2.minMaxLoc(score)
+        mx, loc, _ = _roundel.weighted_match(edges, tmpl)
         return mx, loc, tmpl.shape
 
     # the angles matched in threads (OpenCV releases the GIL), taken in order: the same best as one by one
     phis = [base + d for d in np.arange(-max_theta_deg, max_theta_deg + 1e-9, 2.0)]
-    threads = _roundel.SEARCH_THREADS if cv2.getNumThreads() > 1 else 1     # (the roundel search's setting)
-    if threads > 1:
-        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="dropfilm-store-search") as pool:
-            found = list(pool.map(match, phis))
-    else:
-        found = [match(phi) for phi in phis]
+    found = _roundel.search_map(match, phis)
     best = (0.0, None)
     for phi, got in zip(phis, found):
         if got is None:
