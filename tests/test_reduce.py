@@ -143,9 +143,10 @@ def _zoom_film(k, diam_noise_px=0.0, seed=0, sigma_roundel=float("nan")):
 def test_zoom_ratio_from_the_film_diameter():
     """One frame's roundel diameter error would scale that frame's whole position (1.5e-4 of a
     42 px roundel is 0.3 mm at 2 m below the aircraft): the zoom ratio is the film's diameter at
-    the frame, a local line through the neighbours'. With 0.01 px of diameter noise (2.4e-4 of it;
-    the centre's sigma a third of it, as the reader's) the scale's frame-to-frame scatter (its first
-    differences / sqrt 2) is a fraction of one frame's (a 25-frame line: about 0.1x; held to 0.3x)."""
+    the frame, a polynomial through the film's diameters. With 0.01 px of diameter noise (2.4e-4 of
+    it; the centre's sigma a third of it, as the reader's) the scale's frame-to-frame scatter (its
+    first differences / sqrt 2) is a fraction of one frame's (a 25-frame local line: about 0.1x; a
+    polynomial less; held to 0.3x)."""
     k = np.full(30, 70.0)
     _, _, traj = _zoom_film(k, diam_noise_px=0.01, seed=3, sigma_roundel=0.01 / 3.0)
     assert traj.usable.all()
@@ -155,6 +156,37 @@ def test_zoom_ratio_from_the_film_diameter():
     # without the centre's sigma the reduction cannot judge a frame's diameter and keeps each frame's
     _, _, own = _zoom_film(k, diam_noise_px=0.01, seed=3)
     assert float(np.std(np.diff(own.scale_m_per_px * 70.0)) / np.sqrt(2.0)) > 0.6 * 0.01 / 42.0
+
+
+def _scale_wander(k, seeds=range(20)):
+    """The rms over seeds of the scale's relative error's scatter about its film mean (the mean is
+    the reference length's, common to the film), in units of one frame's relative diameter error."""
+    out = []
+    for seed in seeds:
+        _, _, traj = _zoom_film(k, diam_noise_px=0.01, seed=seed, sigma_roundel=0.01 / 3.0)
+        out.append(float(np.std(traj.scale_m_per_px * k - 1.0)))
+    return float(np.sqrt(np.mean(np.square(out)))) / (0.01 / 42.0)
+
+
+def test_zoom_without_drift_keeps_one_scale():
+    """A film without zoom: the film's diameter is one constant (the polynomial's degree 0, chosen by
+    BIC, in most films), so the scale does not wander. A local line's value wanders with the noise
+    of the ~25 frames it averages (0.26x one frame's error about the film's mean, smoothly from frame
+    to frame, which is what the identification takes for motion); BIC's occasional line or cubic
+    (1 film in 10) leaves 0.12x over 20 films. Held to 0.15x."""
+    w = _scale_wander(np.full(30, 70.0))
+    assert w < 0.15, w
+
+
+@pytest.mark.parametrize("shape", ["linear", "quadratic"])
+def test_zoom_drift_followed_by_the_polynomial(shape):
+    """A 5 % zoom over 30 frames, linear or quadratic in time: the scale follows it within a
+    fraction of one frame's diameter error (0.28x / 0.34x over 20 films; the local line 0.25x and
+    1.5x, which flattens a curving zoom). Held to 0.45x."""
+    i = np.arange(30) / 29.0
+    k = 70.0 * (1.0 + 0.05 * (i if shape == "linear" else i**2))
+    w = _scale_wander(k)
+    assert w < 0.45, w
 
 
 def test_zoom_step_keeps_the_frames_own_diameter():

@@ -14,15 +14,16 @@ with the scale s_i = l / (l-hat_0 k_i) metres per pixel: l-hat_0 the apparent le
 in the reference (first usable) frame and k_i = D-hat_i / D-hat_0 the zoom ratio
 from the roundel's apparent diameter (k_i = 1 when the roundel diameter is not
 measured, which is the seed's constant scale). D-hat_i is the film's diameter at the
-frame, a local line through the neighbouring frames' (the zoom and the range change
-smoothly), where the frame's own agrees with it within ZOOM_GATE standard errors. Frame times t = (F_N - F_release)/N
+frame, one low-order polynomial through the film's diameters (:func:`film_polynomial`: the
+zoom and the range change smoothly; a constant where the film shows no zoom), where the
+frame's own agrees with it within ZOOM_GATE standard errors. Frame times t = (F_N - F_release)/N
 (Eq. 4), so a dropped frame keeps its place.
 
 The store is rigid, so its zoom-corrected apparent length is the film's, not each frame's:
 l-hat_0 is the mean over the first REFERENCE_FRAMES usable frames that agree with the first
 frame's length within their noise (one frame's cap errors would otherwise scale the whole
-trajectory), and the l-hat of Eq. 1c is the film's length at the frame (:func:`film_length`,
-a local line through the neighbouring frames' lengths, times k_i), which keeps the slow
+trajectory), and the l-hat of Eq. 1c is the film's length at the frame (:func:`film_polynomial`
+through the frames' zoom-corrected lengths, times k_i), which keeps the slow
 changes (zoom, yaw) but not one frame's cap errors, 60 % of which d-hat would otherwise put
 into the c.g. The trajectory's length_px column, the gate and the yaw stay per frame.
 
@@ -40,6 +41,7 @@ from __future__ import annotations
 from typing import Sequence
 
 import numpy as np
+from numpy.polynomial import Legendre
 
 from dropfilm.config import FilmConfig
 from dropfilm.smooth import local_line
@@ -52,6 +54,10 @@ FILM_LENGTH_HALF_FRAMES = 12     # the film's length at a frame: a local line th
 REFERENCE_FRAMES = 16            # the reference length: the mean length over the first this many usable frames
 REFERENCE_GATE = 2.5             # ... of those agreeing with the first frame's within this many standard errors
 REFERENCE_FLOOR = 5e-4           # ... or this fraction of the length (a 1.8 deg yaw; the cap errors' slow part)
+SLOW_MAX_DEGREE = 2              # the film's zoom: a polynomial in the frame number of degree 0..this
+SLOW_TERM_CHI2 = 6.63            # ... each term kept only if it reduces chi^2 by this (99 % point, 1 dof)
+SLOW_MIN_FRAMES = 8              # ... through at least this many frames with a standard error
+SLOW_FALLBACK = 2.0              # ... unless its residuals exceed this many times the frames' noise: then a local line
 
 
 def frame_times(frames, cfg: FilmConfig) -> np.ndarray:
@@ -90,6 +96,68 @@ def film_length(frame, corrected, sigma, use, half: float = FILM_LENGTH_HALF_FRA
     w = np.where(use & np.isfinite(corrected), w, 0.0)
     y = np.where(w > 0, corrected, 0.0)
     return local_line(frame, y, w, w > 0, half, min_points=1, min_line=4)[0]
+
+
+def film_polynomial(frame, y, sigma, use, max_degree: int = SLOW_MAX_DEGREE, gate: float = ZOOM_GATE,
+                    half: float = FILM_LENGTH_HALF_FRAMES) -> np.ndarray:
+    """A slowly changing quantity of the film (the roundel's diameter: the zoom) at every frame:
+    one weighted least-squares polynomial in the frame number through the ``use`` frames, its
+    degree (0..``max_degree``) the data call for (:func:`_slow_polynomial`), frames beyond ``gate``
+    standard errors of the first fit left out of the second.
+
+    Over a whole film rather than a local line's +-``half`` frames: a local line's value carries
+    the noise of the ~25 frames it averages, and that error wanders smoothly from frame to frame,
+    which is the one kind of error the identification cannot tell from the store's motion (the
+    zoom scales every position: 1e-4 of it is 0.03 px at 300 px from the roundel, the tail's
+    own error). A film without zoom gets degree 0, a constant, exactly. Where the polynomial does
+    not describe the frames (its residuals over SLOW_FALLBACK times their noise: a zoom that is
+    not smooth over the film) the local line is used, as it is with fewer than SLOW_MIN_FRAMES
+    frames with a standard error.
+    NaN where the frame is not usable and no value can be given.
+    """
+    frame, y, sigma = (np.asarray(v, float) for v in (frame, y, sigma))
+    use = np.asarray(use, bool) & np.isfinite(y)
+    sig = np.where(np.isfinite(sigma) & (sigma > 0), sigma, np.nan)
+    fallback = film_length(frame, y, sigma, use, half)
+    if np.count_nonzero(use & np.isfinite(sig)) < SLOW_MIN_FRAMES:
+        return fallback                            # (without the frames' noise no degree can be judged)
+    sig = np.where(np.isfinite(sig), sig, np.nanmedian(sig[use]))
+    sel = use.copy()
+    lo, hi = frame[sel].min(), frame[sel].max()
+    tau = lambda f: (2.0 * f - lo - hi) / max(hi - lo, 1.0)
+    for _ in range(2):
+        series, scale = _slow_polynomial(tau(frame[sel]), y[sel], sig[sel], max_degree)
+        pred = series(tau(frame))
+        keep = use & (np.abs(y - pred) <= gate * sig * scale)
+        if np.array_equal(keep, sel) or np.count_nonzero(keep) < SLOW_MIN_FRAMES:
+            break
+        sel = keep
+    if scale > SLOW_FALLBACK:
+        return fallback
+    # the polynomial inside the span of the frames fitted; beyond it (no extrapolation) the local line
+    inside = (frame >= lo) & (frame <= hi)
+    return np.where(inside, pred, fallback)
+
+
+def _slow_polynomial(tau, y, sig, max_degree: int):
+    """The weighted least-squares Legendre series of y(tau) (tau in [-1, 1]) of the lowest degree
+    0..max_degree that the data call for, and s: its residuals' scale over their stated noise
+    ``sig`` (at least 1).
+
+    Backward elimination: from max_degree down, the highest term is dropped while it reduces chi^2
+    (scaled by the residuals' excess over their noise at max_degree) by less than SLOW_TERM_CHI2,
+    the 99 % point of chi^2 with one degree of freedom. With the noise known, a constant film then
+    takes a line in about 2 % of films; BIC (ln n = 3.4 for 30 frames) took one in 10, AICc one in 3,
+    and a spurious line's ends wander by 0.5x one frame's error, a cubic's by 3x."""
+    n = len(y)
+    top = int(min(max_degree, n - 4))
+    fits = [Legendre.fit(tau, y, d, w=1.0 / sig) for d in range(top + 1)]
+    chi2 = np.array([float(np.sum(((y - f(tau)) / sig) ** 2)) for f in fits])
+    s2 = max(1.0, chi2[-1] / max(n - top - 1, 1))
+    d = top
+    while d > 0 and (chi2[d - 1] - chi2[d]) / s2 < SLOW_TERM_CHI2:
+        d -= 1
+    return fits[d], float(np.sqrt(max(1.0, chi2[d] / max(n - d - 1, 1))))
 
 
 def _col(ms, name):
@@ -140,7 +208,7 @@ def reduce(measurements: Sequence[FrameMeasurement], cfg: FilmConfig, name: str 
             # one keeps its own too)
             have = measured & np.isfinite(D) & (D > 0)
             sD = DIAMETER_PER_CENTRE_SIGMA * c["sigma_roundel_px"]
-            Dfilm = film_length(frame, D, sD, have)
+            Dfilm = film_polynomial(frame, D, sD, have)
             Dfilm = np.where(np.isfinite(sD) & (np.abs(D - Dfilm) <= ZOOM_GATE * sD), Dfilm, D)   # (NaN line: own)
             zoom = np.where(np.isfinite(D) & (D > 0), Dfilm / Dfilm[i0], np.nan)
             bad_zoom = measured & ~np.isfinite(zoom)
@@ -158,7 +226,7 @@ def reduce(measurements: Sequence[FrameMeasurement], cfg: FilmConfig, name: str 
         # the scale and d-hat from the film's length (the store is rigid): the reference length is
         # the mean over the first REFERENCE_FRAMES usable frames (the store released without yaw),
         # not the first frame's alone, whose cap errors would scale the whole trajectory; and
-        # d-hat (Eq. 1c) from the film's length at the frame (film_length), not the frame's
+        # d-hat (Eq. 1c) from the film's length at the frame (film_polynomial), not the frame's
         # own, which would put 60 % of the nose's error into the c.g. (the tail is already fused
         # with the nose along the axis: FilmReader.finish)
         with np.errstate(invalid="ignore"):
@@ -170,7 +238,7 @@ def reduce(measurements: Sequence[FrameMeasurement], cfg: FilmConfig, name: str 
         if len(first):
             w = np.where(sl[first] > 0, 1.0 / np.maximum(sl[first], 1e-6) ** 2, 1.0)
             lref = float(np.sum(w * corrected[first]) / np.sum(w))
-        lfilm = film_length(frame, corrected, c["sigma_length_px"], usable)
+        lfilm = film_polynomial(frame, corrected, c["sigma_length_px"], usable)
         lfilm = np.where(np.isfinite(lfilm), lfilm, corrected)
         dhat = cfg.store.cg_from_tail_m * lfilm * zoom / cfg.store.length_m     # Eq. 1c
         xh = xt + dhat * np.cos(th)                                            # Eq. 1a
