@@ -11,15 +11,19 @@ the same reader gave a C_M ratio of 1.46 pooled over seeds 0-5 and 1.99 over 0-1
 test pools twelve. The issue's target is 1.5x.
 
 Measured (benchmarks/bench_reader_identify.py --seeds 12, the colour films' stores read in
-colour, as extract_film does): C_L 2.25x the white and 2.18x the coloured bound, C_M 1.25x and
-1.30x. The C_M target is met since the colour projection turns away from the clouds' colour
+colour, as extract_film does), before the polynomial zoom below: C_L 2.25x the white and 2.18x
+the coloured bound, C_M 1.25x and 1.30x. The C_M target is met since the colour projection turns away from the clouds' colour
 (dropfilm.locate.colour: the sky band's structure beyond its noise in Fisher's within-class
 covariance): clouds drifting past the store's edges had given luma 20-50 mdeg of axis error over
 5-10 frames on some films, which no bound computed from the residuals sees; the axis error over
 the 36 films went 9.8 -> 8.0 mdeg RMS and C_M's error 0.0041 -> 0.0022. C_L's error went
-0.0329 -> 0.0285 but its bound fell with the residuals; what is left of it is the along-axis
-position (x): with x replaced by the truth, C_L's pooled error is 0.004. C_L's target stays a
-strict xfail, and the measured levels are asserted.
+0.0329 -> 0.0285 but its bound fell with the residuals. The reduction's zoom and length as one
+low-order polynomial over the film instead of a local line (dropfilm.reduce.film_polynomial; the
+line's 25-frame average of the roundel's diameter noise wandered by ~1.5e-4 of the scale, which
+moves a store 300 px from the roundel by 0.05 px, smoothly, like motion) took C_L to 0.0225:
+1.84x the white and 1.88x the coloured bound; C_M to 1.02x / 1.07x. What is left of C_L is the
+position (x, z): with both from the truth, C_L's pooled error is 0.0004; three seeds (5, 6, 11)
+carry most of it. C_L's target stays a strict xfail, and the measured levels are asserted.
 """
 
 from __future__ import annotations
@@ -53,15 +57,15 @@ def test_every_frame_read_and_identification_converges(runs):
 
 def test_measured_levels(runs):
     p = pooled(runs)
-    assert p["cl_coloured"] <= 2.5 and p["cl_white"] <= 2.5, p        # measured 2.18 / 2.25 (12 seeds)
+    assert p["cl_coloured"] <= 2.1 and p["cl_white"] <= 2.1, p        # measured 1.88 / 1.84 (12 seeds)
     # the bounds are not vacuous: well below the coefficients' spread over the visited points
     for r in runs:
         assert r["cl_white"] < 0.5 * r["spread"]["cl"], r
         assert r["cm_white"] < 0.1 * r["spread"]["cm"], r
 
 
-@pytest.mark.xfail(strict=True, reason="C_L error 2.25x its white bound pooled over 12 seeds (2.18x the coloured "
-                                       "one): the reader's along-axis (x) error; benchmarks/bench_reader_identify.py")
+@pytest.mark.xfail(strict=True, reason="C_L error 1.84x its white bound pooled over 12 seeds (1.88x the coloured "
+                                       "one): the reader's position error; benchmarks/bench_reader_identify.py")
 def test_cl_within_1p5_bound(runs):
     p = pooled(runs)
     assert p["cl_white"] <= 1.5 and p["cl_coloured"] <= 1.5, p
