@@ -54,7 +54,7 @@ FILM_LENGTH_HALF_FRAMES = 12     # the film's length at a frame: a local line th
 REFERENCE_FRAMES = 16            # the reference length: the mean length over the first this many usable frames
 REFERENCE_GATE = 2.5             # ... of those agreeing with the first frame's within this many standard errors
 REFERENCE_FLOOR = 5e-4           # ... or this fraction of the length (a 1.8 deg yaw; the cap errors' slow part)
-SLOW_MAX_DEGREE = 2              # the film's zoom: a polynomial in the frame number of degree 0..this
+SLOW_MAX_DEGREE = 2              # the film's zoom and length: a polynomial in the frame number, degree 0..this
 SLOW_TERM_CHI2 = 6.63            # ... each term kept only if it reduces chi^2 by this (99 % point, 1 dof)
 SLOW_MIN_FRAMES = 8              # ... through at least this many frames with a standard error
 SLOW_FALLBACK = 2.0              # ... unless its residuals exceed this many times the frames' noise: then a local line
@@ -100,7 +100,8 @@ def film_length(frame, corrected, sigma, use, half: float = FILM_LENGTH_HALF_FRA
 
 def film_polynomial(frame, y, sigma, use, max_degree: int = SLOW_MAX_DEGREE, gate: float = ZOOM_GATE,
                     half: float = FILM_LENGTH_HALF_FRAMES) -> np.ndarray:
-    """A slowly changing quantity of the film (the roundel's diameter: the zoom) at every frame:
+    """A slowly changing quantity of the film (the roundel's diameter for the zoom; the store's
+    zoom-corrected length for Eq. 1c) at every frame:
     one weighted least-squares polynomial in the frame number through the ``use`` frames, its
     degree (0..``max_degree``) the data call for (:func:`_slow_polynomial`), frames beyond ``gate``
     standard errors of the first fit left out of the second.
@@ -147,7 +148,7 @@ def _slow_polynomial(tau, y, sig, max_degree: int):
     Backward elimination: from max_degree down, the highest term is dropped while it reduces chi^2
     (scaled by the residuals' excess over their noise at max_degree) by less than SLOW_TERM_CHI2,
     the 99 % point of chi^2 with one degree of freedom. With the noise known, a constant film then
-    takes a line in about 2 % of films; BIC (ln n = 3.4 for 30 frames) took one in 10, AICc one in 3,
+    takes a spurious term in 1 of 40 simulated films; BIC (ln n = 3.4 for 30 frames) in 4, AICc in 13,
     and a spurious line's ends wander by 0.5x one frame's error, a cubic's by 3x."""
     n = len(y)
     top = int(min(max_degree, n - 4))
