@@ -49,9 +49,10 @@ def _truth(film: Path, frames) -> dict:
 
 
 def campaign(workdir: Path, seed: int, *, width: int = 800, height: int = 600, frames: int = 40,
-             degrade: dict | None = None, store_colour: str = "auto") -> dict:
+             degrade: dict | None = None, store_colour: str = "auto", cloud_cover: float | None = None) -> dict:
     """Render (unless already rendered in ``workdir``), extract and identify one campaign; errors,
-    bounds and reader diagnostics. ``store_colour``: extract_film's (auto: colour where it helps)."""
+    bounds and reader diagnostics. ``store_colour``: extract_film's (auto: colour where it helps).
+    ``cloud_cover``: the scenes' cloud cover instead of the scenarios' (0: a clear sky)."""
     workdir = Path(workdir)
     csvs, truths, reader = [], [], []
     for k, name in enumerate(SCENARIOS):
@@ -59,6 +60,8 @@ def campaign(workdir: Path, seed: int, *, width: int = 800, height: int = 600, f
         ov = {"camera": {"width_px": width, "height_px": height}, "frames": frames}
         if degrade:
             ov["degrade"] = dict(degrade)
+        if cloud_cover is not None:
+            ov["scene"] = {"cloud_cover": float(cloud_cover)}
         if not (film / "truth.csv").exists():
             synth.render_film(name, film, seed=1000 * seed + k, overrides=ov)
         out = film / f"trajectory-{store_colour}.csv"
@@ -127,17 +130,22 @@ def main(argv=None) -> int:
     ap.add_argument("--store-colour", choices=("auto", "luma", "both"), default="both",
                     help="how the store is read (extract_film's store_colour); both: auto, with luma as the "
                          "baseline, on the same rendered films (default)")
+    ap.add_argument("--cloud-cover", type=float, default=None,
+                    help="the scenes' cloud cover instead of the scenarios' 0.35 (0: a clear sky, which shows "
+                         "how much of the error the clouds behind the store's outline cause)")
     args = ap.parse_args(argv)
     w, h = (int(x) for x in args.size.lower().split("x"))
     modes = ("auto", "luma") if args.store_colour == "both" else (args.store_colour,)
     runs = {m: [] for m in modes}
     print(f"campaign {SCENARIOS} at {w}x{h}, {args.frames} frames, seeds "
-          f"{args.first_seed}..{args.first_seed + args.seeds - 1}; load {os.getloadavg()}")
+          f"{args.first_seed}..{args.first_seed + args.seeds - 1}"
+          f"{'' if args.cloud_cover is None else f', cloud cover {args.cloud_cover:g}'}; load {os.getloadavg()}")
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         with tempfile.TemporaryDirectory() as tmp:
             for mode in modes:
                 t0 = time.perf_counter()
-                r = campaign(Path(tmp), seed, width=w, height=h, frames=args.frames, store_colour=mode)
+                r = campaign(Path(tmp), seed, width=w, height=h, frames=args.frames, store_colour=mode,
+                             cloud_cover=args.cloud_cover)
                 runs[mode].append(r)
                 rd = "; ".join(f"{x['film']} {x['n_usable']}/{x['n_frames']}"
                                f"{' colour' if x['in_colour'] else ''} tail {x['tail_rms']:.3f} "

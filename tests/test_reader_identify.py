@@ -24,6 +24,9 @@ moves a store 300 px from the roundel by 0.05 px, smoothly, like motion) took C_
 1.84x the white and 1.88x the coloured bound; C_M to 1.02x / 1.07x. What is left of C_L is the
 position (x, z): with both from the truth, C_L's pooled error is 0.0004; three seeds (5, 6, 11)
 carry most of it. C_L's target stays a strict xfail, and the measured levels are asserted.
+Under a clear sky (the same campaigns with cloud cover 0) both targets are met (C_L 1.02x /
+1.12x, C_M 1.19x / 1.31x), which the last test holds: the excess on the cloudy films is the
+clouds' slow bias behind the store's outline.
 """
 
 from __future__ import annotations
@@ -72,5 +75,24 @@ def test_cl_within_1p5_bound(runs):
 
 
 def test_cm_within_1p5_bound(runs):
-    p = pooled(runs)                                                   # measured 1.25 / 1.30
+    p = pooled(runs)                                                   # measured 1.02 / 1.07
+    assert p["cm_white"] <= 1.5 and p["cm_coloured"] <= 1.5, p
+
+
+@pytest.fixture(scope="module")
+def clear_runs(tmp_path_factory):
+    return [campaign(tmp_path_factory.mktemp(f"clear{s}"), s, width=800, height=600, frames=40, cloud_cover=0.0)
+            for s in SEEDS]
+
+
+def test_cl_within_1p5_bound_under_a_clear_sky(clear_runs):
+    """The same campaigns under a clear sky (cloud cover 0, the same store, blur and grain): C_L's
+    error is at its bound (measured 1.02x the white and 1.12x the coloured one; C_M 1.19x / 1.31x).
+    So what keeps C_L above 1.5x on the cloudy films is the clouds behind the store's outline, a
+    bias slow over frames that no per-frame uncertainty describes, not the reader's precision."""
+    p = pooled(clear_runs)
+    for r in clear_runs:
+        assert r["success"]
+        assert all(x["n_usable"] == x["n_frames"] == 40 for x in r["reader"]), r["reader"]
+    assert p["cl_white"] <= 1.5 and p["cl_coloured"] <= 1.5, p
     assert p["cm_white"] <= 1.5 and p["cm_coloured"] <= 1.5, p
