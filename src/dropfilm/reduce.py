@@ -41,10 +41,9 @@ from __future__ import annotations
 from typing import Sequence
 
 import numpy as np
-from numpy.polynomial import Legendre
 
 from dropfilm.config import FilmConfig
-from dropfilm.smooth import local_line
+from dropfilm.smooth import fit_polynomial, local_line
 from dropfilm.trajectory import FrameMeasurement, Trajectory
 
 ASSUMED_PRINT_STORE_LENGTH_MM = 100.0
@@ -55,7 +54,6 @@ REFERENCE_FRAMES = 16            # the reference length: the mean length over th
 REFERENCE_GATE = 2.5             # ... of those agreeing with the first frame's within this many standard errors
 REFERENCE_FLOOR = 5e-4           # ... or this fraction of the length (a 1.8 deg yaw; the cap errors' slow part)
 SLOW_MAX_DEGREE = 2              # the film's zoom and length: a polynomial in the frame number, degree 0..this
-SLOW_TERM_CHI2 = 6.63            # ... each term kept only if it reduces chi^2 by this (99 % point, 1 dof)
 SLOW_MIN_FRAMES = 8              # ... through at least this many frames with a standard error
 SLOW_FALLBACK = 2.0              # ... unless its residuals exceed this many times the frames' noise: then a local line
 
@@ -101,64 +99,46 @@ def film_length(frame, corrected, sigma, use, half: float = FILM_LENGTH_HALF_FRA
 def film_polynomial(frame, y, sigma, use, max_degree: int = SLOW_MAX_DEGREE, gate: float = ZOOM_GATE,
                     half: float = FILM_LENGTH_HALF_FRAMES) -> np.ndarray:
     """A slowly changing quantity of the film (the roundel's diameter for the zoom; the store's
-    zoom-corrected length for Eq. 1c) at every frame:
-    one weighted least-squares polynomial in the frame number through the ``use`` frames, its
-    degree (0..``max_degree``) the data call for (:func:`_slow_polynomial`), frames beyond ``gate``
-    standard errors of the first fit left out of the second.
+    zoom-corrected length for Eq. 1c) at every frame: one weighted least-squares polynomial in
+    the frame number through the ``use`` frames, of the lowest degree (0..``max_degree``) the
+    data call for (:func:`dropfilm.smooth.fit_polynomial`, criterion "backward": each term kept
+    only if it lowers chi^2 by its 99 % point), frames beyond ``gate`` standard errors of the
+    first fit left out of the second.
 
     Over a whole film rather than a local line's +-``half`` frames: a local line's value carries
     the noise of the ~25 frames it averages, and that error wanders smoothly from frame to frame,
     which is the one kind of error the identification cannot tell from the store's motion (the
     zoom scales every position: 1e-4 of it is 0.03 px at 300 px from the roundel, the tail's
-    own error). A film without zoom gets degree 0, a constant, exactly. Where the polynomial does
-    not describe the frames (its residuals over SLOW_FALLBACK times their noise: a zoom that is
-    not smooth over the film) the local line is used, as it is with fewer than SLOW_MIN_FRAMES
-    frames with a standard error.
+    own error). A film without zoom gets degree 0, a constant, exactly: on 40 simulated such
+    films the selection kept a spurious term in 1 (BIC in 4, AICc in 13; a spurious line's ends
+    wander by 0.5x one frame's error, a cubic's by 3x). Where the polynomial does not describe
+    the frames (its residuals over SLOW_FALLBACK times their noise: a zoom that is not smooth
+    over the film) the local line (:func:`film_length`) is used, as it is with fewer than
+    SLOW_MIN_FRAMES frames with a standard error, and beyond the frames fitted (no extrapolation).
     NaN where the frame is not usable and no value can be given.
     """
     frame, y, sigma = (np.asarray(v, float) for v in (frame, y, sigma))
     use = np.asarray(use, bool) & np.isfinite(y)
     sig = np.where(np.isfinite(sigma) & (sigma > 0), sigma, np.nan)
-    fallback = film_length(frame, y, sigma, use, half)
+    local = lambda: film_length(frame, y, sigma, use, half)
     if np.count_nonzero(use & np.isfinite(sig)) < SLOW_MIN_FRAMES:
-        return fallback                            # (without the frames' noise no degree can be judged)
+        return local()                             # (without the frames' noise no degree can be judged)
     sig = np.where(np.isfinite(sig), sig, np.nanmedian(sig[use]))
     sel = use.copy()
     lo, hi = frame[sel].min(), frame[sel].max()
-    tau = lambda f: (2.0 * f - lo - hi) / max(hi - lo, 1.0)
     for _ in range(2):
-        series, scale = _slow_polynomial(tau(frame[sel]), y[sel], sig[sel], max_degree)
-        pred = series(tau(frame))
+        fit = fit_polynomial(frame[sel], y[sel], max_degree=max_degree, min_degree=0, criterion="backward",
+                             weights=1.0 / sig[sel])
+        scale = float(np.sqrt(max(1.0, fit.scores[fit.degree] / max(fit.n - fit.degree - 1, 1))))
+        pred = fit(frame)
         keep = use & (np.abs(y - pred) <= gate * sig * scale)
         if np.array_equal(keep, sel) or np.count_nonzero(keep) < SLOW_MIN_FRAMES:
             break
         sel = keep
     if scale > SLOW_FALLBACK:
-        return fallback
-    # the polynomial inside the span of the frames fitted; beyond it (no extrapolation) the local line
+        return local()
     inside = (frame >= lo) & (frame <= hi)
-    return np.where(inside, pred, fallback)
-
-
-def _slow_polynomial(tau, y, sig, max_degree: int):
-    """The weighted least-squares Legendre series of y(tau) (tau in [-1, 1]) of the lowest degree
-    0..max_degree that the data call for, and s: its residuals' scale over their stated noise
-    ``sig`` (at least 1).
-
-    Backward elimination: from max_degree down, the highest term is dropped while it reduces chi^2
-    (scaled by the residuals' excess over their noise at max_degree) by less than SLOW_TERM_CHI2,
-    the 99 % point of chi^2 with one degree of freedom. With the noise known, a constant film then
-    takes a spurious term in 1 of 40 simulated films; BIC (ln n = 3.4 for 30 frames) in 4, AICc in 13,
-    and a spurious line's ends wander by 0.5x one frame's error, a cubic's by 3x."""
-    n = len(y)
-    top = int(min(max_degree, n - 4))
-    fits = [Legendre.fit(tau, y, d, w=1.0 / sig) for d in range(top + 1)]
-    chi2 = np.array([float(np.sum(((y - f(tau)) / sig) ** 2)) for f in fits])
-    s2 = max(1.0, chi2[-1] / max(n - top - 1, 1))
-    d = top
-    while d > 0 and (chi2[d - 1] - chi2[d]) / s2 < SLOW_TERM_CHI2:
-        d -= 1
-    return fits[d], float(np.sqrt(max(1.0, chi2[d] / max(n - d - 1, 1))))
+    return pred if inside.all() else np.where(inside, pred, local())
 
 
 def _col(ms, name):

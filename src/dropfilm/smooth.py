@@ -63,7 +63,22 @@ def _score(rss: float, n: int, p: int, criterion: str) -> float:
         if n - p <= 0:
             return np.inf
         return n * rss / (n - p) ** 2
-    raise ValueError(f"unknown criterion {criterion!r} (aicc or gcv)")
+    raise ValueError(f"unknown criterion {criterion!r} (aicc, gcv or backward)")
+
+
+BACKWARD_TERM_CHI2 = 6.63   # "backward": a highest term is kept if it lowers chi^2 by this (99 % point, 1 dof)
+
+
+def _backward_degree(degrees, chi2, n: int) -> int:
+    """Backward elimination with the noise known (chi2 per degree, in ``degrees`` order): from the
+    highest degree down, its term is dropped while it lowers chi^2 (scaled by the residuals' excess
+    over their noise at the highest degree, at least 1) by less than BACKWARD_TERM_CHI2."""
+    top = len(degrees) - 1
+    s2 = max(1.0, chi2[top] / max(n - degrees[top] - 1, 1))
+    i = top
+    while i > 0 and (chi2[i - 1] - chi2[i]) / s2 < BACKWARD_TERM_CHI2:
+        i -= 1
+    return i
 
 
 def fit_polynomial(tau, y, *, degree: int | None = None, max_degree: int = MAX_DEGREE,
@@ -77,8 +92,12 @@ def fit_polynomial(tau, y, *, degree: int | None = None, max_degree: int = MAX_D
     max_degree, min_degree : the degrees tried, capped so that at least three
         residual degrees of freedom remain (min_degree 2: a trajectory under
         gravity is at least quadratic).
-    criterion : "aicc" or "gcv" (module doc).
-    weights : optional per-sample weights 1/sigma_i (relative).
+    criterion : "aicc" or "gcv" (module doc), or "backward": the lowest degree the data call
+        for with the noise known (``weights`` are then 1/sigma_i, absolute; the scores are the
+        chi^2 of each degree): from the highest degree down, the highest term is dropped while
+        it lowers chi^2 by less than its 99 % point, BACKWARD_TERM_CHI2 (chi^2 scaled by the
+        residuals' excess over the stated noise at the highest degree).
+    weights : optional per-sample weights 1/sigma_i (relative; absolute for "backward").
 
     Returns
     -------
@@ -97,15 +116,18 @@ def fit_polynomial(tau, y, *, degree: int | None = None, max_degree: int = MAX_D
         degrees = list(range(min(min_degree, top), top + 1)) if top >= 1 else [max(0, n - 2)]
         crit = criterion
     scores = np.full(max(degrees) + 1, np.nan)
-    best = None
-    for k in degrees:
-        series = Legendre.fit(tau, y, k, w=w)
-        rss = float(np.sum((wr * (y - series(tau))) ** 2))
-        score = _score(rss, n, k + 1, criterion) if crit != "fixed" else 0.0
-        scores[k] = score
-        if best is None or score < best[0]:
-            best = (score, k, series, rss)
-    _, k, series, rss = best
+    fits = [Legendre.fit(tau, y, k, w=w) for k in degrees]
+    rss_all = [float(np.sum((wr * (y - series(tau))) ** 2)) for series in fits]
+    if crit == "backward":
+        i = _backward_degree(degrees, rss_all, n)
+        scores[degrees] = rss_all
+    else:
+        i = None
+        for j, (k, rss) in enumerate(zip(degrees, rss_all)):
+            scores[k] = _score(rss, n, k + 1, criterion) if crit != "fixed" else 0.0
+            if i is None or scores[k] < scores[degrees[i]]:
+                i = j
+    k, series, rss = degrees[i], fits[i], rss_all[i]
     dof = max(n - k - 1, 1)
     sigma = float(np.sqrt(rss / dof))
     if w is not None:
