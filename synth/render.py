@@ -91,11 +91,13 @@ def render_sky(width: int, height: int, scene: dict, rng: np.random.Generator) -
     hor = np.asarray(scene["sky_horizon_rgb"], np.float32)
     sky = (top * (1.0 - s) + hor * s) * np.ones((1, w4, 1), np.float32)
     cover = float(scene["cloud_cover"])
+    # the cloud field is drawn whatever the cover, so that the film's later random draws (the aircraft,
+    # the grain) are the same under a clear sky as under clouds: the two skies compare film for film
+    field = np.zeros((h4, w4), np.float32)
+    for octave, amp in ((6, 1.0), (14, 0.5), (30, 0.25), (64, 0.12)):
+        g = rng.standard_normal((max(2, octave * H // W + 1), octave + 1)).astype(np.float32)
+        field += amp * cv2.resize(g, (w4, h4), interpolation=cv2.INTER_CUBIC)
     if cover > 0:
-        field = np.zeros((h4, w4), np.float32)
-        for octave, amp in ((6, 1.0), (14, 0.5), (30, 0.25), (64, 0.12)):
-            g = rng.standard_normal((max(2, octave * H // W + 1), octave + 1)).astype(np.float32)
-            field += amp * cv2.resize(g, (w4, h4), interpolation=cv2.INTER_CUBIC)
         field = cv2.GaussianBlur(field, (0, 0), sigmaX=max(0.5, width / 1600.0))
         field = (field - field.mean()) / (field.std() + 1e-6)
         thresh = float(np.quantile(field, 1.0 - cover))

@@ -21,12 +21,13 @@ the 36 films went 9.8 -> 8.0 mdeg RMS and C_M's error 0.0041 -> 0.0022. C_L's er
 low-order polynomial over the film instead of a local line (dropfilm.reduce.film_polynomial; the
 line's 25-frame average of the roundel's diameter noise wandered by ~1.5e-4 of the scale, which
 moves a store 300 px from the roundel by 0.05 px, smoothly, like motion) took C_L to 0.0225:
-1.84x the white and 1.88x the coloured bound; C_M to 1.02x / 1.07x. What is left of C_L is the
-position (x, z): with both from the truth, C_L's pooled error is 0.0004; three seeds (5, 6, 11)
-carry most of it. C_L's target stays a strict xfail, and the measured levels are asserted.
-Under a clear sky (the same campaigns with cloud cover 0) both targets are met (C_L 1.02x /
-1.12x, C_M 1.19x / 1.31x), which the last test holds: the excess on the cloudy films is the
-clouds' slow bias behind the store's outline.
+1.84x the white and 1.88x the coloured bound; C_M to 1.02x / 1.07x. What is left of C_L is in z:
+with the other channels' errors replaced by white noise of their own size, z's own error alone
+gives C_L 1.64x (1.31x under the clear sky; x's alone 1.01x, theta's 1.26x); three seeds (5, 6,
+11) carry most of it. C_L's target stays a strict xfail,
+and the measured levels are asserted. Under a clear sky (the same films with cloud cover 0, grain
+and all) C_L is 1.35x / 1.52x and C_M 1.12x / 1.22x, which the last test holds: the clouds add
+about half a bound to C_L's ratio, and the rest is there without them.
 """
 
 from __future__ import annotations
@@ -85,14 +86,16 @@ def clear_runs(tmp_path_factory):
             for s in SEEDS]
 
 
-def test_cl_within_1p5_bound_under_a_clear_sky(clear_runs):
-    """The same campaigns under a clear sky (cloud cover 0, the same store, blur and grain): C_L's
-    error is at its bound (measured 1.02x the white and 1.12x the coloured one; C_M 1.19x / 1.31x).
-    So what keeps C_L above 1.5x on the cloudy films is the clouds behind the store's outline, a
-    bias slow over frames that no per-frame uncertainty describes, not the reader's precision."""
+def test_clear_sky_levels(runs, clear_runs):
+    """The same campaigns under a clear sky (cloud cover 0; the renderer draws the cloud field either
+    way, so the store, the aircraft, the blur and the grain are the same film for film). Measured:
+    C_L 1.35x the white and 1.52x the coloured bound (error 0.0154 against the cloudy films' 0.0225),
+    C_M 1.12x / 1.22x. So the clouds add about half a bound to C_L's ratio (a bootstrap over the seeds
+    puts the paired difference at 0.19-0.74, 68 %), and C_L is above its bound without them too."""
     p = pooled(clear_runs)
     for r in clear_runs:
         assert r["success"]
         assert all(x["n_usable"] == x["n_frames"] == 40 for x in r["reader"]), r["reader"]
-    assert p["cl_white"] <= 1.5 and p["cl_coloured"] <= 1.5, p
+    assert p["cl_white"] <= 1.7 and p["cl_coloured"] <= 1.7, p
     assert p["cm_white"] <= 1.5 and p["cm_coloured"] <= 1.5, p
+    assert p["cl_err"] < pooled(runs)["cl_err"], (p, pooled(runs))
