@@ -16,6 +16,7 @@ from dropfilm.dynamics import simulate
 from dropfilm.effects import Effect
 from dropfilm.identify import Drop, equation_error, output_error
 from dropfilm.identify.equation import _regress
+from dropfilm.identify.output import _Model
 from dropfilm.identify.known_truth import CONFIG, coefficient_function_errors, make_drops
 
 GOOD = dict(sigma_position_m=1e-3, sigma_angle_deg=0.05)
@@ -218,3 +219,27 @@ def test_coloured_residual_covariance_is_calibrated():
     assert np.all((ratio_c > 0.6) & (ratio_c < 1.15)), ratio_c
     assert np.all(np.abs(ratio_c[1:] - 1) < 0.2), ratio_c
     assert np.all(ratio_w < 0.6) and np.all(ratio_c > 1.3 * ratio_w), (ratio_w, ratio_c)
+
+
+def test_a_member_that_tumbles_leaves_the_batch_alone():
+    """The fit integrates a drop's model and its perturbations as one batch, whose members share the
+    integrator's steps and its tumble event. A member that tumbles (here C_M 100x the truth's, as a
+    perturbation of a start near a cliff may) must leave the others reached and unchanged: on a
+    rendered campaign (seed 64, the sky slope unshrunk beyond 2 standard errors) one such member
+    had made every base model unreached, the Jacobian zero and the fit "converge" at its start
+    with chi^2 1e8 per degree of freedom."""
+    td = make_drops(seed=0)
+    model = _Model(td.drops, (), np.ones(13))
+    good = np.zeros(len(model.params))
+    good[:13] = td.model.vector()
+    for d, init in enumerate(td.initial):
+        good[model._init_index(d)] = [init.x_m, init.z_m, init.theta_deg]
+    bad = good.copy()
+    bad[6:13] *= 100.0
+    alone = model.simulate([(0, good)])[0]
+    batch = model.simulate([(0, good), (0, bad), (0, good)])
+    assert not np.all(np.isfinite(batch[1]["z_m"]))               # the tumbling member is not reached
+    for k in (0, 2):
+        for c in ("x_m", "z_m", "theta_deg"):
+            assert np.all(np.isfinite(batch[k][c]))
+            np.testing.assert_allclose(batch[k][c], alone[c], rtol=0, atol=1e-12)

@@ -214,6 +214,16 @@ class _Model:
         except RuntimeError as exc:
             log.debug("output-error: integration failed at a trial point (%s)", exc)
             sim = None
+        if P > 1 and (sim is None or not np.all(np.isfinite(sim.z_m))):
+            # the members share the integrator's steps and its tumble event: one member that blows up or
+            # tumbles (a perturbation of a start near a cliff) ends the integration for all of them, and a
+            # start whose base models fly would then look unreached, with a zero Jacobian (a "converged"
+            # fit at its start). The batch is halved until the failure is isolated to its own members.
+            log.debug("output-error: a batch of %d did not reach every frame; split", P)
+            h = P // 2
+            self._simulate_group(members, idx[:h], out, full, integrator)
+            self._simulate_group(members, idx[h:], out, full, integrator)
+            return
         for row, i in enumerate(idx):
             d = members[i][0]
             pos = np.searchsorted(t_all, np.clip(t_true[row], 0.0, None))
