@@ -227,7 +227,8 @@ def test_a_member_that_tumbles_leaves_the_batch_alone():
     perturbation of a start near a cliff may) must leave the others reached and unchanged: on a
     rendered campaign (seed 64, the sky slope unshrunk beyond 2 standard errors) one such member
     had made every base model unreached, the Jacobian zero and the fit "converge" at its start
-    with chi^2 1e8 per degree of freedom."""
+    with chi^2 1e8 per degree of freedom. The fit integrates split where a batch leaves its base
+    models unreached but they fly on their own (``_Problem``)."""
     td = make_drops(seed=0)
     model = _Model(td.drops, (), np.ones(13))
     good = np.zeros(len(model.params))
@@ -237,7 +238,9 @@ def test_a_member_that_tumbles_leaves_the_batch_alone():
     bad = good.copy()
     bad[6:13] *= 100.0
     alone = model.simulate([(0, good)])[0]
-    batch = model.simulate([(0, good), (0, bad), (0, good)])
+    shared = model.simulate([(0, good), (0, bad), (0, good)])
+    assert not np.all(np.isfinite(shared[0]["z_m"]))              # one batch: the tumble ends it for all
+    batch = model.simulate([(0, good), (0, bad), (0, good)], split=True)
     assert not np.all(np.isfinite(batch[1]["z_m"]))               # the tumbling member is not reached
     for k in (0, 2):
         for c in ("x_m", "z_m", "theta_deg"):

@@ -168,16 +168,21 @@ class _Model:
         return [i for i, p in enumerate(self.params) if p.kind == "init" and p.drop == d]
 
     def simulate(self, members: list[tuple[int, np.ndarray]], full: bool = False,
-                 integrator: dict = FIT_INTEGRATOR) -> list:
-        """Each member (drop index, parameter vector) -> dict of arrays at its frames."""
+                 integrator: dict = FIT_INTEGRATOR, split: bool = False) -> list:
+        """Each member (drop index, parameter vector) -> dict of arrays at its frames.
+
+        The members of a drop group are integrated as one batch: they share the integrator's steps
+        and its tumble event, so one member that blows up or tumbles ends the integration for all.
+        ``split``: a batch that does not reach every frame is halved until the failure is isolated
+        to its own members (each failing member costs about 2 log2(batch) integrations)."""
         out: list = [None] * len(members)
         for group in self.groups:
             idx = [i for i, (d, _) in enumerate(members) if d in group]
             if idx:
-                self._simulate_group(members, idx, out, full, integrator)
+                self._simulate_group(members, idx, out, full, integrator, split)
         return out
 
-    def _simulate_group(self, members, idx, out, full, integrator):
+    def _simulate_group(self, members, idx, out, full, integrator, split=False):
         drop0 = self.drops[members[idx[0]][0]]
         store, flight = drop0.cfg.store, drop0.cfg.flight
         U = flight.airspeed_m_s
@@ -214,15 +219,11 @@ class _Model:
         except RuntimeError as exc:
             log.debug("output-error: integration failed at a trial point (%s)", exc)
             sim = None
-        if P > 1 and (sim is None or not np.all(np.isfinite(sim.z_m))):
-            # the members share the integrator's steps and its tumble event: one member that blows up or
-            # tumbles (a perturbation of a start near a cliff) ends the integration for all of them, and a
-            # start whose base models fly would then look unreached, with a zero Jacobian (a "converged"
-            # fit at its start). The batch is halved until the failure is isolated to its own members.
+        if split and P > 1 and (sim is None or not np.all(np.isfinite(sim.z_m))):
             log.debug("output-error: a batch of %d did not reach every frame; split", P)
             h = P // 2
-            self._simulate_group(members, idx[:h], out, full, integrator)
-            self._simulate_group(members, idx[h:], out, full, integrator)
+            self._simulate_group(members, idx[:h], out, full, integrator, split)
+            self._simulate_group(members, idx[h:], out, full, integrator, split)
             return
         for row, i in enumerate(idx):
             d = members[i][0]
@@ -305,6 +306,17 @@ class _Problem:
                     where.append((d, c))
         sims = self.m.simulate(members)
         self.n_sim += 1
+        base_at = [k for k, (d, c) in enumerate(where) if c is None]
+        if not np.any(s) and not all(np.all(np.isfinite(sims[k]["z_m"])) for k in base_at):
+            # the start's base models unreached in the batch: a perturbation that tumbled ends the shared
+            # integration for all, and a start whose models fly (_safe_start integrated them alone) would
+            # look unreached with a zero Jacobian, a fit "converged" at its start (chi^2 1e8). The base
+            # models alone tell; if they fly, the start's batch is integrated split. (Only the start: at a
+            # trial step an unreached batch is a large residual the minimiser steps back from, and
+            # splitting every such batch tripled the effects fits' time.)
+            alone = self.m.simulate([members[k] for k in base_at])
+            if all(np.all(np.isfinite(a["z_m"])) for a in alone):
+                sims = self.m.simulate(members, split=True)
         base = {d: self.m.residual(d, sims[k]) for k, (d, c) in enumerate(where) if c is None}
         base_sims = [sims[k] for k, (d, c) in enumerate(where) if c is None]
         rows = np.cumsum([0] + [3 * len(dr) for dr in self.m.drops])
