@@ -11,6 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from scipy.special import ndtr
+
+from dropfilm.locate import store as store_mod
+from dropfilm.locate.edges import fit_erf_edges
 from dropfilm.locate.store import locate_store, refit_caps, search_store
 from test_locate_scene import Scene, draw
 
@@ -102,3 +106,50 @@ def test_bundled_film_frame_with_dust_on_the_nose_passes_the_gate(tmp_path):
     T = np.genfromtxt(film / "truth.csv", delimiter=",", names=True)
     assert T["gate_pass"].all() and t.usable.all(), [(f, r) for f, r in zip(t.frame, t.reason) if r]
     assert np.max(np.abs(t.length_px - T["length_px"])) < 0.25        # frame 29 was +1.7 px
+
+
+def _sloped_sky_cap(rng, g, grain, *, contrast=-0.4, w=0.8, b=10.0):
+    """One frame's tail-cap lines (11 lines, 15 samples, the crossing at s = 0) as the reader fits
+    them: the sky at s < 0 rises by ``g`` per px of +s (a cloud's gradient), the body beyond is flat,
+    the step blurred by ``w``; the sky's samples beyond the crossing give the slope's terms."""
+    n = np.arange(-5.0, 6.0)
+    ds = np.repeat(np.arange(-7.0, 8.0)[None, :], len(n), 0)
+    width = np.full(len(n), w)
+    xr = -ds                                   # reversed: the sky on the far side of the exact sloped-step model
+    z = xr / w
+    prof = (0.7 + contrast) - contrast * ndtr(z) - g * (xr * ndtr(z) + w * np.exp(-0.5 * z * z) / np.sqrt(2 * np.pi))
+    prof = prof + grain * rng.standard_normal(prof.shape)
+    d = -(2.5 * w + np.arange(13.0))[None, :].repeat(len(n), 0)
+    sky = 0.7 + g * d + grain * rng.standard_normal(d.shape)
+    flat = fit_erf_edges(prof, ds, s0=width, fix_s=True)
+    beta, var = store_mod._sky_terms(sky, d, flat.ok & np.isfinite(flat.x0), n / b)
+    st = store_mod.SkyTerms(prof=prof, ds=ds, width=width, s_pred=np.zeros(len(n)), flat=flat, beta=beta, var=var,
+                            nb=n / b)
+    x0, sig, ok = store_mod._crossings(st, -1.0, flat, store_mod._shrunk_slope(beta, var, n / b))
+    lines = store_mod.CapLines(direction=-1.0, n=n, s_obs=x0, sig=sig, ok=ok, radius=b, blur=w, sky=st)
+    pose = store_mod.StorePose(tail_u=100.0, tail_v=50.0, phi_deg=0.0, length=200.0, radius=b, tail_a=10.0,
+                               nose_a=20.0)
+    return store_mod.StoreFit(pose=pose, sigma_tail=0.1, sigma_phi_deg=0.01, sigma_length=0.1, quality=1.0,
+                              blur=w, snr=10.0, n_edge_points=100, tail_lines=lines)
+
+
+def _mean_crossing(fits):
+    return np.array([np.mean(f.tail_lines.s_obs[f.tail_lines.ok]) for f in fits.values()])
+
+
+def test_sky_slope_pooled_over_frames_takes_out_a_gentle_clouds_bias():
+    """A gentle sky gradient behind the tail (0.4 % of the sky per px, 2 % grain): one frame's slope
+    estimate stands only ~6 standard errors out of its grain, so it is shrunk by (4 / 6)^2 and the
+    crossings keep +0.022 px of bias, the same in every frame (a cloud's, which the identification
+    would take for motion). Pooled over the frames whose cap is at the same place in the sky
+    (pool_sky_slopes), the slope is used nearly whole: the bias falls below 0.01 px. Under a
+    flat sky nothing changes: the pooled slope is grain, shrunk to nothing, as the frame's was."""
+    rng = np.random.default_rng(3)
+    fits = {f: _sloped_sky_cap(rng, 0.004, 0.02) for f in range(1, 30)}
+    own, pooled = _mean_crossing(fits), _mean_crossing(store_mod.pool_sky_slopes(fits))
+    assert own.mean() > 0.015                        # the shrunk per-frame slope leaves the bias
+    assert abs(pooled.mean()) < 0.4 * own.mean()
+    assert np.std(pooled) < 1.1 * np.std(own)        # and the pooled slope adds no noise of its own
+    flat = {f: _sloped_sky_cap(rng, 0.0, 0.02) for f in range(1, 30)}
+    own, pooled = _mean_crossing(flat), _mean_crossing(store_mod.pool_sky_slopes(flat))
+    assert np.sqrt(np.mean(pooled**2)) < 1.05 * np.sqrt(np.mean(own**2))

@@ -21,12 +21,15 @@ the 36 films went 9.8 -> 8.0 mdeg RMS and C_M's error 0.0041 -> 0.0022. C_L's er
 low-order polynomial over the film instead of a local line (dropfilm.reduce.film_polynomial; the
 line's 25-frame average of the roundel's diameter noise wandered by ~1.5e-4 of the scale, which
 moves a store 300 px from the roundel by 0.05 px, smoothly, like motion) took C_L to 0.0225:
-1.84x the white and 1.88x the coloured bound; C_M to 1.02x / 1.07x. What is left of C_L is in z:
+1.84x the white and 1.88x the coloured bound; C_M to 1.02x / 1.07x. Each cap's sky slope pooled
+over the neighbouring frames behind the same sky (dropfilm.locate.store.pool_sky_slopes: a gentle
+cloud gradient that one frame's grain hid is then corrected) took C_L to 1.72x / 1.78x, C_M to
+0.99x / 1.05x (over 65 seeds C_L 1.74x -> 1.58x). What is left of C_L is in z:
 with the other channels' errors replaced by white noise of their own size, z's own error alone
 gives C_L 1.64x (1.31x under the clear sky; x's alone 1.01x, theta's 1.26x); three seeds (5, 6,
 11) carry most of it. C_L's target stays a strict xfail,
 and the measured levels are asserted. Under a clear sky (the same films with cloud cover 0, grain
-and all) C_L is 1.35x / 1.52x and C_M 1.12x / 1.22x, which the last test holds: the clouds add
+and all) C_L is 1.35x / 1.51x and C_M 1.12x / 1.23x, which the last test holds: the clouds add
 about half a bound to C_L's ratio, and the rest is there without them.
 """
 
@@ -61,22 +64,23 @@ def test_every_frame_read_and_identification_converges(runs):
 
 def test_measured_levels(runs):
     p = pooled(runs)
-    assert p["cl_coloured"] <= 2.1 and p["cl_white"] <= 2.1, p        # measured 1.88 / 1.84 (12 seeds)
+    assert p["cl_coloured"] <= 2.1 and p["cl_white"] <= 2.1, p        # measured 1.78 / 1.72 (12 seeds)
     # the bounds are not vacuous: well below the coefficients' spread over the visited points
     for r in runs:
         assert r["cl_white"] < 0.5 * r["spread"]["cl"], r
         assert r["cm_white"] < 0.1 * r["spread"]["cm"], r
 
 
-@pytest.mark.xfail(strict=True, reason="C_L error 1.84x its white bound pooled over 12 seeds (1.88x the coloured "
-                                       "one): the reader's position error; benchmarks/bench_reader_identify.py")
+@pytest.mark.xfail(strict=True, reason="C_L error 1.72x its white bound pooled over 12 seeds (1.78x the coloured "
+                                       "one; 1.58x / 1.58x over 65): the clouds behind the caps; "
+                                       "benchmarks/bench_reader_identify.py")
 def test_cl_within_1p5_bound(runs):
     p = pooled(runs)
     assert p["cl_white"] <= 1.5 and p["cl_coloured"] <= 1.5, p
 
 
 def test_cm_within_1p5_bound(runs):
-    p = pooled(runs)                                                   # measured 1.02 / 1.07
+    p = pooled(runs)                                                   # measured 0.99 / 1.05
     assert p["cm_white"] <= 1.5 and p["cm_coloured"] <= 1.5, p
 
 
@@ -89,8 +93,8 @@ def clear_runs(tmp_path_factory):
 def test_clear_sky_levels(runs, clear_runs):
     """The same campaigns under a clear sky (cloud cover 0; the renderer draws the cloud field either
     way, so the store, the aircraft, the blur and the grain are the same film for film). Measured:
-    C_L 1.35x the white and 1.52x the coloured bound (error 0.0154 against the cloudy films' 0.0225),
-    C_M 1.12x / 1.22x. So the clouds add about half a bound to C_L's ratio (a bootstrap over the seeds
+    C_L 1.35x the white and 1.51x the coloured bound (error 0.0154 against the cloudy films' 0.0208),
+    C_M 1.12x / 1.23x. So the clouds add about half a bound to C_L's ratio (a bootstrap over the seeds
     puts the paired difference at 0.19-0.74, 68 %), and C_L is above its bound without them too."""
     p = pooled(clear_runs)
     for r in clear_runs:

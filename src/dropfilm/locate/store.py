@@ -17,8 +17,9 @@ In the image its silhouette is a capsule whose two long edges are parallel lines
    outline's half-contrast contour lies sigma_e^2 kappa / 2 inside the true one (kappa its
    curvature), which is added back. The sky behind a cap need not be flat (a drifting cloud):
    its slope along the lines, measured beyond the crossings (:func:`_sky_slope`), enters each
-   line's erf fit as a known ramp on the sky side. One frame's lines see the semi-axis a only weakly and
-   the vertex is correlated with it: once the film is read, every frame's crossings are
+   line's erf fit as a known ramp on the sky side; once the film is read, each frame's slope is
+   pooled over its neighbours behind the same sky (:func:`pool_sky_slopes`) and the crossings
+   refitted. One frame's lines see the semi-axis a only weakly and the vertex is correlated with it: once the film is read, every frame's crossings are
    refitted with a fixed at the film's median fraction of the length (the store is rigid;
    :func:`refit_caps`), which is what brings the tail point and the length near the
    Cramer-Rao bound of a known cap shape.
@@ -826,6 +827,22 @@ class CapLines:
     ok: np.ndarray
     radius: float
     blur: float
+    sky: SkyTerms | None = None     # what the crossings were fitted from, to refit them with a pooled sky slope
+
+
+@dataclass(frozen=True)
+class SkyTerms:
+    """One cap's line profiles and its sky's slope terms (unshrunk), kept so that the film's reader
+    can refit the crossings with the slope pooled over neighbouring frames (:func:`pool_sky_slopes`)."""
+
+    prof: np.ndarray        # (lines, samples) the lines' samples
+    ds: np.ndarray          # (lines, samples) px along the line from the predicted crossing
+    width: np.ndarray       # (lines,) the erf's known width along each line (blur / cos beta)
+    s_pred: np.ndarray      # (lines,) the predicted crossings (s px)
+    flat: EdgeFit           # the flat-sky fit (the start of the test on the sloped one)
+    beta: np.ndarray        # (2,) the slope's terms beta0 + beta1 n / b, grey per px of +s
+    var: np.ndarray         # (2,) their variances (inflated for the grain's correlation)
+    nb: np.ndarray          # (lines,) n / b
 
 
 def _cap_lines(gray, pose: StorePose, s_end: float, a_guess: float, direction: float, half: int, blur: float,
@@ -863,24 +880,33 @@ def _cap_lines(gray, pose: StorePose, s_end: float, a_guess: float, direction: f
     sky = cv2.remap(gray, (pose.tail_u + S_sky * e[0] + n[:, None] * nv[0]).astype(np.float32),
                     (pose.tail_v + S_sky * e[1] + n[:, None] * nv[1]).astype(np.float32), cv2.INTER_LINEAR,
                     borderMode=cv2.BORDER_REPLICATE)
-    slope = _sky_slope(sky.astype(float), sky_d, ok & np.isfinite(fit.x0), n / b)
-    if slope is not None:
-        # the sky's level along the lines (a cloud behind the cap) as a known ramp on the sky side;
-        # the body's side is flat (its shading depends on n only). The ramp model puts the slope
-        # on the far side (x > x0): the tail's lines (sky at smaller s) are fitted reversed.
-        # (each from a cold start: started from the flat-sky fit, a line whose crossing the sky's slope moves
-        # stays near it and passes the test below, which on the harsh film made the tail 0.77 -> 1.13 px)
+    terms = _sky_terms(sky.astype(float), sky_d, ok & np.isfinite(fit.x0), n / b)
+    st = None if terms is None else SkyTerms(prof=prof, ds=ds, width=blur * stretch, s_pred=s_pred, flat=fit,
+                                             beta=terms[0], var=terms[1], nb=n / b)
+    s_obs, sig, ok = _crossings(st, direction, fit, None if terms is None else _shrunk_slope(*terms, n / b))
+    return CapLines(direction=float(direction), n=n, s_obs=s_pred + s_obs, sig=sig, ok=ok, radius=float(b),
+                    blur=float(blur), sky=st)
+
+
+def _crossings(st: SkyTerms | None, direction: float, flat: EdgeFit, slope):
+    """The lines' crossings (px from the predicted ones), their standard errors and use mask: the
+    flat-sky fit's, or where a sky slope (per line) is given, the fit with it as a known ramp on the
+    sky side. The body's side is flat (its shading depends on n only); the ramp model puts the
+    slope on the far side (x > x0), so the tail's lines (sky at smaller s) are fitted reversed.
+    (each from a cold start: started from the flat-sky fit, a line whose crossing the sky's slope moves
+    stays near it and passes the test below, which on the harsh film made the tail 0.77 -> 1.13 px)"""
+    x0, sig, ok = flat.x0, flat.sigma_x0, flat.ok.copy()
+    if slope is not None and st is not None:
         if direction > 0:
-            fit2 = fit_erf_edges(prof, ds, s0=blur * stretch, fix_s=True, ramp=slope)
-            x0 = fit2.x0
+            fit2 = fit_erf_edges(st.prof, st.ds, s0=st.width, fix_s=True, ramp=slope)
+            x2 = fit2.x0
         else:
-            fit2 = fit_erf_edges(prof[:, ::-1], -ds[:, ::-1], s0=blur * stretch, fix_s=True, ramp=-slope)
-            x0 = -fit2.x0
-        ok2 = ok & fit2.ok & (np.abs(x0 - fit.x0) < 1.0)
+            fit2 = fit_erf_edges(st.prof[:, ::-1], -st.ds[:, ::-1], s0=st.width, fix_s=True, ramp=-slope)
+            x2 = -fit2.x0
+        ok2 = ok & fit2.ok & (np.abs(x2 - flat.x0) < 1.0)
         if np.count_nonzero(ok2) >= 5:
-            fit, ok = replace(fit2, x0=x0), ok2
-    return CapLines(direction=float(direction), n=n, s_obs=s_pred + fit.x0, sig=np.maximum(fit.sigma_x0, 1e-3),
-                    ok=ok, radius=float(b), blur=float(blur))
+            x0, sig, ok = x2, fit2.sigma_x0, ok2
+    return x0, np.maximum(sig, 1e-3), ok
 
 
 SKY_SPAN_PX = 12         # px along a cap line over which the sky's slope beyond the crossing is measured
@@ -889,10 +915,10 @@ SKY_SHRINK_K = 4.0       # a sky slope term is used only beyond this many of its
                          # 4: the vertex with 3-6 % grain is then as precise as with a flat-sky model)
 
 
-def _sky_slope(sky, d, use, nb):
-    """The sky's intensity slope along a cap's lines (per px of +s), one per line, from the sky
-    samples ``sky`` (lines, K) at offsets ``d`` (lines, K; px of s from each line's crossing) of the
-    ``use`` lines; None when too few lines are usable.
+def _sky_terms(sky, d, use, nb):
+    """The sky's intensity slope along a cap's lines (per px of +s): its two terms and their
+    variances, (beta, var), from the sky samples ``sky`` (lines, K) at offsets ``d`` (lines, K; px
+    of s from each line's crossing) of the ``use`` lines; None when too few lines are usable.
 
     A flat-sky step model fitted across a sky gradient g puts the step's middle off by about
     g W / c (W the sky side's span in the fit, c the contrast): a cloud's edge behind a cap moves
@@ -900,9 +926,9 @@ def _sky_slope(sky, d, use, nb):
     wanders from frame to frame. The samples are fitted jointly by a level per line and a slope
     beta0 + beta1 n / b (the sky behind a cap is smooth on the cap's scale). The terms' standard
     errors come from the residuals (inflated by their autocorrelation along the lines and by
-    SKY_LINE_CORR across them: grain), and each term is shrunk toward zero by
-    max(0, 1 - (k se / beta)^2), k = SKY_SHRINK_K: a clear sky's slope estimate is grain, and
-    correcting for it would only add that noise to the vertex.
+    SKY_LINE_CORR across them: grain). Before use each term is shrunk toward zero
+    (:func:`_shrunk_slope`): a clear sky's slope estimate is grain, and correcting for it would
+    only add that noise to the vertex.
     """
     if np.count_nonzero(use) < 5:
         return None
@@ -922,9 +948,61 @@ def _sky_slope(sky, d, use, nb):
         rho = [float(np.sum(r[:, k:] * r[:, :-k])) / den for k in (1, 2)]
         tau = max(1.0, 1.0 + 2.0 * sum(max(v, 0.0) for v in rho))
     dof = max(r.size - len(q) - 2, 1)
-    se = np.sqrt(np.maximum(np.diag(M) * den / dof * tau * SKY_LINE_CORR, 1e-30))
+    return beta, np.maximum(np.diag(M) * den / dof * tau * SKY_LINE_CORR, 1e-30)
+
+
+def _shrunk_slope(beta, var, nb):
+    """The slope per line from its terms, each shrunk by max(0, 1 - (k se / beta)^2), k = SKY_SHRINK_K."""
+    se = np.sqrt(var)
     beta = beta * np.clip(1.0 - (SKY_SHRINK_K * se / np.maximum(np.abs(beta), 1e-30)) ** 2, 0.0, 1.0)
     return beta[0] + beta[1] * nb
+
+
+def _sky_slope(sky, d, use, nb):
+    """The sky's slope along a cap's lines, one per line (:func:`_sky_terms`, shrunk), or None."""
+    terms = _sky_terms(sky, d, use, nb)
+    return None if terms is None else _shrunk_slope(*terms, nb)
+
+
+SKY_POOL_FRAMES = 5      # a cap's sky slope pooled over up to this many frames either side (the film's refit) ...
+SKY_POOL_PX = 8.0        # ... whose cap lies within this many px of the frame's: the same sky behind it
+
+
+def pool_sky_slopes(fits: dict) -> dict:
+    """Every frame's cap crossings refitted with the sky's slope pooled over its neighbouring frames.
+
+    The slope behind a cap (:func:`_sky_terms`) is a cloud's, which changes slowly from frame to
+    frame as the cloud drifts and the store moves, while its estimate's error is the frame's own
+    grain. One frame's estimate is used only where it stands out of that grain
+    (SKY_SHRINK_K standard errors, shrunk), so a gentle cloud gradient goes uncorrected, and its
+    bias on the vertex wanders with the cloud: an error the identification takes for motion. Here
+    the terms of the frames within SKY_POOL_FRAMES whose cap lies within SKY_POOL_PX of this
+    frame's (the same sky behind it) are averaged by their variances, and the average, shrunk by
+    its own smaller standard error, is the ramp of this frame's crossings. ``fits``: frame ->
+    StoreFit; returns the same with the caps' lines refitted (a cap without sky terms unchanged).
+    """
+    out = dict(fits)
+    frames = sorted(fits)
+    for key in ("tail_lines", "nose_lines"):
+        terms, where = {}, {}
+        for f in frames:
+            lines = getattr(fits[f], key)
+            if lines is not None and lines.sky is not None:
+                p = fits[f].pose
+                terms[f] = lines.sky
+                where[f] = p.point(0.0) if key == "tail_lines" else p.point(p.length)
+        for f, st in terms.items():
+            near = [g for g in range(f - SKY_POOL_FRAMES, f + SKY_POOL_FRAMES + 1)
+                    if g in terms and np.hypot(*(where[g] - where[f])) <= SKY_POOL_PX]
+            w = np.array([1.0 / terms[g].var for g in near])                 # (frames, 2)
+            beta = np.sum(w * np.array([terms[g].beta for g in near]), axis=0) / np.sum(w, axis=0)
+            lines = getattr(fits[f], key)
+            slope = _shrunk_slope(beta, 1.0 / np.sum(w, axis=0), st.nb)
+            if np.array_equal(slope, _shrunk_slope(st.beta, st.var, st.nb)):
+                continue                                  # (a clear sky: both shrunk to nothing) as fitted
+            x0, sig, ok = _crossings(st, lines.direction, st.flat, slope)
+            out[f] = replace(out[f], **{key: replace(lines, s_obs=st.s_pred + x0, sig=sig, ok=ok)})
+    return out
 
 
 def _fit_cap(lines: CapLines, a_guess: float, fixed_a: bool = False, out: dict | None = None):

@@ -361,6 +361,8 @@ class FilmReader:
         self.phase_bias = store_mod.edge_phase_bias(todo.values(), shape, ratios, rows=list(rows.values()))
         todo = {f: store_mod.refit_edges(fit, shape, self.phase_bias, ratios, rows=rows[f]) for f, fit in todo.items()}
         todo = self._pool_edge_correlation(todo)
+        # the caps' sky slopes pooled over neighbouring frames (a cloud's gradient is slow, the grain is not)
+        todo = store_mod.pool_sky_slopes(todo)
         pooled: dict[str, list] = {"tail": [], "nose": []}
         cores = {f: store_mod.caps_core(fit, *ratios) for f, fit in todo.items()}     # the cap fits, once a frame
         for f, fit in todo.items():
