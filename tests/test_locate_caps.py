@@ -123,8 +123,7 @@ def _sloped_sky_cap(rng, g, grain, *, contrast=-0.4, w=0.8, b=10.0):
     sky = 0.7 + g * d + grain * rng.standard_normal(d.shape)
     flat = fit_erf_edges(prof, ds, s0=width, fix_s=True)
     beta, var = store_mod._sky_terms(sky, d, flat.ok & np.isfinite(flat.x0), n / b)
-    st = store_mod.SkyTerms(prof=prof, ds=ds, width=width, s_pred=np.zeros(len(n)), flat=flat, beta=beta, var=var,
-                            nb=n / b)
+    st = store_mod.SkyTerms(prof=prof, ds=ds, width=width, s_pred=np.zeros(len(n)), flat=flat, beta=beta, var=var)
     x0, sig, ok = store_mod._crossings(st, -1.0, flat, store_mod._shrunk_slope(beta, var, n / b))
     lines = store_mod.CapLines(direction=-1.0, n=n, s_obs=x0, sig=sig, ok=ok, radius=b, blur=w, sky=st)
     pose = store_mod.StorePose(tail_u=100.0, tail_v=50.0, phi_deg=0.0, length=200.0, radius=b, tail_a=10.0,

@@ -317,8 +317,8 @@ class _Problem:
             alone = self.m.simulate([members[k] for k in base_at])
             if all(np.all(np.isfinite(a["z_m"])) for a in alone):
                 sims = self.m.simulate(members, split=True)
-        base = {d: self.m.residual(d, sims[k]) for k, (d, c) in enumerate(where) if c is None}
-        base_sims = [sims[k] for k, (d, c) in enumerate(where) if c is None]
+        base = {where[k][0]: self.m.residual(where[k][0], sims[k]) for k in base_at}
+        base_sims = [sims[k] for k in base_at]
         rows = np.cumsum([0] + [3 * len(dr) for dr in self.m.drops])
         J = np.zeros((rows[-1], self.free.size))
         for k, (d, c) in enumerate(where):

@@ -16,10 +16,11 @@ In the image its silhouette is a capsule whose two long edges are parallel lines
    and the vertex s_c -+ a is the aftmost (tail) or foremost (nose) point. A blurred convex
    outline's half-contrast contour lies sigma_e^2 kappa / 2 inside the true one (kappa its
    curvature), which is added back. The sky behind a cap need not be flat (a drifting cloud):
-   its slope along the lines, measured beyond the crossings (:func:`_sky_slope`), enters each
+   its slope along the lines, measured beyond the crossings (:func:`_sky_terms`), enters each
    line's erf fit as a known ramp on the sky side; once the film is read, each frame's slope is
    pooled over its neighbours behind the same sky (:func:`pool_sky_slopes`) and the crossings
-   refitted. One frame's lines see the semi-axis a only weakly and the vertex is correlated with it: once the film is read, every frame's crossings are
+   refitted. One frame's lines see the semi-axis a only weakly and the vertex is correlated with
+   it: once the film is read, every frame's crossings are
    refitted with a fixed at the film's median fraction of the length (the store is rigid;
    :func:`refit_caps`), which is what brings the tail point and the length near the
    Cramer-Rao bound of a known cap shape.
@@ -842,7 +843,6 @@ class SkyTerms:
     flat: EdgeFit           # the flat-sky fit (the start of the test on the sloped one)
     beta: np.ndarray        # (2,) the slope's terms beta0 + beta1 n / b, grey per px of +s
     var: np.ndarray         # (2,) their variances (inflated for the grain's correlation)
-    nb: np.ndarray          # (lines,) n / b
 
 
 def _cap_lines(gray, pose: StorePose, s_end: float, a_guess: float, direction: float, half: int, blur: float,
@@ -882,7 +882,7 @@ def _cap_lines(gray, pose: StorePose, s_end: float, a_guess: float, direction: f
                     borderMode=cv2.BORDER_REPLICATE)
     terms = _sky_terms(sky.astype(float), sky_d, ok & np.isfinite(fit.x0), n / b)
     st = None if terms is None else SkyTerms(prof=prof, ds=ds, width=blur * stretch, s_pred=s_pred, flat=fit,
-                                             beta=terms[0], var=terms[1], nb=n / b)
+                                             beta=terms[0], var=terms[1])
     s_obs, sig, ok = _crossings(st, direction, fit, None if terms is None else _shrunk_slope(*terms, n / b))
     return CapLines(direction=float(direction), n=n, s_obs=s_pred + s_obs, sig=sig, ok=ok, radius=float(b),
                     blur=float(blur), sky=st)
@@ -958,11 +958,6 @@ def _shrunk_slope(beta, var, nb):
     return beta[0] + beta[1] * nb
 
 
-def _sky_slope(sky, d, use, nb):
-    """The sky's slope along a cap's lines, one per line (:func:`_sky_terms`, shrunk), or None."""
-    terms = _sky_terms(sky, d, use, nb)
-    return None if terms is None else _shrunk_slope(*terms, nb)
-
 
 SKY_POOL_FRAMES = 5      # a cap's sky slope pooled over up to this many frames either side (the film's refit) ...
 SKY_POOL_PX = 8.0        # ... whose cap lies within this many px of the frame's: the same sky behind it
@@ -997,8 +992,9 @@ def pool_sky_slopes(fits: dict) -> dict:
             w = np.array([1.0 / terms[g].var for g in near])                 # (frames, 2)
             beta = np.sum(w * np.array([terms[g].beta for g in near]), axis=0) / np.sum(w, axis=0)
             lines = getattr(fits[f], key)
-            slope = _shrunk_slope(beta, 1.0 / np.sum(w, axis=0), st.nb)
-            if np.array_equal(slope, _shrunk_slope(st.beta, st.var, st.nb)):
+            nb = lines.n / lines.radius
+            slope = _shrunk_slope(beta, 1.0 / np.sum(w, axis=0), nb)
+            if np.array_equal(slope, _shrunk_slope(st.beta, st.var, nb)):
                 continue                                  # (a clear sky: both shrunk to nothing) as fitted
             x0, sig, ok = _crossings(st, lines.direction, st.flat, slope)
             out[f] = replace(out[f], **{key: replace(lines, s_obs=st.s_pred + x0, sig=sig, ok=ok)})
