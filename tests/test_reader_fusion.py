@@ -91,12 +91,11 @@ def test_yaw_film_gated_frames_not_fused(tmp_path):
     reader, ms, out = _read(film)
     tab = np.genfromtxt(film / "truth.csv", delimiter=",", names=True)
     gate = dict(zip(tab["frame"].astype(int), tab["gate_pass"].astype(bool)))
-    ratios = reader.cap_ratios()
     assert any(not g for g in gate.values())
     for m in out:
-        # the frame's fit as finish refits it (the film's limb shape, pixel-phase bias and cylinder), then its caps
-        edges = store_mod.refit_edges(reader.store_fits[m.frame], reader.edge_shape, reader.phase_bias, ratios)
-        ref = store_mod.refit_caps(edges, *ratios).pose
+        # the frame's store as finish refits it (the film's limb shape, pixel-phase bias and cylinder, the
+        # caps' sky, then the film's cap shape), before the fusion
+        ref = reader.refit_poses[m.frame]
         # yawing beyond the gate (>= 0.5 % shorter, ~2 px): never fused, the tail is the refit's
         if not gate[m.frame]:
             assert (m.tail_u_px, m.tail_v_px) == (ref.tail_u, ref.tail_v), m.frame

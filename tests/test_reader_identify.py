@@ -24,7 +24,10 @@ moves a store 300 px from the roundel by 0.05 px, smoothly, like motion) took C_
 1.84x the white and 1.88x the coloured bound; C_M to 1.02x / 1.07x. Each cap's sky slope pooled
 over the neighbouring frames behind the same sky (dropfilm.locate.store.pool_sky_slopes: a gentle
 cloud gradient that one frame's grain hid is then corrected) took C_L to 1.72x / 1.78x, C_M to
-0.99x / 1.05x (over 65 seeds C_L 1.74x -> 1.58x). What is left of C_L is in z:
+0.99x / 1.05x (over 65 seeds C_L 1.74x -> 1.58x). The sky behind each cap as the neighbouring
+frames saw it (dropfilm.locate.background: the cloud's structure within the cap fit's window taken
+out) took C_L to 1.62x / 1.71x here, C_M to 1.13x / 1.22x (over 65 seeds C_L 1.58x -> 1.48x / 1.48x,
+C_M 1.21x -> 1.26x): over these twelve C_L stays above its target. Before it, what was left of C_L was in z:
 with the other channels' errors replaced by white noise of their own size, z's own error alone
 gives C_L 1.64x (1.31x under the clear sky; x's alone 1.01x, theta's 1.26x); three seeds (5, 6,
 11) carry most of it. C_L's target stays a strict xfail,
@@ -64,15 +67,15 @@ def test_every_frame_read_and_identification_converges(runs):
 
 def test_measured_levels(runs):
     p = pooled(runs)
-    assert p["cl_coloured"] <= 2.1 and p["cl_white"] <= 2.1, p        # measured 1.78 / 1.72 (12 seeds)
+    assert p["cl_coloured"] <= 2.1 and p["cl_white"] <= 2.1, p        # measured 1.71 / 1.62 (12 seeds)
     # the bounds are not vacuous: well below the coefficients' spread over the visited points
     for r in runs:
         assert r["cl_white"] < 0.5 * r["spread"]["cl"], r
         assert r["cm_white"] < 0.1 * r["spread"]["cm"], r
 
 
-@pytest.mark.xfail(strict=True, reason="C_L error 1.72x its white bound pooled over 12 seeds (1.78x the coloured "
-                                       "one; 1.58x / 1.58x over 65): the clouds behind the caps; "
+@pytest.mark.xfail(strict=True, reason="C_L error 1.62x its white bound pooled over 12 seeds (1.71x the coloured "
+                                       "one; 1.48x / 1.48x over 65 seeds): README, "
                                        "benchmarks/bench_reader_identify.py")
 def test_cl_within_1p5_bound(runs):
     p = pooled(runs)
@@ -80,7 +83,7 @@ def test_cl_within_1p5_bound(runs):
 
 
 def test_cm_within_1p5_bound(runs):
-    p = pooled(runs)                                                   # measured 0.99 / 1.05
+    p = pooled(runs)                                                   # measured 1.13 / 1.22
     assert p["cm_white"] <= 1.5 and p["cm_coloured"] <= 1.5, p
 
 

@@ -19,7 +19,9 @@ In the image its silhouette is a capsule whose two long edges are parallel lines
    its slope along the lines, measured beyond the crossings (:func:`_sky_terms`), enters each
    line's erf fit as a known ramp on the sky side; once the film is read, each frame's slope is
    pooled over its neighbours behind the same sky (:func:`pool_sky_slopes`) and the crossings
-   refitted. One frame's lines see the semi-axis a only weakly and the vertex is correlated with
+   refitted; where the neighbouring frames saw the sky behind the outline open, the crossings are
+   refitted with that sky's structure known (:func:`background_crossings`, :mod:`.background`).
+   One frame's lines see the semi-axis a only weakly and the vertex is correlated with
    it: once the film is read, every frame's crossings are
    refitted with a fixed at the film's median fraction of the length (the store is rigid;
    :func:`refit_caps`), which is what brings the tail point and the length near the
@@ -843,6 +845,18 @@ class SkyTerms:
     flat: EdgeFit           # the flat-sky fit (the start of the test on the sloped one)
     beta: np.ndarray        # (2,) the slope's terms beta0 + beta1 n / b, grey per px of +s
     var: np.ndarray         # (2,) their variances (inflated for the grain's correlation)
+    pose: StorePose | None = None  # the pose the lines were sampled about (their image positions: :func:`line_points`)
+
+
+def line_points(st: SkyTerms, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The image positions (u, v px; (lines, samples) float32) of a cap's line samples: the lines at
+    offsets ``n`` across the axis of the pose they were sampled about."""
+    p = st.pose
+    e = p.e
+    S = st.s_pred[:, None] + st.ds
+    nn = np.asarray(n, float)[:, None]
+    return ((p.tail_u + S * e[0] - nn * e[1]).astype(np.float32),
+            (p.tail_v + S * e[1] + nn * e[0]).astype(np.float32))
 
 
 def _cap_lines(gray, pose: StorePose, s_end: float, a_guess: float, direction: float, half: int, blur: float,
@@ -882,7 +896,7 @@ def _cap_lines(gray, pose: StorePose, s_end: float, a_guess: float, direction: f
                     borderMode=cv2.BORDER_REPLICATE)
     terms = _sky_terms(sky.astype(float), sky_d, ok & np.isfinite(fit.x0), n / b)
     st = None if terms is None else SkyTerms(prof=prof, ds=ds, width=blur * stretch, s_pred=s_pred, flat=fit,
-                                             beta=terms[0], var=terms[1])
+                                             beta=terms[0], var=terms[1], pose=pose)
     s_obs, sig, ok = _crossings(st, direction, fit, None if terms is None else _shrunk_slope(*terms, n / b))
     return CapLines(direction=float(direction), n=n, s_obs=s_pred + s_obs, sig=sig, ok=ok, radius=float(b),
                     blur=float(blur), sky=st)
@@ -999,6 +1013,51 @@ def pool_sky_slopes(fits: dict) -> dict:
             x0, sig, ok = _crossings(st, lines.direction, st.flat, slope)
             out[f] = replace(out[f], **{key: replace(lines, s_obs=st.s_pred + x0, sig=sig, ok=ok)})
     return out
+
+
+def background_crossings(st: SkyTerms, direction: float, x0, bg: np.ndarray, iterations: int = 2,
+                         bg_var: np.ndarray | None = None):
+    """The lines' crossings (px from the predicted ones) fitted with the sky behind them known: ``bg``
+    (lines, samples) the sky's level at the profile's samples as seen in other frames (only its shape
+    along each line matters: a constant is the step's level). The profile is
+    I = a + c Phi_sky + T, T the blurred sky structure on the sky side: b(x) Phi_sky(z) + b'(x) w phi(z)
+    (exact for a linear b: the ramp model's term), Phi_sky = Phi(direction (x - x0) / w). Fitted by
+    a fixed point: T at the last x0 is taken out and the flat-sky step refitted (T's dependence on x0
+    is a fraction b' w / c of the step's). ``x0`` the start (px from the predicted crossings).
+    Returns (x0, sigma, ok) and, given ``bg_var`` (the sky's variance at each sample), also the
+    crossings' variance from the sky's error (linearised: the erf fit's x0 row of its pseudo-inverse
+    applied to the sky's error on the sky side)."""
+    w = st.width[:, None]
+    step = np.maximum(st.ds[:, 1] - st.ds[:, 0], 1e-9)             # the lines' samples are evenly spaced
+    db = np.gradient(bg, axis=1) / step[:, None]
+    rows = np.arange(len(bg))
+    x = np.asarray(x0, float).copy()
+    fit = None
+    for _ in range(iterations):
+        xs = np.where(np.isfinite(x), x, 0.0)
+        z = (st.ds - xs[:, None]) / w
+        phi = np.exp(-0.5 * z * z) / np.sqrt(2 * np.pi)
+        # the sky relative to its level at the crossing: the step's own level and contrast stay the fit's
+        k = np.clip((xs - st.ds[:, 0]) / step, 0.0, bg.shape[1] - 1.000001)
+        i = k.astype(int)
+        at = bg[rows, i] + (k - i) * (bg[rows, i + 1] - bg[rows, i])
+        T = (bg - at[:, None]) * ndtr(direction * z) + direction * db * w * phi
+        fit = fit_erf_edges(st.prof - T, st.ds, s0=st.width, fix_s=True, start=fit)
+        x = fit.x0
+    out = (fit.x0, np.maximum(fit.sigma_x0, 1e-3), fit.ok)
+    if bg_var is None:
+        return out
+    xs = np.where(np.isfinite(fit.x0), fit.x0, 0.0)
+    z = (st.ds - xs[:, None]) / w
+    phi = np.exp(-0.5 * z * z) / np.sqrt(2 * np.pi)
+    J = np.stack([np.ones_like(z), ndtr(z), -fit.contrast[:, None] * phi / w], axis=-1)      # (lines, samples, 3)
+    with np.errstate(invalid="ignore"):
+        N = np.einsum("lsi,lsj->lij", J, J)
+        ok = np.isfinite(N).all(axis=(1, 2)) & (np.abs(np.linalg.det(np.where(np.isfinite(N), N, 0.0))) > 1e-12)
+        Ninv = np.linalg.inv(np.where(ok[:, None, None], N, np.eye(3)))
+        g = np.einsum("lj,lsj->ls", Ninv[:, 2, :], J)                      # d x0 / d sample
+        var = np.sum((g * ndtr(direction * z)) ** 2 * bg_var, axis=1)
+    return out + (np.where(ok, var, np.inf),)
 
 
 def _fit_cap(lines: CapLines, a_guess: float, fixed_a: bool = False, out: dict | None = None):

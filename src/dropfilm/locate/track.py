@@ -19,6 +19,7 @@ import numpy as np
 
 from dropfilm.config import FilmConfig
 from dropfilm.locate import axis as axis_mod
+from dropfilm.locate import background as background_mod
 from dropfilm.locate import colour as colour_mod
 from dropfilm.locate import roundel as roundel_mod
 from dropfilm.locate import store as store_mod
@@ -93,8 +94,13 @@ class FilmReader:
         self.luma_cnr: float | None = None
         self.phase_bias: store_mod.PhaseBias | None = None   # the long edges' pixel-phase bias (finish)
         self.edge_shape: tuple | None = None                  # the film's limb shape (finish)
+        self.refit_poses: dict[int, store_mod.StorePose] = {}  # the store as finish refitted it, before fusion
         # the roundel's diameter from all its rings (None: not decided until the first tracked frame)
         self.combine_rings: bool | None = None
+        # the sky behind the caps as the neighbouring frames see it (locate.background), and its motion
+        self.background = background_mod.SkyBackground()
+        self.sky_motion = background_mod.SkyMotion()
+        self._proj = None           # the colour projection the last store fit was read in (None: luma)
 
     # ------------------------------------------------------------------ roundel
     def _roundel(self, gray: np.ndarray):
@@ -224,8 +230,10 @@ class FilmReader:
         frame with the store's region replaced by the colour projection while the fit runs
         (:func:`dropfilm.locate.colour.projected_in_place`)."""
         if colour is None or self.store_in_colour is False or pose is None:
+            self._proj = None
             return nullcontext(gray)
         proj = colour_mod.store_projection(colour, pose, blur=blur)
+        self._proj = proj if self.store_in_colour is not False else None
         if proj is None:
             return nullcontext(gray)
         if self.store_in_colour is None:
@@ -318,6 +326,8 @@ class FilmReader:
                              sigma_length_px=sfit.sigma_length,
                              quality=float(min(rfit.quality, efit.quality, sfit.quality)), **base)
         self.store_fits[frame] = sfit
+        proj = self._proj if self.store_in_colour else None
+        self.background.add(frame, gray, colour, proj, sfit, self.sky_motion.update(frame, gray, p))
         return FrameResult(m, rfit, efit, sfit)
 
     # ------------------------------------------------------------------ the film's frames together
@@ -346,7 +356,12 @@ class FilmReader:
            of the tail along the axis, and the two are combined by their variances
            (:meth:`_fuse_tails`). The apparent length and the gate stay as measured.
 
-        Uses the crossings kept from each frame's fit (no pixels are kept). Measurements of
+        Before 1, each cap's crossings are refitted with the sky's slope pooled over the neighbouring
+        frames (:func:`dropfilm.locate.store.pool_sky_slopes`) and, where the neighbouring frames saw
+        the sky behind the outline open, with that sky (:mod:`dropfilm.locate.background`).
+
+        Uses the crossings kept from each frame's fit (and the neighbours' looks at the sky, gathered
+        as the frames streamed; only a few frames' store regions are ever kept). Measurements of
         frames not measured by this reader pass through.
         """
         ratios = self.cap_ratios()
@@ -363,6 +378,9 @@ class FilmReader:
         todo = self._pool_edge_correlation(todo)
         # the caps' sky slopes pooled over neighbouring frames (a cloud's gradient is slow, the grain is not)
         todo = store_mod.pool_sky_slopes(todo)
+        # and where the neighbouring frames saw the sky behind a cap's outline, its structure
+        self.background.flush()
+        todo = background_mod.refit_with_background(todo, self.background)
         pooled: dict[str, list] = {"tail": [], "nose": []}
         cores = {f: store_mod.caps_core(fit, *ratios) for f, fit in todo.items()}     # the cap fits, once a frame
         for f, fit in todo.items():
@@ -372,6 +390,7 @@ class FilmReader:
                 pooled[key].append(seq)
         rho = {key: uncertainty.residual_acf(seqs, CAP_ACF_LAGS) if seqs else None for key, seqs in pooled.items()}
         refit = {f: store_mod.refit_caps(fit, *ratios, rho=rho, core=cores[f]) for f, fit in todo.items()}
+        self.refit_poses = {f: fit.pose for f, fit in refit.items()}     # (before the tail's fusion)
         fused = self._fuse_tails(refit)
         out = []
         for m in measurements:
