@@ -163,3 +163,37 @@ def test_sky_motion_follows_a_drifting_cloud_field():
     for f in range(20):
         du, dv = int(round(0.75 * f)), int(round(0.25 * f))
         assert np.hypot(got[f][0] - du, got[f][1] - dv) < 1.0, (f, got[f], du, dv)
+
+
+def test_a_colour_films_looks_go_through_the_looking_frames_projection():
+    """A colour film's store is read in its projection (locate.colour); a kept frame's colour pixels,
+    interpolated and then projected with the looking frame's projection, must equal the projected
+    frame interpolated (the projection is linear), and the store's own pixels must be left out."""
+    from dropfilm.locate.colour import Projection, _projected_roi
+    rng = np.random.default_rng(5)
+    colour = np.clip(cv2.GaussianBlur(rng.uniform(0, 255, (120, 200, 3)).astype(np.float32), (0, 0), 3), 0, 255)
+    colour = colour.astype(np.uint8)
+    proj = Projection(weights=np.array([0.004, -0.001, -0.002]), sky_bgr=np.array([200.0, 150.0, 100.0]),
+                      sky_level=0.7, gain=2.0)
+    pose = store_mod.StorePose(tail_u=60.0, tail_v=60.0, phi_deg=0.0, length=80.0, radius=8.0, tail_a=8.0,
+                               nose_a=20.0)
+    kept = bg_mod._Kept(3, colour[10:110, 20:180].copy(), 20, 10, proj, pose, 1.0, np.zeros(2), {})
+    u = rng.uniform(25, 175, 400).astype(np.float32)
+    v = rng.uniform(15, 105, 400).astype(np.float32)
+    got = bg_mod._projected(kept.look(u, v), proj)
+    ref = cv2.remap(_projected_roi(colour, proj, (0, 120, 0, 200)), u[None], v[None], cv2.INTER_CUBIC)[0]
+    hidden = bg_mod.covered(pose, u, v, 3.0 + 2.0)
+    assert np.all(np.isnan(got[hidden])) and hidden.any()
+    free = ~hidden & (u > 22) & (u < 177) & (v > 12) & (v < 107)
+    assert free.sum() > 200
+    np.testing.assert_allclose(got[free], ref[free], atol=2e-5)
+
+
+def test_fill_nearest_takes_the_nearest_seen_sample_along_each_line():
+    b = np.array([[np.nan, 1.0, np.nan, np.nan, 4.0, np.nan],
+                  [np.nan, np.nan, np.nan, np.nan, np.nan, np.nan],
+                  [2.0, np.nan, np.nan, np.nan, np.nan, np.nan]])
+    out = bg_mod._fill_nearest(b)
+    np.testing.assert_array_equal(out[0], [1.0, 1.0, 1.0, 4.0, 4.0, 4.0])
+    np.testing.assert_array_equal(out[1], np.zeros(6))
+    np.testing.assert_array_equal(out[2], np.full(6, 2.0))

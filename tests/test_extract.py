@@ -143,14 +143,17 @@ def test_cli_extract(tmp_path, capsys):
 
 
 def test_peak_memory_independent_of_frame_count(tmp_path):
-    # the frames are streamed: tracing the extraction of 6 and of 14 frames must give the same peak
-    # (the frames decoded ahead, at most frames.DECODE_MAX_DEPTH, the tracker's state and one row per
-    # frame of a few hundred bytes); both films are longer than the frames decoded ahead
+    # the frames are streamed: tracing the extraction of 20 and of 32 frames must give the same peak
+    # (the frames decoded ahead, at most frames.DECODE_MAX_DEPTH, the store regions of the last
+    # 2 BG_FRAMES + 1 frames that the caps' sky is looked up in, the tracker's state, and the fits the
+    # film's refit uses, ~20 kB a frame); both films are longer than what is held at once (measured: 10.2 and
+    # 10.3-10.9 MB; with 6 and 14 frames the ring was not yet full in the shorter film: 8.0 and 9.3 MB)
     import tracemalloc
     from dropfilm import frames
+    from dropfilm.locate import background
     peaks = []
-    for n in (6, 14):
-        assert n > frames.DECODE_MAX_DEPTH + 1
+    for n in (20, 32):
+        assert n > frames.DECODE_MAX_DEPTH + 2 * background.BG_FRAMES + 2
         make_film(tmp_path / f"f{n}", n=n)
         tracemalloc.start()
         extract_film(tmp_path / f"f{n}", tmp_path / f"t{n}.csv")

@@ -233,7 +233,7 @@ class FilmReader:
             self._proj = None
             return nullcontext(gray)
         proj = colour_mod.store_projection(colour, pose, blur=blur)
-        self._proj = proj if self.store_in_colour is not False else None
+        self._proj = proj
         if proj is None:
             return nullcontext(gray)
         if self.store_in_colour is None:
