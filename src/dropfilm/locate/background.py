@@ -80,11 +80,14 @@ class _Kept:
     film, read through the frame's own projection ``proj``; grey as float16) and their origin, the
     store's pose and blur, the sky's displacement and the frame's cap lines."""
 
-    __slots__ = ("frame", "pix", "u0", "v0", "proj", "pose", "blur", "disp", "caps")
+    __slots__ = ("frame", "pix", "u0", "v0", "proj", "pose", "blur", "disp", "caps", "pts", "looked_in")
 
     def __init__(self, frame, pix, u0, v0, proj, pose, blur, disp, caps):
         self.frame, self.pix, self.u0, self.v0, self.proj = frame, pix, u0, v0, proj
         self.pose, self.blur, self.disp, self.caps = pose, blur, disp, caps
+        # the caps' sample positions, once (up to 2 BG_FRAMES frames look at them)
+        self.pts = {k: store_mod.line_points(lines.sky, lines.n) for k, lines in caps.items()}
+        self.looked_in = False
 
     def look(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """This frame's pixels at image points (u, v) (1-D; bicubic), NaN where its store covers them
@@ -116,9 +119,8 @@ class SkyBackground:
         self.frames = int(frames)
         self.ring: deque = deque(maxlen=2 * max(self.frames, 1) + 1)
         self.looks: dict[tuple[int, str], list[np.ndarray]] = {}
-        self.done: set[int] = set()      # frames whose pixels have been looked in
         self.pending: list = []          # caps whose looks are in, to be refitted (in batches)
-        self.result: dict[tuple[int, str], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+        self.result: dict[tuple[int, str], tuple] = {}   # (frame, cap) -> (x0, sigma, used, variance) per line
 
     @staticmethod
     def _caps(fit) -> dict:
@@ -147,7 +149,7 @@ class SkyBackground:
         self.ring.append(me)
         # a frame is looked in once the frames within BG_FRAMES after it are here: all that want it
         for b in self.ring:
-            if b.frame not in self.done and b.frame <= frame - self.frames:
+            if not b.looked_in and b.frame <= frame - self.frames:
                 self._look_in(b)
         # and a frame's looks are complete once the frames within BG_FRAMES after it have been looked in
         for a in self.ring:
@@ -159,15 +161,15 @@ class SkyBackground:
     def _look_in(self, b: _Kept) -> None:
         """Frame b's looks at the cap samples of the kept frames within BG_FRAMES of it (one lookup);
         only between frames read alike (grey, or colour)."""
-        if b.frame in self.done:
+        if b.looked_in:
             return
-        self.done.add(b.frame)
+        b.looked_in = True
         colour = b.pix.ndim == 3
         wants = [(a, k) for a in self.ring if a is not b and abs(a.frame - b.frame) <= self.frames
                  and (a.proj is not None) == colour for k in a.caps]
         if not wants:
             return
-        pts = [store_mod.line_points(a.caps[k].sky, a.caps[k].n) for a, k in wants]
+        pts = [a.pts[k] for a, k in wants]
         # a sky point at p in frame a is at p + d in frame b
         mu = np.concatenate([p[0].ravel() + np.float32(b.disp[0] - a.disp[0]) for p, (a, _) in zip(pts, wants)])
         mv = np.concatenate([p[1].ravel() + np.float32(b.disp[1] - a.disp[1]) for p, (a, _) in zip(pts, wants)])
@@ -194,13 +196,15 @@ class SkyBackground:
         """Frame a's looks combined (:meth:`_sky`) and its caps queued for the refit."""
         for key, lines in a.caps.items():
             looks = self.looks.pop((a.frame, key), None)
-            got = self._sky(looks, lines) if looks else None
+            if not looks:
+                continue
+            st = lines.sky
+            x0 = lines.s_obs - st.s_pred
+            rel = lines.direction * (st.ds - x0[:, None]) / st.width[:, None]     # blurs into the sky
+            got = self._sky(looks, st.prof, (rel > 2.5) & np.isfinite(x0)[:, None])
             if got is None:
                 continue
             b, cnt, scale = got
-            st = lines.sky
-            x0 = lines.s_obs - st.s_pred
-            rel = lines.direction * (st.ds - x0[:, None]) / st.width[:, None]
             side = (rel > -1.0) & (rel < BG_SIDE_BLURS)
             seen = cnt >= BG_MIN_LOOKS
             good = np.all(seen | ~side, axis=1) & lines.ok & np.isfinite(x0)
@@ -240,13 +244,11 @@ class SkyBackground:
         return self.result.get((frame, key))
 
     @staticmethod
-    def _sky(looks: list, lines) -> tuple[np.ndarray, np.ndarray] | None:
-        """The looks at one cap's samples combined: each offset to the frame's own level, then averaged
-        robustly; (sky, looks per sample) or None."""
-        st = lines.sky
-        x0 = lines.s_obs - st.s_pred
+    def _sky(looks: list, prof: np.ndarray, own: np.ndarray):
+        """The looks at one cap's samples combined: each offset to the frame's own level (its profile
+        ``prof`` at the samples ``own``, 2.5 blurs and more into the sky), then averaged robustly;
+        (sky, looks per sample, the looks' robust sigma) or None."""
         A = np.stack(looks)                                    # (looks, lines, samples)
-        own = (lines.direction * (st.ds - x0[:, None]) > 2.5 * st.width[:, None]) & np.isfinite(x0)[:, None]
         # each look to this frame's level (flicker): its mean difference from the frame's own sky
         fin = np.isfinite(A)
         m = own[None] & fin
@@ -254,7 +256,7 @@ class SkyBackground:
         keep = n >= 10
         if not keep.any():
             return None
-        off = np.sum(np.where(m, A - st.prof[None], 0.0), axis=(1, 2)) / np.maximum(n, 1)
+        off = np.sum(np.where(m, A - prof[None], 0.0), axis=(1, 2)) / np.maximum(n, 1)
         A, fin = A[keep] - off[keep][:, None, None], fin[keep]
         # the looks averaged, without those beyond BG_REJECT robust sigmas of the first average
         # (an aircraft's part, a fin the margin missed)

@@ -785,6 +785,15 @@ def refit_caps(fit: StoreFit, tail_ratio: float, nose_ratio: float, *, residuals
                    sigma_length=float(np.hypot(sig_st, sig_sn)), sigma_tail_along=sig_st, sigma_nose_along=sig_sn)
 
 
+def _axis_points(pose: StorePose, S: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Image positions (u, v px, float32) of the points S px along ``pose``'s axis from its tail point
+    and n px across it (S and n broadcast against each other)."""
+    e = pose.e
+    nv = np.array([-e[1], e[0]])
+    return ((pose.tail_u + S * e[0] + n * nv[0]).astype(np.float32),
+            (pose.tail_v + S * e[1] + n * nv[1]).astype(np.float32))
+
+
 def _coarse_end(gray, pose: StorePose, s_end: float, direction: float, span: float) -> float:
     """Where the body ends along its axis, to a pixel or so: the strongest step of the body's
     sign (body level inside, sky level beyond) in the mean profile of the lines within 0.3 b
@@ -795,11 +804,8 @@ def _coarse_end(gray, pose: StorePose, s_end: float, direction: float, span: flo
     rule is carried outward by every dip of the sky's noise (harsh film: 33 px too long).
     """
     s = s_end + np.arange(-span, span + 1.0, 1.0)
-    e = pose.e
-    nv = np.array([-e[1], e[0]])
     n = np.linspace(-0.3, 0.3, 7) * pose.radius
-    mu = (pose.tail_u + s[None, :] * e[0] + n[:, None] * nv[0]).astype(np.float32)
-    mv = (pose.tail_v + s[None, :] * e[1] + n[:, None] * nv[1]).astype(np.float32)
+    mu, mv = _axis_points(pose, s[None, :], n[:, None])
     prof = cv2.remap(gray, mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).mean(axis=0)
     if direction < 0:
         prof, s = prof[::-1], s[::-1]               # from inside the body outward
@@ -851,12 +857,7 @@ class SkyTerms:
 def line_points(st: SkyTerms, n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The image positions (u, v px; (lines, samples) float32) of a cap's line samples: the lines at
     offsets ``n`` across the axis of the pose they were sampled about."""
-    p = st.pose
-    e = p.e
-    S = st.s_pred[:, None] + st.ds
-    nn = np.asarray(n, float)[:, None]
-    return ((p.tail_u + S * e[0] - nn * e[1]).astype(np.float32),
-            (p.tail_v + S * e[1] + nn * e[0]).astype(np.float32))
+    return _axis_points(st.pose, st.s_pred[:, None] + st.ds, np.asarray(n, float)[:, None])
 
 
 def _cap_lines(gray, pose: StorePose, s_end: float, a_guess: float, direction: float, half: int, blur: float,
@@ -873,12 +874,7 @@ def _cap_lines(gray, pose: StorePose, s_end: float, a_guess: float, direction: f
     s_pred = s_end - direction * a * (1 - g)
     k = np.arange(-half - 2, half + 3, dtype=float)
     ds = k[None, :] * stretch[:, None]                      # (lines, samples), scanning in +s
-    S = s_pred[:, None] + ds
-    e = pose.e
-    nv = np.array([-e[1], e[0]])
-    mu = pose.tail_u + S * e[0] + n[:, None] * nv[0]
-    mv = pose.tail_v + S * e[1] + n[:, None] * nv[1]
-    prof = cv2.remap(gray, mu.astype(np.float32), mv.astype(np.float32), cv2.INTER_CUBIC,
+    prof = cv2.remap(gray, *_axis_points(pose, s_pred[:, None] + ds, n[:, None]), cv2.INTER_CUBIC,
                      borderMode=cv2.BORDER_REPLICATE)
     # the blur is known from the cylinder's edges: fit position and levels only
     prof = prof.astype(float)
@@ -890,10 +886,8 @@ def _cap_lines(gray, pose: StorePose, s_end: float, a_guess: float, direction: f
     # over a longer span make its slope precise), from 2.5 blurs beyond the outline on: 2.5 blur /
     # cos(beta) along the line, unclipped (a near-tangent line leaves the blurred outline slowly)
     sky_d = direction * (2.5 * blur / np.maximum(cosb, 0.1)[:, None] + np.arange(SKY_SPAN_PX + 1.0)[None, :])
-    S_sky = s_pred[:, None] + fit.x0[:, None] + sky_d
-    sky = cv2.remap(gray, (pose.tail_u + S_sky * e[0] + n[:, None] * nv[0]).astype(np.float32),
-                    (pose.tail_v + S_sky * e[1] + n[:, None] * nv[1]).astype(np.float32), cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_REPLICATE)
+    sky = cv2.remap(gray, *_axis_points(pose, s_pred[:, None] + fit.x0[:, None] + sky_d, n[:, None]),
+                    cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     terms = _sky_terms(sky.astype(float), sky_d, ok & np.isfinite(fit.x0), n / b)
     st = None if terms is None else SkyTerms(prof=prof, ds=ds, width=blur * stretch, s_pred=s_pred, flat=fit,
                                              beta=terms[0], var=terms[1], pose=pose)
