@@ -49,10 +49,12 @@ def _truth(film: Path, frames) -> dict:
 
 
 def campaign(workdir: Path, seed: int, *, width: int = 800, height: int = 600, frames: int = 40,
-             degrade: dict | None = None, store_colour: str = "auto", cloud_cover: float | None = None) -> dict:
+             degrade: dict | None = None, store_colour: str = "auto", cloud_cover: float | None = None,
+             correlated: bool = False) -> dict:
     """Render (unless already rendered in ``workdir``), extract and identify one campaign; errors,
     bounds and reader diagnostics. ``store_colour``: extract_film's (auto: colour where it helps).
-    ``cloud_cover``: the scenes' cloud cover instead of the scenarios' (0: a clear sky)."""
+    ``cloud_cover``: the scenes' cloud cover instead of the scenarios' (0: a clear sky).
+    ``correlated``: identify with the reader's per-frame channel correlations (output_error's)."""
     workdir = Path(workdir)
     csvs, truths, reader = [], [], []
     for k, name in enumerate(SCENARIOS):
@@ -75,11 +77,14 @@ def campaign(workdir: Path, seed: int, *, width: int = 800, height: int = 600, f
                            tail_rms=float(np.sqrt(np.mean(err_tail**2))),
                            tail_sigma_rms=float(np.sqrt(np.mean(2 * t.sigma_tail_px[u] ** 2))),
                            axis_rms=float(np.sqrt(np.mean((t.axis_deg - T["axis_deg"])[u] ** 2))),
-                           axis_sigma_rms=float(np.sqrt(np.mean(t.sigma_axis_deg[u] ** 2)))))
+                           axis_sigma_rms=float(np.sqrt(np.mean(t.sigma_axis_deg[u] ** 2))),
+                           # the c.g.'s z and the axis angle's errors, and the correlation the reader gives them
+                           z_err=(t.z_m - T["z_m"])[u].tolist(), theta_err=(t.theta_deg - T["theta_deg"])[u].tolist(),
+                           corr_z_theta=float(np.median(t.corr_z_theta[u]))))
         csvs.append(out)
         truths.append(T)
     drops = load_drops(csvs)
-    ident = output_error(drops, quiet=True)
+    ident = output_error(drops, quiet=True, correlated=correlated)
     coeffs = json.loads((workdir / f"{SCENARIOS[0]}-{seed}" / "truth.json").read_text())["coefficients"]
     true_model = PolynomialAero.from_dict(coeffs)
     # the visited (alpha, alpha-dot): the truth at the frames the identification used

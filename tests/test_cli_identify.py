@@ -126,3 +126,41 @@ def test_missing_film_toml(drops_dir, tmp_path, capsys):
 def test_missing_csv(tmp_path, capsys):
     out = tmp_path / "o.json"
     _fails(["identify", str(tmp_path / "nope.csv"), "-o", str(out)], capsys, out, "nope.csv")
+
+
+def test_correlated_errors_option(drops_dir, tmp_path, capsys):
+    """--correlated-errors: needs the reader's corr_* columns (one line, exit 2, nothing written
+    without them); with them, the fit whitens each frame's residuals (output_error correlated=True)."""
+    import dataclasses
+
+    import numpy as np
+
+    from dropfilm.identify import load_drops, output_error
+    from dropfilm.trajectory import read_trajectory_csv, write_trajectory_csv
+
+    out = tmp_path / "c.json"
+    code, _, err = _run(["identify", *map(str, drops_dir), "--correlated-errors", "-o", str(out)], capsys)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "corr_x_z" in err, err
+    assert not out.exists()
+    csvs = []
+    for k, p in enumerate(drops_dir):
+        folder = tmp_path / f"corr{k}"
+        folder.mkdir()
+        shutil.copy(p.parent / "film.toml", folder / "film.toml")
+        t = read_trajectory_csv(p)
+        n = len(t)
+        t = dataclasses.replace(t, sigma_x_m=np.full(n, 1e-3), sigma_z_m=np.full(n, 1e-3),
+                                sigma_theta_deg=np.full(n, 0.05), corr_x_z=np.zeros(n),
+                                corr_x_theta=np.full(n, -0.2), corr_z_theta=np.full(n, 0.6))
+        write_trajectory_csv(folder / "trajectory.csv", t)
+        csvs.append(folder / "trajectory.csv")
+    code, _, err = _run(["identify", *map(str, csvs), "--correlated-errors", "-o", str(out)], capsys)
+    assert code == 0, err
+    d = json.loads(out.read_text())
+    assert d["correlated_errors"] is True
+    drops = load_drops(csvs)
+    assert all(dr.corr is not None and np.allclose(dr.corr[:, 2], 0.6) for dr in drops)
+    api = output_error(drops, quiet=True, correlated=True).coefficients
+    plain = output_error(drops, quiet=True).coefficients
+    assert all(d["coefficients"][k] == pytest.approx(api[k], rel=1e-9, abs=1e-12) for k in api)
+    assert any(abs(api[k] - plain[k]) > 1e-6 * max(abs(plain[k]), 1e-3) for k in api)   # the weighting took effect

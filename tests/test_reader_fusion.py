@@ -36,15 +36,16 @@ def _fits(rng, n, sig_t, sig_n, yaw_frames=(), yaw_px=0.0, zoom_per_frame=0.0):
 def test_fusion_reaches_the_combined_precision():
     rng = np.random.default_rng(20261212)
     sig_t, sig_n = 0.10, 0.12
-    errs_before, errs_after, sig_after = [], [], []
+    errs_before, errs_after, sig_after, along_after = [], [], [], []
     for _ in range(40):                                   # 40 films of 30 frames
         fits, truth = _fits(rng, 30, sig_t, sig_n, zoom_per_frame=1e-3)
         fused = FilmReader._fuse_tails(fits)
-        for f, (u, v, s) in fused.items():
+        for f, (u, v, s, s_along) in fused.items():
             errs_before.append(fits[f].pose.tail_u - truth[f][0])
             errs_after.append(u - truth[f][0])
             assert v == pytest.approx(fits[f].pose.tail_v, abs=1e-9)   # along the axis only
             sig_after.append(s)
+            along_after.append(s_along)
     rms = lambda a: float(np.sqrt(np.mean(np.square(a))))  # noqa: E731
     n = len(errs_after)
     assert n > 0.95 * 40 * 30                                # at 2.5 sigma ~1 % are left out
@@ -55,6 +56,8 @@ def test_fusion_reaches_the_combined_precision():
     assert rms(errs_after) == pytest.approx(expected, rel=0.08)
     # the reported sigma is per coordinate: sqrt(0.5 var_along) with no across-axis variance here
     assert np.median(sig_after) * np.sqrt(2) == pytest.approx(rms(errs_after), rel=0.1)
+    # and the along-axis sigma on its own (the axis is along u here)
+    assert np.median(along_after) == pytest.approx(rms(errs_after), rel=0.1)
 
 
 def test_yawing_frames_keep_their_measured_tail():

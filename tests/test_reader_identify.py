@@ -27,7 +27,11 @@ cloud gradient that one frame's grain hid is then corrected) took C_L to 1.72x /
 0.99x / 1.05x (over 65 seeds C_L 1.74x -> 1.58x). The sky behind each cap as the neighbouring
 frames saw it (dropfilm.locate.background: the cloud's structure within the cap fit's window taken
 out) took C_L to 1.62x / 1.71x here, C_M to 1.13x / 1.22x (over 65 seeds C_L 1.58x -> 1.48x / 1.48x,
-C_M 1.21x -> 1.26x): over these twelve C_L stays above its target. Before it, what was left of C_L was in z:
+C_M 1.21x -> 1.26x): over these twelve C_L stays above its target. The c.g.'s z and theta errors from
+the reader's own error model (reduce.cg_covariance: the tail's along- and across-axis errors apart,
+the across part tied to the axis angle) as the frames' weights took C_L to 1.48x / 1.55x here (its
+error 0.0195 -> 0.0203; over 65 seeds 1.38x / 1.36x, the error +5 %, the bound +12 %) and C_M to
+1.08x / 1.16x. Before it, what was left of C_L was in z:
 with the other channels' errors replaced by white noise of their own size, z's own error alone
 gives C_L 1.64x (1.31x under the clear sky; x's alone 1.01x, theta's 1.26x); three seeds (5, 6,
 11) carry most of it. C_L's target stays a strict xfail,
@@ -67,15 +71,28 @@ def test_every_frame_read_and_identification_converges(runs):
 
 def test_measured_levels(runs):
     p = pooled(runs)
-    assert p["cl_coloured"] <= 2.1 and p["cl_white"] <= 2.1, p        # measured 1.71 / 1.62 (12 seeds)
+    assert p["cl_coloured"] <= 2.1 and p["cl_white"] <= 2.1, p        # measured 1.55 / 1.48 (12 seeds)
     # the bounds are not vacuous: well below the coefficients' spread over the visited points
     for r in runs:
         assert r["cl_white"] < 0.5 * r["spread"]["cl"], r
         assert r["cm_white"] < 0.1 * r["spread"]["cm"], r
 
 
-@pytest.mark.xfail(strict=True, reason="C_L error 1.62x its white bound pooled over 12 seeds (1.71x the coloured "
-                                       "one; 1.48x / 1.48x over 65 seeds): README, "
+def test_reported_z_theta_correlation(runs):
+    """The reader's c.g. z and axis angle share the store axis's error (the long edges' line pivots
+    about its centroid, 0.1 store lengths aft of the c.g.): the correlation it reports
+    (trajectory.csv's corr_z_theta, reduce.cg_covariance) against the films' measured one.
+    Measured on these 36 films: reported 0.52, measured 0.54 (medians; the films' measured values
+    have an interquartile range of 0.45-0.60; over 195 films of 65 seeds 0.52 and 0.51)."""
+    films = [x for r in runs for x in r["reader"]]
+    measured = [np.corrcoef(x["z_err"], x["theta_err"])[0, 1] for x in films]
+    reported = [x["corr_z_theta"] for x in films]
+    assert np.median(measured) > 0.3                       # the independent-channel model is wrong
+    assert abs(np.median(measured) - np.median(reported)) < 0.1, (np.median(measured), np.median(reported))
+
+
+@pytest.mark.xfail(strict=True, reason="C_L error 1.48x its white bound pooled over 12 seeds but 1.55x the coloured "
+                                       "one (1.38x / 1.36x over 65 seeds): README, "
                                        "benchmarks/bench_reader_identify.py")
 def test_cl_within_1p5_bound(runs):
     p = pooled(runs)
@@ -83,7 +100,7 @@ def test_cl_within_1p5_bound(runs):
 
 
 def test_cm_within_1p5_bound(runs):
-    p = pooled(runs)                                                   # measured 1.13 / 1.22
+    p = pooled(runs)                                                   # measured 1.08 / 1.16
     assert p["cm_white"] <= 1.5 and p["cm_coloured"] <= 1.5, p
 
 

@@ -42,7 +42,8 @@ def _cmd_identify(args) -> int:
     result_text = identify_command([Path(p) for p in args.trajectories],
                                    config=Path(args.config) if args.config else None,
                                    method=args.method, output=Path(args.output),
-                                   per_frame=Path(args.per_frame) if args.per_frame else None)
+                                   per_frame=Path(args.per_frame) if args.per_frame else None,
+                                   correlated=args.correlated_errors)
     print(result_text)
     return 0
 
@@ -152,6 +153,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="output-error (default: integrate Eq. 5, fit positions) or equation-error (the seed's)")
     p.add_argument("-o", "--output", required=True, metavar="JSON", help="identification.json to write")
     p.add_argument("--per-frame", metavar="CSV", help="per-frame alpha, alpha-dot, C_L, C_D, C_M (default: beside the JSON)")
+    p.add_argument("--correlated-errors", action="store_true",
+                   help="weigh each frame's x, z, theta residuals with the reader's error correlations "
+                        "(trajectory.csv's corr_* columns; its c.g. and axis angle share the store axis's error): "
+                        "the likelihood and Cramer-Rao bound of correlated errors (output-error only)")
     _add_common(p)
     p.set_defaults(func=_cmd_identify)
 

@@ -153,7 +153,9 @@ def reduce(measurements: Sequence[FrameMeasurement], cfg: FilmConfig, name: str 
     reason = np.array([m.reason for m in ms], dtype=object)
     c = {f: _col(ms, f) for f in ("roundel_u_px", "roundel_v_px", "roundel_diam_px", "aircraft_axis_deg",
                                   "tail_u_px", "tail_v_px", "axis_deg", "length_px", "sigma_roundel_px",
-                                  "sigma_tail_px", "sigma_axis_deg", "sigma_length_px", "quality")}
+                                  "sigma_tail_px", "sigma_axis_deg", "sigma_length_px", "quality",
+                                  "sigma_tail_along_px", "sigma_tail_across_px", "corr_tail_axis",
+                                  "sigma_aircraft_axis_deg")}
     default_psi = 0.0 if cfg.film.flight_direction == "right" else 180.0
     psi = np.where(np.isfinite(c["aircraft_axis_deg"]), c["aircraft_axis_deg"], default_psi)
     ex, ez = aircraft_axes(psi, cfg.film.flight_direction)
@@ -232,8 +234,18 @@ def reduce(measurements: Sequence[FrameMeasurement], cfg: FilmConfig, name: str 
     sr = np.nan_to_num(c["sigma_roundel_px"])
     stl = np.nan_to_num(c["sigma_tail_px"])
     sth = np.radians(np.nan_to_num(c["sigma_axis_deg"]))
+    # without the tail's errors resolved along and across the axis (another reader's measurements):
+    # the tail's per-coordinate sigma in both channels, the axis's lever at d-hat, independent
     sx = scale * np.sqrt(sr**2 + stl**2 + (dhat * np.sin(th) * sth) ** 2)
     sz = scale * np.sqrt(sr**2 + stl**2 + (dhat * np.cos(th) * sth) ** 2)
+    cov = cg_covariance(xh, zh, th, dhat, c, +1.0 if cfg.film.flight_direction == "right" else -1.0)
+    resolved = np.all(np.isfinite(cov.reshape(n, 9)), axis=1)
+    sd = np.sqrt(np.abs(np.diagonal(cov, axis1=1, axis2=2)))
+    sx = np.where(resolved, scale * sd[:, 0], sx)
+    sz = np.where(resolved, scale * sd[:, 1], sz)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = {k: np.where(resolved, cov[:, i, j] / (sd[:, i] * sd[:, j]), np.nan)
+                for k, (i, j) in (("corr_x_z", (0, 1)), ("corr_x_theta", (0, 2)), ("corr_z_theta", (1, 2)))}
     return Trajectory(
         frame=frame, t_s=t, usable=usable, reason=reason,
         roundel_u_px=c["roundel_u_px"], roundel_v_px=c["roundel_v_px"],
@@ -245,7 +257,47 @@ def reduce(measurements: Sequence[FrameMeasurement], cfg: FilmConfig, name: str 
         sigma_tail_px=c["sigma_tail_px"], sigma_axis_deg=c["sigma_axis_deg"],
         sigma_length_px=c["sigma_length_px"], quality=c["quality"], yaw_deg=yaw,
         scale_m_per_px=scale, sigma_x_m=sx, sigma_z_m=sz, sigma_theta_deg=c["sigma_axis_deg"],
-        name=name)
+        sigma_tail_along_px=c["sigma_tail_along_px"], sigma_tail_across_px=c["sigma_tail_across_px"],
+        corr_tail_axis=c["corr_tail_axis"], sigma_aircraft_axis_deg=c["sigma_aircraft_axis_deg"],
+        name=name, **corr)
+
+
+def cg_covariance(xh, zh, th, dhat, c: dict, sgn: float) -> np.ndarray:
+    """The c.g.'s per-frame error covariance (n, 3, 3) in (x-hat px, z-hat px, theta rad) from the
+    reader's errors: the tail along the store's axis and across it (the across part correlated
+    with the axis angle: the long edges' line pivots about its centroid, not about the tail, and
+    the c.g. sits d-hat further along), the store axis's angle, the fuselage reference's angle
+    (which turns the whole tail-roundel vector about the roundel, and theta with it) and the
+    roundel's centre. NaN where the reader did not resolve the tail's errors.
+
+    Linearised Eq. 1 in the aircraft's axes, a = (cos theta, sin theta) along the store and
+    b = (-sin theta, cos theta) across it (the image's across-axis direction is b for a
+    right-flying aircraft, -b for a left-flying one, sgn = -1, which mirrors the image's angles):
+    d(x-hat, z-hat) = d_along a + sgn d_across b + d-hat d_theta b + sgn (z-hat, -x-hat) d_psi - d_roundel,
+    d_theta = sgn (d_phi - d_psi)."""
+    n = len(th)
+    s_al = c["sigma_tail_along_px"]
+    s_ac = c["sigma_tail_across_px"]
+    rho = c["corr_tail_axis"]
+    s_phi = np.radians(np.sqrt(np.maximum(c["sigma_axis_deg"] ** 2 - c["sigma_aircraft_axis_deg"] ** 2, 0.0)))
+    s_psi = np.radians(c["sigma_aircraft_axis_deg"])
+    s_r = c["sigma_roundel_px"]
+    cs, sn = np.cos(th), np.sin(th)
+    a = np.stack([cs, sn, np.zeros(n)], axis=-1)
+    b = np.stack([-sn, cs, np.zeros(n)], axis=-1)
+    # independent sources: along, the across part not tied to the angle, the store angle (with the
+    # across part it carries), the fuselage angle, the roundel's two coordinates
+    beta = rho * s_ac / np.where(s_phi > 0, s_phi, np.nan)
+    cols = [(a, s_al),
+            (sgn * b, s_ac * np.sqrt(np.maximum(1.0 - rho**2, 0.0))),
+            (sgn * (beta + dhat)[:, None] * b + np.array([0.0, 0.0, sgn]), s_phi),
+            (sgn * np.stack([zh, -xh, -np.ones(n)], axis=-1), s_psi),
+            (np.tile([-1.0, 0.0, 0.0], (n, 1)), s_r),
+            (np.tile([0.0, -1.0, 0.0], (n, 1)), s_r)]
+    cov = np.zeros((n, 3, 3))
+    for v, sig in cols:
+        cov += (sig**2)[:, None, None] * v[:, :, None] * v[:, None, :]
+    return cov
 
 
 def project(t_s, x_m, z_m, theta_deg, cfg: FilmConfig, *, px_per_m, roundel_uv, aircraft_axis_deg=None,

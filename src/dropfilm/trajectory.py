@@ -25,7 +25,9 @@ REQUIRED_COLUMNS = ("frame", "t_s", "usable", "reason", "roundel_u_px", "roundel
 # Written after the required ones; optional when reading.
 EXTRA_COLUMNS = ("file", "roundel_diam_px", "aircraft_axis_deg", "sigma_roundel_px", "sigma_tail_px",
                  "sigma_axis_deg", "sigma_length_px", "quality", "yaw_deg", "scale_m_per_px",
-                 "sigma_x_m", "sigma_z_m", "sigma_theta_deg")
+                 "sigma_x_m", "sigma_z_m", "sigma_theta_deg",
+                 "sigma_tail_along_px", "sigma_tail_across_px", "corr_tail_axis", "sigma_aircraft_axis_deg",
+                 "corr_x_z", "corr_x_theta", "corr_z_theta")
 _TEXT = ("reason", "file")
 _INT = ("frame", "usable")
 
@@ -59,6 +61,13 @@ class FrameMeasurement:
     sigma_axis_deg: float = NAN
     sigma_length_px: float = NAN
     quality: float = NAN
+    # the tail's error resolved along and across the store's axis, the correlation of the across part
+    # with the store axis's angle (both from the long edges' line), and the fuselage reference's angle
+    # error (part of sigma_axis_deg): what the reduction needs for the c.g.'s covariance
+    sigma_tail_along_px: float = NAN
+    sigma_tail_across_px: float = NAN
+    corr_tail_axis: float = NAN
+    sigma_aircraft_axis_deg: float = NAN
 
 
 @dataclass(frozen=True)
@@ -94,6 +103,13 @@ class Trajectory:
     sigma_x_m: np.ndarray
     sigma_z_m: np.ndarray
     sigma_theta_deg: np.ndarray
+    sigma_tail_along_px: np.ndarray
+    sigma_tail_across_px: np.ndarray
+    corr_tail_axis: np.ndarray
+    sigma_aircraft_axis_deg: np.ndarray
+    corr_x_z: np.ndarray        # the correlations of the c.g.'s per-frame errors (x, z, theta)
+    corr_x_theta: np.ndarray
+    corr_z_theta: np.ndarray
     name: str = ""
 
     def __len__(self) -> int:

@@ -38,10 +38,11 @@ from dropfilm.trajectory import atomic_write_text
 METHODS = ("output-error", "equation-error")
 
 
-def identify(drops: Sequence[Drop], method: str = "output-error") -> Identification:
-    """Run one of :data:`METHODS` on the drops."""
+def identify(drops: Sequence[Drop], method: str = "output-error", correlated: bool = False) -> Identification:
+    """Run one of :data:`METHODS` on the drops (``correlated``: output-error with the reader's
+    per-frame channel correlations, :func:`output_error`)."""
     if method == "output-error":
-        return output_error(drops)
+        return output_error(drops, correlated=correlated)
     if method == "equation-error":
         return equation_error(drops)
     raise InputError(f"identify: unknown method {method!r} (expected {' or '.join(METHODS)})")
@@ -66,7 +67,7 @@ def summary_text(ident: Identification, output: Path | None = None) -> str:
 
 
 def identify_command(csv_paths: Sequence[Path], *, config: Path | None = None, method: str = "output-error",
-                     output: Path, per_frame: Path | None = None) -> str:
+                     output: Path, per_frame: Path | None = None, correlated: bool = False) -> str:
     """``dropfilm identify``: read, fit, then write identification.json and the per-frame CSV.
 
     Nothing is written unless the identification succeeded (both files are
@@ -75,8 +76,14 @@ def identify_command(csv_paths: Sequence[Path], *, config: Path | None = None, m
     output = Path(output)
     per_frame = Path(per_frame) if per_frame else output.with_name(output.stem + "_per_frame.csv")
     drops = load_drops(csv_paths, config)
-    ident = identify(drops, method)
+    if correlated and method != "output-error":
+        raise InputError("identify: --correlated-errors needs --method output-error")
+    if correlated and not any(dr.corr is not None for dr in drops):
+        raise InputError(f"{', '.join(dr.source or dr.name for dr in drops)}: --correlated-errors needs the "
+                         "columns corr_x_z, corr_x_theta, corr_z_theta (written by dropfilm extract)")
+    ident = identify(drops, method, correlated=correlated)
     d = ident.to_dict()
+    d["correlated_errors"] = bool(correlated)
     d["sources"] = [dr.source for dr in drops]
     atomic_write_text(per_frame, ident.per_frame_csv())
     atomic_write_text(output, json.dumps(json_safe(d), indent=2, allow_nan=False) + "\n")

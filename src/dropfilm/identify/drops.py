@@ -26,7 +26,9 @@ class Drop:
     Arrays have shape (n,) in frame order. x_m is inertial (includes U t), z_m
     down, theta_deg positive nose-down; t_s is the nominal frame time
     (F_N - release_frame)/N. ``sigma_*`` are the per-frame measurement
-    standard deviations when the frame reader supplied them, else None.
+    standard deviations when the frame reader supplied them, else None;
+    ``corr`` their per-frame correlations (x-z, x-theta, z-theta) when it
+    supplied those too (its c.g.'s errors share the store axis's: reduce.cg_covariance).
     ``length_m`` is the store's apparent length (length_px times the frame's
     scale): a store in the film plane keeps it, one yawing out of it shrinks.
     """
@@ -43,6 +45,7 @@ class Drop:
     sigma_theta_deg: np.ndarray | None = None
     source: str = ""
     length_m: np.ndarray | None = None      # apparent length at the frame's scale, m (the diagnosis's 4th channel)
+    corr: np.ndarray | None = None          # (n, 3): the per-frame error correlations x-z, x-theta, z-theta
 
     def __len__(self) -> int:
         return len(self.t_s)
@@ -87,13 +90,17 @@ class Drop:
             a = np.asarray(a, float)
             return a.copy() if a.size and np.all(np.isfinite(a) & (a > 0)) else None
 
+        corr = np.stack([np.asarray(used.corr_x_z, float), np.asarray(used.corr_x_theta, float),
+                         np.asarray(used.corr_z_theta, float)], axis=-1)
+        corr = corr if corr.size and np.all(np.isfinite(corr) & (np.abs(corr) < 1.0)) else None
         length = np.asarray(used.length_px, float) * np.asarray(used.scale_m_per_px, float)
         length = length if length.size and np.all(np.isfinite(length) & (length > 0)) else None
         return cls(name=name or traj.name, cfg=cfg, frame=np.asarray(used.frame, int),
                    t_s=np.asarray(used.t_s, float), x_m=np.asarray(used.x_m, float),
                    z_m=np.asarray(used.z_m, float), theta_deg=np.asarray(used.theta_deg, float),
                    sigma_x_m=sig(used.sigma_x_m), sigma_z_m=sig(used.sigma_z_m),
-                   sigma_theta_deg=sig(used.sigma_theta_deg), source=source, length_m=length)
+                   sigma_theta_deg=sig(used.sigma_theta_deg), source=source, length_m=length,
+                   corr=corr if sig(used.sigma_x_m) is not None else None)
 
 
 def check_drops(drops: Sequence[Drop]) -> None:

@@ -1,7 +1,7 @@
 """Output-error identification: integrate Eq. 5 and fit the measured x, z, theta directly.
 
     output_error(drops, *, effects=(), start=None, fix=None, quiet=False,
-                 noise=None, refine_noise=True) -> Identification
+                 noise=None, refine_noise=True, correlated=False) -> Identification
 
 Parameters fitted (names as in :class:`~dropfilm.identify.result.Identification`):
 
@@ -43,6 +43,15 @@ the same self-consistent noise either way (to the 20 % of MAX_NOISE_PASSES).
 ``refine_noise=False`` holds the noise at its starting values (one
 minimisation; the standard errors are then those of that noise): for a caller
 that knows the noise, e.g. from the frames themselves.
+
+``correlated``: where the trajectories carry the reader's per-frame error
+correlations (trajectory.csv's corr_x_z, corr_x_theta, corr_z_theta: a drop's
+``corr``), each frame's three residuals are whitened by them, so that the cost is
+the likelihood of correlated errors and the bound their Cramer-Rao bound. The frame
+reader's c.g. and axis angle share the store axis's error (its z and theta errors
+correlate by about +0.5 on rendered film, :func:`dropfilm.reduce.cg_covariance`).
+Off by default: on 65 rendered campaigns it lowered C_M's error by 8 % (95 %:
+1-14 %) and raised C_L's by 10 % (-3..+24 %, not significant); see README.
 
 Minimiser: :func:`scipy.optimize.least_squares` (trust-region reflective, so
 effect bounds are honoured) on scaled parameters. The Jacobian is by forward
@@ -124,7 +133,8 @@ def _overrides(effect: Effect, hook: str) -> bool:
 class _Model:
     """The pooled model: parameters, batched simulation and weighted residuals."""
 
-    def __init__(self, drops: Sequence[Drop], effects: Sequence[Effect], visited_rms: np.ndarray):
+    def __init__(self, drops: Sequence[Drop], effects: Sequence[Effect], visited_rms: np.ndarray,
+                 correlated: bool = False):
         self.drops = list(drops)
         self.effects = list(effects)
         params: list[_Param] = []
@@ -155,6 +165,9 @@ class _Model:
             groups.setdefault((drop.cfg.store, drop.cfg.flight), []).append(d)
         self.groups = list(groups.values())
         self.sigma = [np.ones((3, len(d))) for d in drops]    # per drop (3, n): x m, z m, theta deg
+        # per drop, the frames' whitening of the channels' correlated errors (n, 3, 3), or None
+        self.white_inv = [_correlation_factor(d.corr) if correlated else None for d in drops]
+        self.white = [None if L is None else np.linalg.inv(L) for L in self.white_inv]
 
     # ------------------------------------------------------------ simulation
     def _effect_p(self, theta: np.ndarray, d: int) -> list[np.ndarray]:
@@ -254,7 +267,10 @@ class _Model:
 
     def residual(self, d: int, sim: dict) -> np.ndarray:
         with np.errstate(over="ignore", invalid="ignore"):
-            r = (self.raw_residual(d, sim) / self.sigma[d]).ravel()
+            r = self.raw_residual(d, sim) / self.sigma[d]
+            if self.white[d] is not None:
+                r = np.einsum("icd,di->ci", self.white[d], r)
+            r = r.ravel()
         return np.where(np.isfinite(r) & (np.abs(r) < NONFINITE_RESIDUAL), r, NONFINITE_RESIDUAL)
 
     def affects(self, i: int, d: int) -> bool:
@@ -376,6 +392,26 @@ def _noise_from_residuals(model: _Model, sims, rel: list[np.ndarray], n_free: in
     return out
 
 
+def _correlation_factor(corr: np.ndarray | None) -> np.ndarray | None:
+    """Per frame the Cholesky factor L (n, 3, 3) of the channels' error correlation matrix
+    (x-z, x-theta, z-theta as a drop's ``corr``), or None when the reader gave none. The
+    residuals are whitened by L^-1: the cost is then r^T P^-1 r per frame, the likelihood of
+    correlated errors, and the bound (J^T W J)^-1 the Cramer-Rao bound for them. A frame reader's
+    c.g. and axis angle share the store axis's error (reduce.cg_covariance), so that z and theta
+    counted as independent would weigh the same error twice and the bound be optimistic."""
+    if corr is None:
+        return None
+    P = np.empty((len(corr), 3, 3))
+    P[:, 0, 0] = P[:, 1, 1] = P[:, 2, 2] = 1.0
+    P[:, 0, 1] = P[:, 1, 0] = corr[:, 0]
+    P[:, 0, 2] = P[:, 2, 0] = corr[:, 1]
+    P[:, 1, 2] = P[:, 2, 1] = corr[:, 2]
+    try:
+        return np.linalg.cholesky(P)
+    except np.linalg.LinAlgError:      # not positive definite (rounded in the CSV): the channels apart
+        return None
+
+
 def _given_noise(noise, drops, default: list[np.ndarray], rel: list[np.ndarray]) -> list[np.ndarray]:
     """Starting sigma (3, n) per drop from a caller's noise per film and channel (see module doc)."""
     table = noise.noise if isinstance(noise, Identification) else noise
@@ -418,7 +454,7 @@ def _coloured_covariance(J: np.ndarray, r: np.ndarray, rows: np.ndarray, M_inv: 
 def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start=None,
                  fix: Mapping[str, float] | None = None, quiet: bool = False,
                  noise: "Mapping[str, Mapping[str, float]] | Identification | None" = None,
-                 refine_noise: bool = True) -> Identification:
+                 refine_noise: bool = True, correlated: bool = False) -> Identification:
     """Output-error identification pooled over drops (see the module docstring).
 
     ``noise`` (starting noise per drop and channel) and ``refine_noise`` are
@@ -443,7 +479,7 @@ def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start
         np.concatenate([pf["alpha_dot"] for pf in start.per_frame])
     ok = np.isfinite(a) & np.isfinite(q)
     X = np.concatenate([cl_regressors(a[ok], q[ok]), cm_regressors(a[ok], q[ok])], axis=1)
-    model = _Model(drops, effects, np.sqrt(np.mean(X**2, axis=0)))
+    model = _Model(drops, effects, np.sqrt(np.mean(X**2, axis=0)), correlated=correlated)
     unknown = [n for n in fix if n not in model.names]
     if unknown:
         raise ValueError(f"output_error: fix names unknown parameters {unknown}; known: {model.names}")
@@ -464,6 +500,7 @@ def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start
 
     n_sim = 0
     kept = None
+    rows_of = np.cumsum([0] + [3 * len(dr) for dr in drops])
     for passes in range(1, MAX_NOISE_PASSES + 1):
         sol = _minimise(prob)
         n_sim += prob.n_sim
@@ -482,7 +519,13 @@ def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start
         ratio = np.concatenate([(ns[:, 0] / os[:, 0]) for ns, os in zip(new_sigma, model.sigma)])
         # the Jacobian and residuals at the solution, re-weighted by the new noise estimate
         w = np.concatenate([(os / ns).ravel() for os, ns in zip(model.sigma, new_sigma)])
-        J = J * w[:, None]
+        Jw = J * w[:, None]
+        for d, (W, L) in enumerate(zip(model.white, model.white_inv)):
+            if W is not None:      # whitened rows: undo the whitening, rescale, whiten again (per frame)
+                sl, n = slice(rows_of[d], rows_of[d + 1]), len(drops[d])
+                A = np.einsum("icd,di,ide->ice", W, model.sigma[d] / new_sigma[d], L)
+                Jw[sl] = np.einsum("ice,eip->cip", A, J[sl].reshape(3, n, -1)).reshape(3 * n, -1)
+        J = Jw
         model.sigma = new_sigma
         r = np.concatenate([model.residual(d, s) for d, s in enumerate(sims)])
         if np.all(np.abs(np.log(ratio)) < np.log(1.2)) or passes == MAX_NOISE_PASSES:

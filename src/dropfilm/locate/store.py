@@ -90,6 +90,7 @@ class StoreFit:
     tail_lines: CapLines | None = None
     nose_lines: CapLines | None = None
     var_across: float = float("nan")        # px^2: the mid-line's variance across the axis at the tail
+    cov_across_phi: float = float("nan")    # px rad: its covariance with the axis angle (the line's slope)
     sigma_tail_along: float = float("nan")  # px: the tail vertex along the axis
     sigma_nose_along: float = float("nan")  # px: the nose vertex along the axis
     edge_rho: np.ndarray | None = None       # the long edges' residual autocorrelation (lags in columns)
@@ -382,6 +383,7 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
     # errors: the tail's along-axis error, and across the axis the mid-line's error at the tail
     du = tail_pt[0] - uref
     var_across = 0.25 * (lt.cov[0, 0] + lb.cov[0, 0]) + du * du * var_m
+    cov_across_phi = _across_phi_cov(du, var_m, m, e)
     sigma_tail = float(np.sqrt(0.5 * (sig_st**2 + var_across)))
     snr = float(np.median(np.abs(np.concatenate([f_t.contrast[cyl], f_b.contrast[cyl]]))
                           / np.maximum(np.concatenate([f_t.noise[cyl], f_b.noise[cyl]]), 1e-6)))
@@ -392,7 +394,8 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
                     sigma_phi_deg=float(np.degrees(np.sqrt(var_m) / (1 + m * m))),
                     sigma_length=float(np.hypot(sig_st, sig_sn)), quality=quality, blur=blur, snr=snr,
                     n_edge_points=n_pts, axis_pose=axis_pose, tail_lines=tail_lines, nose_lines=nose_lines,
-                    var_across=float(var_across), sigma_tail_along=float(sig_st), sigma_nose_along=float(sig_sn),
+                    var_across=float(var_across), cov_across_phi=cov_across_phi,
+                    sigma_tail_along=float(sig_st), sigma_nose_along=float(sig_sn),
                     edge_rho=edge_rho, edge_tau=float(edge_tau), edge_profiles=replace(profiles, shape=shape))
 
 
@@ -483,6 +486,16 @@ def _axis_from_edges(top, bottom, pose: StorePose, flying_left: bool, step: int,
     axis_pose = replace(pose, tail_u=float(t_foot[0]), tail_v=float(t_foot[1]), phi_deg=float(phi),
                         radius=float(radius))
     return lt, lb, cyl, m, var_m, uref, e, axis_pose, edge_rho, edge_tau, cyl_b, lb_full
+
+
+def _across_phi_cov(du: float, var_m: float, m: float, e: np.ndarray) -> float:
+    """The covariance (px rad) of the tail's error across the axis (along n = (-e_v, e_u), as
+    StorePose.point) with the axis angle's: the mid-line v = c + m (u - u_ref) has independent
+    errors in c and m, so its offset at the tail, du from u_ref, moves with the slope by du dm
+    (in v; n's v component is e_u), and the angle by dm / (1 + m^2). The tail's across-axis error
+    is thus strongly tied to the angle's (the line pivots about u_ref, not about the tail), and so
+    is the c.g.'s, which the reduction resolves (reduce.cg_covariance)."""
+    return float(np.sign(e[0]) * du * var_m / (1.0 + m * m))
 
 
 def film_edge_shape(fits) -> tuple | None:
@@ -693,10 +706,11 @@ def refit_edges(fit: StoreFit, shape: tuple | None, bias: PhaseBias | None = Non
     tail_pt = axis_pose.point(s_tail)
     du = tail_pt[0] - uref
     var_across = 0.25 * (lt.cov[0, 0] + lb.cov[0, 0]) + du * du * var_m
+    cov_across_phi = _across_phi_cov(du, var_m, m, e)
     pose = replace(fit.pose, tail_u=float(tail_pt[0]), tail_v=float(tail_pt[1]), phi_deg=axis_pose.phi_deg,
                    radius=axis_pose.radius)
     sig_st = fit.sigma_tail_along if np.isfinite(fit.sigma_tail_along) else fit.sigma_tail
-    return replace(fit, pose=pose, axis_pose=axis_pose, var_across=float(var_across),
+    return replace(fit, pose=pose, axis_pose=axis_pose, var_across=float(var_across), cov_across_phi=cov_across_phi,
                    sigma_tail=float(np.sqrt(0.5 * (sig_st**2 + var_across))),
                    sigma_phi_deg=float(np.degrees(np.sqrt(var_m) / (1 + m * m))), n_edge_points=n_pts,
                    edge_rho=edge_rho, edge_tau=float(edge_tau))

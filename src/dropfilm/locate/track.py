@@ -324,7 +324,8 @@ class FilmReader:
                              sigma_tail_px=sfit.sigma_tail,
                              sigma_axis_deg=float(np.hypot(sfit.sigma_phi_deg, efit.sigma_angle_deg)),
                              sigma_length_px=sfit.sigma_length,
-                             quality=float(min(rfit.quality, efit.quality, sfit.quality)), **base)
+                             quality=float(min(rfit.quality, efit.quality, sfit.quality)),
+                             **_tail_errors(sfit, sfit.sigma_tail_along, efit.sigma_angle_deg), **base)
         self.store_fits[frame] = sfit
         proj = self._proj if self.store_in_colour else None
         self.background.add(frame, gray, colour, proj, sfit, self.sky_motion.update(frame, gray, p))
@@ -399,9 +400,9 @@ class FilmReader:
                 continue
             new = refit[m.frame]
             p = new.pose
-            tail_u, tail_v, sigma_tail = p.tail_u, p.tail_v, new.sigma_tail
+            tail_u, tail_v, sigma_tail, sigma_along = p.tail_u, p.tail_v, new.sigma_tail, new.sigma_tail_along
             if m.frame in fused:
-                tail_u, tail_v, sigma_tail = fused[m.frame]
+                tail_u, tail_v, sigma_tail, sigma_along = fused[m.frame]
             # the axis sigma: the store's part with the film's edge correlation, the fuselage edge's as measured
             old_phi = self.store_fits[m.frame].sigma_phi_deg
             sig_ref2 = max(m.sigma_axis_deg**2 - old_phi**2, 0.0)
@@ -410,7 +411,8 @@ class FilmReader:
             theta = m.axis_deg + sgn * _wrap_deg(p.phi_deg - self.store_fits[m.frame].pose.phi_deg)
             out.append(replace(m, tail_u_px=tail_u, tail_v_px=tail_v, length_px=p.length, axis_deg=float(theta),
                                sigma_tail_px=sigma_tail, sigma_length_px=new.sigma_length,
-                               sigma_axis_deg=float(np.sqrt(new.sigma_phi_deg**2 + sig_ref2))))
+                               sigma_axis_deg=float(np.sqrt(new.sigma_phi_deg**2 + sig_ref2)),
+                               **_tail_errors(new, sigma_along, float(np.sqrt(sig_ref2)))))
         return out
 
     @staticmethod
@@ -427,12 +429,13 @@ class FilmReader:
         for k, f in fits.items():
             r = tau / f.edge_tau if f.edge_rho is not None else 1.0
             out[k] = replace(f, sigma_phi_deg=f.sigma_phi_deg * np.sqrt(r), var_across=f.var_across * r,
-                             edge_tau=tau)
+                             cov_across_phi=f.cov_across_phi * r, edge_tau=tau)
         return out
 
     @staticmethod
     def _fuse_tails(fits: dict[int, store_mod.StoreFit]) -> dict[int, tuple]:
-        """The tail along the axis combined with the nose minus the film's length: frame -> (u, v, sigma).
+        """The tail along the axis combined with the nose minus the film's length: frame -> (u, v, sigma,
+        sigma along the axis).
 
         The store is rigid, so its apparent length changes only smoothly from frame to frame
         (zoom drift, out-of-plane yaw, both slow). The film's length at a frame, L_i, is
@@ -473,8 +476,20 @@ class FilmReader:
             share = st[i] ** 2 / (st[i] ** 2 + var_n)
             t = np.array([fit.pose.tail_u, fit.pose.tail_v]) + share * (ell[i] - pred[i]) * fit.pose.e
             var_along = st[i] ** 2 * var_n / (st[i] ** 2 + var_n)
-            out[f] = (float(t[0]), float(t[1]), float(np.sqrt(0.5 * (var_along + fit.var_across))))
+            out[f] = (float(t[0]), float(t[1]), float(np.sqrt(0.5 * (var_along + fit.var_across))),
+                      float(np.sqrt(var_along)))
         return out
+
+
+def _tail_errors(fit: store_mod.StoreFit, sigma_along: float, sigma_aircraft_deg: float) -> dict:
+    """A measurement's tail errors resolved along and across the store's axis, the across part's
+    correlation with the store axis's angle, and the fuselage reference's angle error."""
+    sig_phi = np.radians(fit.sigma_phi_deg)
+    across = float(np.sqrt(fit.var_across)) if fit.var_across >= 0 else float("nan")
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = float(np.clip(fit.cov_across_phi / (across * sig_phi), -1.0, 1.0))
+    return dict(sigma_tail_along_px=float(sigma_along), sigma_tail_across_px=across, corr_tail_axis=corr,
+                sigma_aircraft_axis_deg=float(sigma_aircraft_deg))
 
 
 def draw_overlay(image_gray: np.ndarray, result: FrameResult) -> np.ndarray:
