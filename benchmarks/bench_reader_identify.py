@@ -50,11 +50,12 @@ def _truth(film: Path, frames) -> dict:
 
 def campaign(workdir: Path, seed: int, *, width: int = 800, height: int = 600, frames: int = 40,
              degrade: dict | None = None, store_colour: str = "auto", cloud_cover: float | None = None,
-             correlated: bool = False) -> dict:
+             correlated: bool | str = False) -> dict:
     """Render (unless already rendered in ``workdir``), extract and identify one campaign; errors,
     bounds and reader diagnostics. ``store_colour``: extract_film's (auto: colour where it helps).
     ``cloud_cover``: the scenes' cloud cover instead of the scenarios' (0: a clear sky).
-    ``correlated``: identify with the reader's per-frame channel correlations (output_error's)."""
+    ``correlated``: identify with the reader's per-frame channel correlations (output_error's);
+    "both": the default fit, and the correlated one's figures under the key "correlated"."""
     workdir = Path(workdir)
     csvs, truths, reader = [], [], []
     for k, name in enumerate(SCENARIOS):
@@ -84,7 +85,6 @@ def campaign(workdir: Path, seed: int, *, width: int = 800, height: int = 600, f
         csvs.append(out)
         truths.append(T)
     drops = load_drops(csvs)
-    ident = output_error(drops, quiet=True, correlated=correlated)
     coeffs = json.loads((workdir / f"{SCENARIOS[0]}-{seed}" / "truth.json").read_text())["coefficients"]
     true_model = PolynomialAero.from_dict(coeffs)
     # the visited (alpha, alpha-dot): the truth at the frames the identification used
@@ -94,6 +94,14 @@ def campaign(workdir: Path, seed: int, *, width: int = 800, height: int = 600, f
         a.append(T["alpha_deg"][sel])
         q.append(T["alpha_dot_rad_s"][sel])
     a, q = np.concatenate(a), np.concatenate(q)
+    out = _score(output_error(drops, quiet=True, correlated=correlated is True), true_model, a, q)
+    if correlated == "both":
+        out["correlated"] = _score(output_error(drops, quiet=True, correlated=True), true_model, a, q)
+    return dict(seed=seed, reader=reader, **out)
+
+
+def _score(ident, true_model, a, q) -> dict:
+    """Coefficient-function errors over the visited points, beside the white and coloured bounds."""
     m = ident.model
     el = m.cl_of(a, q) - true_model.cl_of(a, q)
     em = m.cm_of(a, q) - true_model.cm_of(a, q)
@@ -108,10 +116,9 @@ def campaign(workdir: Path, seed: int, *, width: int = 800, height: int = 600, f
     wl, wm = fstd(ident.covariance)
     cl_, cm_ = fstd(ident.covariance_alt)
     spread = {"cl": float(np.std(true_model.cl_of(a, q))), "cm": float(np.std(true_model.cm_of(a, q)))}
-    return dict(seed=seed, cl_rms=rms(el), cm_rms=rms(em), cl_white=rms(wl), cm_white=rms(wm),
-                cl_coloured=rms(cl_), cm_coloured=rms(cm_), spread=spread, reader=reader,
-                success=bool(ident.info["success"]), chi2=ident.info["chi2_per_dof"],
-                noise=ident.noise)
+    return dict(cl_rms=rms(el), cm_rms=rms(em), cl_white=rms(wl), cm_white=rms(wm),
+                cl_coloured=rms(cl_), cm_coloured=rms(cm_), spread=spread,
+                success=bool(ident.info["success"]), chi2=ident.info["chi2_per_dof"], noise=ident.noise)
 
 
 def pooled(runs: list[dict]) -> dict:
@@ -138,6 +145,9 @@ def main(argv=None) -> int:
     ap.add_argument("--cloud-cover", type=float, default=None,
                     help="the scenes' cloud cover instead of the scenarios' 0.35 (0: a clear sky, which shows "
                          "how much of the error the clouds behind the store's outline cause)")
+    ap.add_argument("--correlated", action="store_true",
+                    help="also identify with the reader's per-frame channel correlations (identify "
+                         "--correlated-errors) and report it beside the default fit")
     args = ap.parse_args(argv)
     w, h = (int(x) for x in args.size.lower().split("x"))
     modes = ("auto", "luma") if args.store_colour == "both" else (args.store_colour,)
@@ -150,7 +160,7 @@ def main(argv=None) -> int:
             for mode in modes:
                 t0 = time.perf_counter()
                 r = campaign(Path(tmp), seed, width=w, height=h, frames=args.frames, store_colour=mode,
-                             cloud_cover=args.cloud_cover)
+                             cloud_cover=args.cloud_cover, correlated="both" if args.correlated else False)
                 runs[mode].append(r)
                 rd = "; ".join(f"{x['film']} {x['n_usable']}/{x['n_frames']}"
                                f"{' colour' if x['in_colour'] else ''} tail {x['tail_rms']:.3f} "
@@ -163,6 +173,11 @@ def main(argv=None) -> int:
                 print(f"   reader: {rd}")
                 sys.stdout.flush()
     for mode in modes:
+        if args.correlated:
+            p = pooled([r["correlated"] for r in runs[mode]])
+            print(f"[{mode}, --correlated-errors] pooled over {len(runs[mode])} seeds: C_L err {p['cl_err']:.4f}, "
+                  f"err/bound white {p['cl_white']:.2f} coloured {p['cl_coloured']:.2f}; C_M err {p['cm_err']:.5f}, "
+                  f"err/bound white {p['cm_white']:.2f} coloured {p['cm_coloured']:.2f}")
         p = pooled(runs[mode])
         print(f"[{mode}] pooled over {len(runs[mode])} seeds: C_L err {p['cl_err']:.4f}, err/bound white "
               f"{p['cl_white']:.2f} coloured {p['cl_coloured']:.2f}; C_M err {p['cm_err']:.5f}, err/bound white "

@@ -106,16 +106,15 @@ def test_cm_within_1p5_bound(runs):
 
 @pytest.fixture(scope="module")
 def clear_runs(tmp_path_factory):
-    return [campaign(tmp_path_factory.mktemp(f"clear{s}"), s, width=800, height=600, frames=40, cloud_cover=0.0)
-            for s in SEEDS]
+    return [campaign(tmp_path_factory.mktemp(f"clear{s}"), s, width=800, height=600, frames=40, cloud_cover=0.0,
+                     correlated="both") for s in SEEDS]
 
 
 def test_clear_sky_levels(runs, clear_runs):
     """The same campaigns under a clear sky (cloud cover 0; the renderer draws the cloud field either
     way, so the store, the aircraft, the blur and the grain are the same film for film). Measured:
-    C_L 1.35x the white and 1.51x the coloured bound (error 0.0154 against the cloudy films' 0.0208),
-    C_M 1.12x / 1.23x. So the clouds add about half a bound to C_L's ratio (a bootstrap over the seeds
-    puts the paired difference at 0.19-0.74, 68 %), and C_L is above its bound without them too."""
+    C_L 1.24x the white and 1.40x the coloured bound (error 0.0160 against the cloudy films' 0.0203),
+    C_M 1.10x / 1.21x (session 8's reader: C_L 1.35x / 1.51x, error 0.0154 against 0.0208)."""
     p = pooled(clear_runs)
     for r in clear_runs:
         assert r["success"]
@@ -123,3 +122,18 @@ def test_clear_sky_levels(runs, clear_runs):
     assert p["cl_white"] <= 1.7 and p["cl_coloured"] <= 1.7, p
     assert p["cm_white"] <= 1.5 and p["cm_coloured"] <= 1.5, p
     assert p["cl_err"] < pooled(runs)["cl_err"], (p, pooled(runs))
+
+
+def test_clear_sky_correlated_fit(clear_runs):
+    """Under a clear sky the reader's errors are what its model says (reduce.cg_covariance), and the
+    fit that weighs them with their correlations (identify --correlated-errors) is the efficient one:
+    measured C_L error 0.0116 against the default fit's 0.0160 on the same films, C_L 1.00x / 1.10x
+    its bound, C_M 0.87x / 0.89x (error 0.00144 against 0.00163). Under the clouds it is not (C_L
+    1.47x / 1.49x here, 1.63x / 1.59x over 65 seeds; README): what the clouds behind the long edges
+    add is outside that model."""
+    p = pooled(clear_runs)
+    c = pooled([r["correlated"] for r in clear_runs])
+    assert c["cl_err"] < 0.85 * p["cl_err"], (c, p)
+    assert c["cm_err"] < p["cm_err"], (c, p)
+    assert c["cl_white"] <= 1.5 and c["cl_coloured"] <= 1.5, c
+    assert c["cm_white"] <= 1.5 and c["cm_coloured"] <= 1.5, c
