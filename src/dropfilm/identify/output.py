@@ -500,7 +500,7 @@ def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start
 
     n_sim = 0
     kept = None
-    rows_of = np.cumsum([0] + [3 * len(dr) for dr in drops])
+    rows = np.cumsum([0] + [3 * len(dr) for dr in drops])     # each drop's rows in r and J
     for passes in range(1, MAX_NOISE_PASSES + 1):
         sol = _minimise(prob)
         n_sim += prob.n_sim
@@ -522,7 +522,7 @@ def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start
         Jw = J * w[:, None]
         for d, (W, L) in enumerate(zip(model.white, model.white_inv)):
             if W is not None:      # whitened rows: undo the whitening, rescale, whiten again (per frame)
-                sl, n = slice(rows_of[d], rows_of[d + 1]), len(drops[d])
+                sl, n = slice(rows[d], rows[d + 1]), len(drops[d])
                 A = np.einsum("icd,di,ide->ice", W, model.sigma[d] / new_sigma[d], L)
                 Jw[sl] = np.einsum("ice,eip->cip", A, J[sl].reshape(3, n, -1)).reshape(3 * n, -1)
         J = Jw
@@ -539,7 +539,6 @@ def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start
         log.log(logging.DEBUG if quiet else logging.WARNING,
                 "output-error: the information matrix has rank %d of %d; some parameters are "
                 "not identifiable from these drops (their bounds are meaningless)", rank, M.shape[0])
-    rows = np.cumsum([0] + [3 * len(dr) for dr in drops])
     D = np.diag(prob.scale)
     fi = np.flatnonzero(free)
     cov = np.zeros((len(theta), len(theta)))
