@@ -90,17 +90,18 @@ class Drop:
             a = np.asarray(a, float)
             return a.copy() if a.size and np.all(np.isfinite(a) & (a > 0)) else None
 
+        sx, sz, st = sig(used.sigma_x_m), sig(used.sigma_z_m), sig(used.sigma_theta_deg)
         corr = np.stack([np.asarray(used.corr_x_z, float), np.asarray(used.corr_x_theta, float),
                          np.asarray(used.corr_z_theta, float)], axis=-1)
-        corr = corr if corr.size and np.all(np.isfinite(corr) & (np.abs(corr) < 1.0)) else None
+        # correlations only beside the sigmas they belong to
+        ok = sx is not None and corr.size and np.all(np.isfinite(corr) & (np.abs(corr) < 1.0))
         length = np.asarray(used.length_px, float) * np.asarray(used.scale_m_per_px, float)
         length = length if length.size and np.all(np.isfinite(length) & (length > 0)) else None
         return cls(name=name or traj.name, cfg=cfg, frame=np.asarray(used.frame, int),
                    t_s=np.asarray(used.t_s, float), x_m=np.asarray(used.x_m, float),
                    z_m=np.asarray(used.z_m, float), theta_deg=np.asarray(used.theta_deg, float),
-                   sigma_x_m=sig(used.sigma_x_m), sigma_z_m=sig(used.sigma_z_m),
-                   sigma_theta_deg=sig(used.sigma_theta_deg), source=source, length_m=length,
-                   corr=corr if sig(used.sigma_x_m) is not None else None)
+                   sigma_x_m=sx, sigma_z_m=sz, sigma_theta_deg=st, source=source, length_m=length,
+                   corr=corr if ok else None)
 
 
 def check_drops(drops: Sequence[Drop]) -> None:
