@@ -111,6 +111,7 @@ FD_STEP = 1e-3         # forward-difference step in scaled parameters (C_L ~1e-4
 FTOL = 1e-6
 XTOL = 1e-6
 MAX_EVALUATIONS = 60
+RESTART_CHI2 = 5.0      # a first fit beyond this chi^2 per degree of freedom is repeated from the other starts
 MAX_NOISE_PASSES = 4   # refits while the per-channel noise estimates change by more than 20 %
 
 
@@ -504,6 +505,8 @@ def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start
     for passes in range(1, MAX_NOISE_PASSES + 1):
         sol = _minimise(prob)
         n_sim += prob.n_sim
+        if passes == 1:
+            sol, prob, n_sim = _restart_if_misfit(sol, prob, model, free, n_sim, quiet)
         theta = prob.theta(sol.x)
         if kept is not None and not np.isfinite(_start_cost(model, theta)):
             # this pass's model reaches every frame only in the batch that fitted it (the pitch has stiffened:
@@ -575,6 +578,33 @@ def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start
                           alt_label="std_errors_coloured")
 
 
+def _restart_if_misfit(sol, prob: _Problem, model: _Model, free: np.ndarray, n_sim: int, quiet: bool):
+    """The first fit from the other starts too, where it ended far from the data.
+
+    The first pass weights the channels by the smoothing residuals, which are the data's noise
+    within a factor of about 1.5: a fit whose chi^2 per degree of freedom then exceeds RESTART_CHI2
+    has stopped in a local minimum (or the model misses something large), and the noise refinement
+    that follows would take its residuals for noise and keep it (seen: a campaign of three drops
+    whose first fit ended at chi^2 89 per degree of freedom, C_L 0.4 off everywhere, while the
+    same campaign's data a reader revision apart fitted at 1.2). The lowest cost over the starts
+    of :func:`_safe_start` is kept."""
+    dof = max(sol.fun.size - int(free.sum()), 1)
+    if 2.0 * sol.cost / dof <= RESTART_CHI2 or not getattr(prob, "others", None):
+        return sol, prob, n_sim
+    best = (sol, prob)
+    for start in prob.others:
+        p2 = _Problem(model, start, free)
+        s2 = _minimise(p2)
+        n_sim += p2.n_sim
+        if s2.cost < best[0].cost:
+            best = (s2, p2)
+    if best[1] is not prob:
+        log.log(logging.DEBUG if quiet else logging.INFO,
+                "output-error: the first fit ended at chi^2 %.3g per degree of freedom; another start "
+                "reached %.3g", 2.0 * sol.cost / dof, 2.0 * best[0].cost / dof)
+    return best[0], best[1], n_sim
+
+
 def _minimise(prob: _Problem):
     """Levenberg-Marquardt (MINPACK) when nothing is bounded, else trust-region reflective."""
     lo, hi = prob.bounds()
@@ -625,4 +655,8 @@ def _safe_start(model: _Model, theta: np.ndarray, free: np.ndarray, fix) -> _Pro
     if k:
         log.info("output-error: starting from %s (chi^2 %.3g instead of %.3g)",
                  ("", "the linear part of the start", "zero aerodynamic coefficients")[k], costs[k], costs[0])
-    return _Problem(model, candidates[k], free)
+    prob = _Problem(model, candidates[k], free)
+    # the other starts that keep the store in range, best first: where the fit from the best start
+    # ends far from the data, it is repeated from these (output_error, RESTART_CHI2)
+    prob.others = [candidates[i] for i in np.argsort(costs) if i != k and np.isfinite(costs[i])]
+    return prob
