@@ -256,15 +256,39 @@ FIXTURE_ARGS = ["--seed", "1", "--size", "640x480", "--frames", "30", "--set", "
                 "--set", "degrade.noise_percent=0", "--set", "film.png_compression=9"]
 
 
-def test_committed_fixtures_regenerate_byte_for_byte(tmp_path):
-    """fixtures/README.md's command reproduces the committed damaged film (and clean-a's truth)."""
+def _same_frames(new: dict, old: dict) -> None:
+    """Rendered frames against the committed ones: the same pixels, but for the last grey level
+    of a few (at most 1 in 10^4; their truncated files alike: undecodable, within 1 % in size).
+
+    The renderer's float maths runs in numpy's vector kernels (exp, sin, ...), whose last bit
+    depends on the CPU's instruction set (AVX-512 or AVX2 code paths); a pixel whose value
+    falls within that of a half grey level rounds the other way. Measured on an AMD EPYC (AVX2)
+    against the machine that rendered the fixtures: 1-5 pixels of 307,200 per frame, by 1."""
+    assert sorted(new) == sorted(old)
+    for name in old:
+        if not name.startswith("frame_"):
+            assert new[name] == old[name], name
+            continue
+        a = cv2.imdecode(np.frombuffer(new[name], np.uint8), cv2.IMREAD_UNCHANGED)
+        b = cv2.imdecode(np.frombuffer(old[name], np.uint8), cv2.IMREAD_UNCHANGED)
+        if b is None:
+            assert a is None and abs(len(new[name]) - len(old[name])) <= 0.01 * len(old[name]), name
+            continue
+        assert a is not None and a.shape == b.shape and a.dtype == b.dtype, name
+        diff = np.abs(a.astype(np.int64) - b)
+        assert diff.max() <= 1 and np.count_nonzero(diff) <= 1e-4 * diff.size, (name, diff.max(), np.count_nonzero(diff))
+
+
+def test_committed_fixtures_regenerate(tmp_path):
+    """fixtures/README.md's command reproduces the committed damaged film (and clean-a's truth):
+    its truth and film.toml byte for byte, its frames to the grey level (:func:`_same_frames`)."""
     from pathlib import Path
 
     from dropfilm.cli import main
     root = Path(__file__).resolve().parents[1] / "fixtures"
     assert main(["synth", str(tmp_path / "damaged"), "--scenario", "damaged", *FIXTURE_ARGS,
                  "--set", "film.color=false"]) == 0
-    assert _film_bytes(tmp_path / "damaged") == _film_bytes(root / "damaged")
+    _same_frames(_film_bytes(tmp_path / "damaged"), _film_bytes(root / "damaged"))
     # the colour films: their truth (drawing 30 colour frames at PNG level 9 would take 10 s)
     over = {"camera": {"width_px": 640, "height_px": 480}, "frames": 30, "film": {"png_compression": 9},
             "degrade": {"grain_percent": 0, "noise_percent": 0}}

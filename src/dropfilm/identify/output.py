@@ -112,6 +112,7 @@ FTOL = 1e-6
 XTOL = 1e-6
 MAX_EVALUATIONS = 60
 RESTART_CHI2 = 5.0      # a first fit beyond this chi^2 per degree of freedom is repeated from the other starts
+RESTART_PROBE_EVALUATIONS = 25   # ... each probed this long first, and fitted on only if it is then below the first
 MAX_NOISE_PASSES = 4   # refits while the per-channel noise estimates change by more than 20 %
 
 
@@ -593,11 +594,18 @@ def _restart_if_misfit(sol, prob: _Problem, model: _Model, free: np.ndarray, n_s
         return sol, prob, n_sim
     best = (sol, prob)
     for start in prob.others:
+        # a short probe first: where the model misses physics every start ends at the same misfit,
+        # and a full fit from each would only cost time (the diagnosis's baseline fits)
         p2 = _Problem(model, start, free)
-        s2 = _minimise(p2)
+        probe = _minimise(p2, max_nfev=RESTART_PROBE_EVALUATIONS)
         n_sim += p2.n_sim
-        if s2.cost < best[0].cost:
-            best = (s2, p2)
+        if not probe.cost < best[0].cost:
+            continue
+        p3 = _Problem(model, p2.theta(probe.x), free)
+        s3 = _minimise(p3)
+        n_sim += p3.n_sim
+        if s3.cost < best[0].cost:
+            best = (s3, p3)
     if best[1] is not prob:
         log.log(logging.DEBUG if quiet else logging.INFO,
                 "output-error: the first fit ended at chi^2 %.3g per degree of freedom; another start "
@@ -605,17 +613,17 @@ def _restart_if_misfit(sol, prob: _Problem, model: _Model, free: np.ndarray, n_s
     return best[0], best[1], n_sim
 
 
-def _minimise(prob: _Problem):
+def _minimise(prob: _Problem, max_nfev: int = MAX_EVALUATIONS):
     """Levenberg-Marquardt (MINPACK) when nothing is bounded, else trust-region reflective."""
     lo, hi = prob.bounds()
     x0 = np.zeros(prob.free.size)
     bounded = bool(np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)))
     if bounded:
         sol = least_squares(prob.fun, x0, jac=prob.jac, bounds=(lo, hi), method="trf", x_scale=1.0,
-                            ftol=FTOL, xtol=XTOL, gtol=1e-10, max_nfev=MAX_EVALUATIONS)
+                            ftol=FTOL, xtol=XTOL, gtol=1e-10, max_nfev=max_nfev)
     else:
         sol = least_squares(prob.fun, x0, jac=prob.jac, method="lm", x_scale=1.0,
-                            ftol=FTOL, xtol=XTOL, gtol=1e-10, max_nfev=MAX_EVALUATIONS)
+                            ftol=FTOL, xtol=XTOL, gtol=1e-10, max_nfev=max_nfev)
     sol.method_used = "trf" if bounded else "lm"
     return sol
 
