@@ -231,7 +231,7 @@ def test_decoders_run_nicer_than_the_measuring_thread(tmp_path):
 
 
 SPEED_FRAMES = 12
-SPEED_BOUND = 2.0     # extraction / plain decode loop, best of 3 (benchmarks/bench_extract.py --speed-only:
+SPEED_BOUND = 2.0     # extraction / plain decode loop, best of 3 (session 11, an AVX2 machine: 1.85-1.93x; benchmarks/bench_extract.py --speed-only:
                       # 1.10-1.29x on 40 frames; 1.43-1.65x on these 12, where the first frame's whole-frame
                       # searches weigh more; 2.0 leaves room for a loaded machine, not for a regression)
 

@@ -145,9 +145,17 @@ def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), ra
 
     levels = sorted({f for _, f in scales})
     pyramid = dict(zip(levels, search_map(edges_at, levels)))
-    found = search_map(lambda sc: match(sc[0], pyramid[sc[1]], sc[1]), scales)
+    # coarse to fine: every other scale, then the two beside the best of those (a scale's match
+    # falls off smoothly over neighbouring scales, so the best of all is beside the best of half)
+    coarse = list(range(0, len(scales), 2))
+    found = dict(zip(coarse, search_map(lambda k: match(scales[k][0], pyramid[scales[k][1]], scales[k][1]), coarse)))
+    k_best = max((k for k in coarse if found[k] is not None), key=lambda k: found[k][0], default=None)
+    if k_best is not None:
+        fine = [k for k in (k_best - 1, k_best + 1) if 0 <= k < len(scales)]
+        found.update(zip(fine, search_map(lambda k: match(scales[k][0], pyramid[scales[k][1]], scales[k][1]), fine)))
     best = (-2.0, 0.0, 0.0, 0.0)
-    for cand in found:                  # in the order of the scales, as a sequential search
+    for k in sorted(found):             # in the order of the scales, as a sequential search
+        cand = found[k]
         if cand is not None and cand[0] > best[0]:
             best = cand
     if best[0] <= 0.0:
