@@ -42,7 +42,11 @@ about half a bound to C_L's ratio, and the rest is there without them.
 
 from __future__ import annotations
 
+import multiprocessing
+import os
 import sys
+from concurrent.futures import ProcessPoolExecutor
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -55,10 +59,21 @@ from bench_reader_identify import campaign, pooled  # noqa: E402
 SEEDS = tuple(range(12))
 
 
+def _campaigns(tmp_path_factory, prefix: str, **kw) -> list[dict]:
+    """campaign() for every seed, the seeds spread over the machine's cores (each campaign is
+    independent and deterministic: the results are those of one process, in the seeds' order)."""
+    dirs = [tmp_path_factory.mktemp(f"{prefix}{s}") for s in SEEDS]
+    run = partial(campaign, width=800, height=600, frames=40, **kw)
+    workers = min(os.cpu_count() or 1, 2)
+    if workers < 2:
+        return [run(d, s) for d, s in zip(dirs, SEEDS)]
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as ex:
+        return list(ex.map(run, dirs, SEEDS))
+
+
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    return [campaign(tmp_path_factory.mktemp(f"campaign{s}"), s, width=800, height=600, frames=40)
-            for s in SEEDS]
+    return _campaigns(tmp_path_factory, "campaign")
 
 
 def test_every_frame_read_and_identification_converges(runs):
@@ -71,7 +86,7 @@ def test_every_frame_read_and_identification_converges(runs):
 
 def test_measured_levels(runs):
     p = pooled(runs)
-    assert p["cl_coloured"] <= 2.1 and p["cl_white"] <= 2.1, p        # measured 1.55 / 1.48 (12 seeds)
+    assert p["cl_coloured"] <= 2.1 and p["cl_white"] <= 2.1, p        # measured 1.53 / 1.47 (12 seeds)
     # the bounds are not vacuous: well below the coefficients' spread over the visited points
     for r in runs:
         assert r["cl_white"] < 0.5 * r["spread"]["cl"], r
@@ -91,8 +106,8 @@ def test_reported_z_theta_correlation(runs):
     assert abs(np.median(measured) - np.median(reported)) < 0.1, (np.median(measured), np.median(reported))
 
 
-@pytest.mark.xfail(strict=True, reason="C_L error 1.48x its white bound pooled over 12 seeds but 1.55x the coloured "
-                                       "one (1.38x / 1.36x over 65 seeds): README, "
+@pytest.mark.xfail(strict=True, reason="C_L error 1.47x its white bound pooled over 12 seeds but 1.53x the coloured "
+                                       "one (1.38x / 1.36x over 65 seeds; session 11, an AVX2 machine): README, "
                                        "benchmarks/bench_reader_identify.py")
 def test_cl_within_1p5_bound(runs):
     p = pooled(runs)
@@ -106,8 +121,7 @@ def test_cm_within_1p5_bound(runs):
 
 @pytest.fixture(scope="module")
 def clear_runs(tmp_path_factory):
-    return [campaign(tmp_path_factory.mktemp(f"clear{s}"), s, width=800, height=600, frames=40, cloud_cover=0.0,
-                     correlated="both") for s in SEEDS]
+    return _campaigns(tmp_path_factory, "clear", cloud_cover=0.0, correlated="both")
 
 
 def test_clear_sky_levels(runs, clear_runs):
