@@ -146,7 +146,8 @@ def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), ra
     levels = sorted({f for _, f in scales})
     pyramid = dict(zip(levels, search_map(edges_at, levels)))
     # coarse to fine: every other scale, then the two beside the best of those (a scale's match
-    # falls off smoothly over neighbouring scales, so the best of all is beside the best of half)
+    # falls off smoothly over neighbouring scales, so the best of all is taken to lie beside the best
+    # of half; on 18 rendered films every trajectory.csv came out byte-identical to the full search)
     coarse = list(range(0, len(scales), 2))
     found = dict(zip(coarse, search_map(lambda k: match(scales[k][0], pyramid[scales[k][1]], scales[k][1]), coarse)))
     k_best = max((k for k in coarse if found[k] is not None), key=lambda k: found[k][0], default=None)
