@@ -296,6 +296,7 @@ class _Problem:
         self.scale = np.array([model.params[i].scale for i in self.free])
         self._cache: dict = {}
         self.n_sim = 0
+        self.others: list[np.ndarray] = []     # other starts to retry from (_safe_start, _restart_if_misfit)
 
     def theta(self, s: np.ndarray) -> np.ndarray:
         th = self.theta0.copy()
@@ -590,7 +591,7 @@ def _restart_if_misfit(sol, prob: _Problem, model: _Model, free: np.ndarray, n_s
     same campaign's data a reader revision apart fitted at 1.2). The lowest cost over the starts
     of :func:`_safe_start` is kept."""
     dof = max(sol.fun.size - int(free.sum()), 1)
-    if 2.0 * sol.cost / dof <= RESTART_CHI2 or not getattr(prob, "others", None):
+    if 2.0 * sol.cost / dof <= RESTART_CHI2 or not prob.others:
         return sol, prob, n_sim
     best = (sol, prob)
     for start in prob.others:

@@ -93,6 +93,21 @@ def search_map(fn, items) -> list:
     return [fn(i) for i in items]
 
 
+def coarse_to_fine(fn, n: int) -> dict:
+    """``fn`` (index -> (score, ...) or None) over every other index of ``range(n)``, then over the
+    two beside the best of those (a whole-frame search's scales or angles, whose match falls off
+    smoothly over neighbouring ones: the best of all is taken to lie beside the best of half; on 18
+    rendered films every trajectory.csv came out byte-identical to the full search). Index -> result,
+    the indices evaluated only, each list on :func:`search_map`'s threads."""
+    coarse = list(range(0, n, 2))
+    found = dict(zip(coarse, search_map(fn, coarse)))
+    k_best = max((k for k in coarse if found[k] is not None), key=lambda k: found[k][0], default=None)
+    if k_best is not None:
+        fine = [k for k in (k_best - 1, k_best + 1) if 0 <= k < n]
+        found.update(zip(fine, search_map(fn, fine)))
+    return found
+
+
 def weighted_match(edges: np.ndarray, tmpl: np.ndarray):
     """A template's normalised correlation with an edge image, weighted by the edge strength under it
     (so that faint texture, sky or clouds, that happens to correlate cannot win): the best weighted
@@ -145,15 +160,7 @@ def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), ra
 
     levels = sorted({f for _, f in scales})
     pyramid = dict(zip(levels, search_map(edges_at, levels)))
-    # coarse to fine: every other scale, then the two beside the best of those (a scale's match
-    # falls off smoothly over neighbouring scales, so the best of all is taken to lie beside the best
-    # of half; on 18 rendered films every trajectory.csv came out byte-identical to the full search)
-    coarse = list(range(0, len(scales), 2))
-    found = dict(zip(coarse, search_map(lambda k: match(scales[k][0], pyramid[scales[k][1]], scales[k][1]), coarse)))
-    k_best = max((k for k in coarse if found[k] is not None), key=lambda k: found[k][0], default=None)
-    if k_best is not None:
-        fine = [k for k in (k_best - 1, k_best + 1) if 0 <= k < len(scales)]
-        found.update(zip(fine, search_map(lambda k: match(scales[k][0], pyramid[scales[k][1]], scales[k][1]), fine)))
+    found = coarse_to_fine(lambda k: match(scales[k][0], pyramid[scales[k][1]], scales[k][1]), len(scales))
     best = (-2.0, 0.0, 0.0, 0.0)
     for k in sorted(found):             # in the order of the scales, as a sequential search
         cand = found[k]

@@ -1233,15 +1233,10 @@ def search_store(gray: np.ndarray, *, length_px: float, radius_px: float, flying
         mx, loc, _ = _roundel.weighted_match(edges, tmpl)
         return mx, loc, tmpl.shape
 
-    # the angles matched in threads (OpenCV releases the GIL), taken in order: the same best as one by one;
-    # coarse to fine: every other angle of the 2 deg grid, then the two beside the best of those
+    # the angles of a 2 deg grid, coarse to fine, matched in threads (OpenCV releases the GIL) and taken
+    # in order: the same best as one by one over the angles matched
     phis = [base + d for d in np.arange(-max_theta_deg, max_theta_deg + 1e-9, 2.0)]
-    coarse = list(range(0, len(phis), 2))
-    found = dict(zip(coarse, _roundel.search_map(lambda k: match(phis[k]), coarse)))
-    k_best = max((k for k in coarse if found[k] is not None), key=lambda k: found[k][0], default=None)
-    if k_best is not None:
-        fine = [k for k in (k_best - 1, k_best + 1) if 0 <= k < len(phis)]
-        found.update(zip(fine, _roundel.search_map(lambda k: match(phis[k]), fine)))
+    found = _roundel.coarse_to_fine(lambda k: match(phis[k]), len(phis))
     best = (0.0, None)
     for phi, got in ((phis[k], found[k]) for k in sorted(found)):
         if got is None:
