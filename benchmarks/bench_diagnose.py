@@ -89,12 +89,17 @@ def main(argv=None) -> int:
             print(f"{name}: {sum(r['ok'] for r in rs)}/{len(rs)} pass; wrong effects claimed: "
                   f"{sum(bool(r['wrong']) for r in rs)}")
     # speed: one 40-frame film, all candidates
+    # (each round's candidates in worker processes, the default, against all in this process)
     sc = make_scenario("drag", 0, thetas_deg=(2.25,))
-    t0 = time.perf_counter()
-    dg = diagnose(sc.drops, fit=FIT[args.fitter])
-    dt = time.perf_counter() - t0
-    print(f"\nspeed ({args.fitter} fitter, load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores): one 40-frame film (drag concealed), all {len(dg.candidates)} candidates, "
-          f"{sum(len(r) for r in dg.rounds) + 1} fits: {dt:.1f} s (target < 30 s); selected {list(dg.selected)}")
+    times, out = {}, {}
+    for w in (None, 1):
+        t0 = time.perf_counter()
+        dg = diagnose(sc.drops, fit=FIT[args.fitter], workers=w)
+        times[w], out[w] = time.perf_counter() - t0, dg.to_json()
+    print(f"\nspeed ({args.fitter} fitter, load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores): one "
+          f"40-frame film (drag concealed), all {len(dg.candidates)} candidates, {sum(len(r) for r in dg.rounds) + 1} "
+          f"fits: {times[None]:.1f} s with the default workers (target < 30 s), {times[1]:.1f} s in one process "
+          f"({times[1] / times[None]:.2f}x); the same diagnosis: {out[None] == out[1]}; selected {list(dg.selected)}")
     return 0
 
 

@@ -109,3 +109,10 @@ def test_console_script_bad_input(tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "no such film folder" in lines[0] and "Traceback" not in proc.stderr
     assert not out.exists()
+
+
+def test_diagnose_workers_below_one(tmp_path, capsys):
+    out = tmp_path / "diagnosis.json"
+    assert main(["diagnose", str(tmp_path / "t.csv"), "-o", str(out), "--workers", "0"]) == 2
+    assert "--workers must be at least 1" in _one_error_line(capsys)
+    assert not out.exists()

@@ -56,6 +56,8 @@ pytest.importorskip("synth")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from bench_reader_identify import campaign, pooled  # noqa: E402
 
+from dropfilm.workers import init_film_worker  # noqa: E402
+
 SEEDS = tuple(range(12))
 
 
@@ -67,7 +69,8 @@ def _campaigns(tmp_path_factory, prefix: str, **kw) -> list[dict]:
     workers = min(os.cpu_count() or 1, 2)
     if workers < 2:
         return [run(d, s) for d, s in zip(dirs, SEEDS)]
-    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn")) as ex:
+    with ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=init_film_worker) as ex:
         return list(ex.map(run, dirs, SEEDS))
 
 

@@ -180,17 +180,12 @@ def _one_line(exc: BaseException) -> str:
 def _init_worker() -> None:
     """One thread per worker process: N workers use N cores, not N x (all cores).
 
-    The films are the parallel work: OpenCV's thread pool and the frame reader's
+    The films are the parallel work: OpenCV's and BLAS's thread pools and the frame reader's
     decode-ahead thread (:data:`dropfilm.frames.DECODE_AHEAD`) are turned off, so
     that workers do not compete for the cores the other workers run on.
     """
-    from dropfilm import frames
-    frames.DECODE_AHEAD = False
-    try:
-        import cv2
-        cv2.setNumThreads(1)
-    except ImportError:   # pragma: no cover - cv2 is a dependency
-        pass
+    from dropfilm.workers import init_film_worker
+    init_film_worker()
 
 
 def extract_one(job: FilmJob, out_root: str) -> FilmResult:

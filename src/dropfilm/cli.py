@@ -53,7 +53,7 @@ def _cmd_diagnose(args) -> int:
     from dropfilm.diagnose import diagnose_command
     text = diagnose_command([Path(p) for p in args.trajectories],
                             config=Path(args.config) if args.config else None,
-                            output=Path(args.output))
+                            output=Path(args.output), workers=args.workers)
     print(text)
     return 0
 
@@ -166,6 +166,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("trajectories", nargs="+", metavar="TRAJ.csv")
     p.add_argument("--config", metavar="film.toml")
     p.add_argument("-o", "--output", required=True, metavar="JSON", help="diagnosis.json to write")
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes for each round's candidate refits (default: CPU count; the result "
+                        "does not depend on it)")
     _add_common(p)
     p.set_defaults(func=_cmd_diagnose)
 

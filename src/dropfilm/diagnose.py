@@ -41,10 +41,16 @@ the number of free parameters (coefficients, initial states, effect parameters).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import logging
 import math
+import multiprocessing
+import os
+import pickle
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
@@ -55,6 +61,7 @@ from scipy import stats
 from dropfilm.aero import COEFF_NAMES
 from dropfilm.effects import Effect, catalog, ordered
 from dropfilm.errors import InputError
+from dropfilm.workers import init_single_thread
 
 log = logging.getLogger(__name__)
 
@@ -984,8 +991,36 @@ def _rms_words(rms: dict, c: str) -> str:
     return f"{rms[c] * scale:.2g} {unit}"
 
 
+# The candidates of a round are independent refits of the same model (each several seconds to a
+# minute of output-error fitting), so they run in worker processes (``spawn``: a fresh interpreter,
+# no threads or locks inherited) when there are cores for them; the results are the same as in
+# one process, bit for bit, and come back in the catalog's order.
+DIAGNOSE_WORKERS: int | None = None        # None: the CPU count
+
+
+def _pool_for(fit_fn, drops, workers: int | None, n_tasks: int):
+    """A process pool for a round's candidate refits, or None where they run in this process
+    (one worker, one task, or a fit function or data that cannot be sent to another process)."""
+    n = workers if workers is not None else (DIAGNOSE_WORKERS or os.cpu_count() or 1)
+    n = min(int(n), n_tasks)
+    if n < 2:
+        return None
+    try:
+        pickle.dumps((fit_fn, drops))
+    except (pickle.PicklingError, AttributeError, TypeError):
+        log.debug("diagnose: the fit function or the drops cannot be pickled; candidates run in this process")
+        return None
+    return ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=init_single_thread)
+
+
+def _cost_order(effect: Effect) -> int:
+    """How many fits a candidate's test makes (its starts): the longest are submitted first."""
+    return len(effect.starts) + (1 if effect.id in DATA_STARTS else 0)
+
+
 def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit: FitFunction | None = None,
-             baseline=None, max_rounds: int = 4) -> Diagnosis:
+             baseline=None, max_rounds: int = 4, workers: int | None = None) -> Diagnosis:
     """Locate the model's mismatch with the film and test the candidate effects.
 
     Parameters
@@ -998,6 +1033,8 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
         :func:`dropfilm.identify.output_error`.
     baseline : an already computed baseline fit (no effects), to save one fit.
     max_rounds : at most this many effects join the model.
+    workers : processes for each round's candidate refits (default :data:`DIAGNOSE_WORKERS`,
+        the CPU count; 1: all in this process). The result does not depend on it.
 
     Returns
     -------
@@ -1030,59 +1067,79 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
     rounds = []
     remaining = list(candidates)
     adequate_baseline = not base_mismatched
-    for rnd in range(1, max_rounds + 1):
-        if not remaining:
-            break
-        mismatched = base_mismatched if current_fit is base else inadequate_channels(current_fit, drops, noise)
-        tests = []
-        fits = {}
-        for e in remaining:
-            t, f = _test_candidate(drops, fit_fn, current_effects, current_fit, current_aicc, e, noise, rnd)
-            tests.append(t)
-            fits[e.id] = f
-            decided[e.id] = t
-        if not mismatched:
-            # nothing beyond the noise to explain: the refits are listed for the record, none significant
-            tests = [dataclasses.replace(t, significant=False) for t in tests]
-            for t in tests:
-                decided[t.id] = t
+    with contextlib.ExitStack() as stack:
+        pool, parallel = None, True
+        for rnd in range(1, max_rounds + 1):
+            if not remaining:
+                break
+            if pool is None and parallel and len(remaining) > 1:
+                pool = _pool_for(fit_fn, drops, workers, len(remaining))
+                parallel = pool is not None
+                if pool is not None:
+                    stack.enter_context(pool)
+            mismatched = base_mismatched if current_fit is base else inadequate_channels(current_fit, drops, noise)
+            args = [(drops, fit_fn, list(current_effects), current_fit, current_aicc, e, noise, rnd) for e in remaining]
+            results = None
+            if pool is not None and len(remaining) > 1:
+                order = sorted(range(len(args)), key=lambda i: -_cost_order(remaining[i]))
+                try:
+                    futures = {i: pool.submit(_test_candidate, *args[i]) for i in order}
+                    results = [futures[i].result() for i in range(len(args))]
+                except BrokenProcessPool as exc:
+                    # e.g. a script without the ``if __name__ == "__main__":`` guard that ``spawn`` needs
+                    log.warning("diagnose: the worker processes failed (%s); the candidates are refitted in "
+                                "this process", exc)
+                    pool, parallel = None, False
+            if results is None:
+                results = [_test_candidate(*a) for a in args]
+            tests = []
+            fits = {}
+            for e, (t, f) in zip(remaining, results):
+                tests.append(t)
+                fits[e.id] = f
+                decided[e.id] = t
+            if not mismatched:
+                # nothing beyond the noise to explain: the refits are listed for the record, none significant
+                tests = [dataclasses.replace(t, significant=False) for t in tests]
+                for t in tests:
+                    decided[t.id] = t
+                rounds.append(tuple(tests))
+                break
             rounds.append(tuple(tests))
-            break
-        rounds.append(tuple(tests))
-        # Significant by the criteria, confounded or not: the best one joins the working model.
-        strong = [t for t in tests if t.delta_aicc < DELTA_AICC and t.z > Z_MIN and fits[t.id] is not None]
-        if not strong:
-            break
-        best = min(strong, key=lambda t: t.delta_aicc)
-        # Rivals: other significant candidates that explain the same mismatch about as well
-        # (delta AICc within RIVAL_AICC of the best): the data cannot say which of them it is.
-        rivals = [t for t in strong if t.id != best.id and t.delta_aicc - best.delta_aicc < RIVAL_AICC]
-        eff = next(e for e in remaining if e.id == best.id)
-        current_effects.append(eff)
-        current_fit, current_aicc = fits[best.id], best.aicc
-        # Later rounds retest only the candidates this round supported at all
-        # (delta AICc < 0): one that cannot beat its own penalty alone is not
-        # expected to once another effect has taken up part of the residual,
-        # and each refit costs a full output-error fit.
-        supported = {t.id for t in tests if math.isfinite(t.delta_aicc) and t.delta_aicc < 0}
-        remaining = [e for e in remaining if e.id != best.id and e.id in supported]
-        for t in rivals:
-            confounded.append({"ids": [best.id, t.id], "text": (
-                f"{best.id} and {t.id} explain the same mismatch about equally well (delta AICc "
-                f"{best.delta_aicc:.1f} and {t.delta_aicc:.1f}): these data cannot tell them apart. "
-                f"{_separating(best.id)} or {_separating(t.id)[:1].lower()}{_separating(t.id)[1:]} would.")})
-            if t.confounded_with:
-                confounded.append(_confounded_group(t, "would improve the fit"))
-        if best.confounded_with:
-            ids = [best.id] + list(dict.fromkeys(_partner_label(p) for _, p, _ in best.confounded_with))
-            pairs = ", ".join(f"{a} with {b} (r = {r:+.3f})" for a, b, r in best.confounded_with)
-            confounded.append({"ids": ids, "text": (
-                f"{best.id} improves the fit (delta AICc = {best.delta_aicc:.1f}) but its parameters are "
-                f"correlated with what the model already fits: {pairs}; these data cannot tell them apart. "
-                f"{SEPARATING_MEASUREMENT.get(best.id, 'An independent measurement')[:1].upper()}"
-                f"{SEPARATING_MEASUREMENT.get(best.id, 'an independent measurement')[1:]} would separate them.")})
-        elif not rivals:
-            selected.append(best.id)
+            # Significant by the criteria, confounded or not: the best one joins the working model.
+            strong = [t for t in tests if t.delta_aicc < DELTA_AICC and t.z > Z_MIN and fits[t.id] is not None]
+            if not strong:
+                break
+            best = min(strong, key=lambda t: t.delta_aicc)
+            # Rivals: other significant candidates that explain the same mismatch about as well
+            # (delta AICc within RIVAL_AICC of the best): the data cannot say which of them it is.
+            rivals = [t for t in strong if t.id != best.id and t.delta_aicc - best.delta_aicc < RIVAL_AICC]
+            eff = next(e for e in remaining if e.id == best.id)
+            current_effects.append(eff)
+            current_fit, current_aicc = fits[best.id], best.aicc
+            # Later rounds retest only the candidates this round supported at all
+            # (delta AICc < 0): one that cannot beat its own penalty alone is not
+            # expected to once another effect has taken up part of the residual,
+            # and each refit costs a full output-error fit.
+            supported = {t.id for t in tests if math.isfinite(t.delta_aicc) and t.delta_aicc < 0}
+            remaining = [e for e in remaining if e.id != best.id and e.id in supported]
+            for t in rivals:
+                confounded.append({"ids": [best.id, t.id], "text": (
+                    f"{best.id} and {t.id} explain the same mismatch about equally well (delta AICc "
+                    f"{best.delta_aicc:.1f} and {t.delta_aicc:.1f}): these data cannot tell them apart. "
+                    f"{_separating(best.id)} or {_separating(t.id)[:1].lower()}{_separating(t.id)[1:]} would.")})
+                if t.confounded_with:
+                    confounded.append(_confounded_group(t, "would improve the fit"))
+            if best.confounded_with:
+                ids = [best.id] + list(dict.fromkeys(_partner_label(p) for _, p, _ in best.confounded_with))
+                pairs = ", ".join(f"{a} with {b} (r = {r:+.3f})" for a, b, r in best.confounded_with)
+                confounded.append({"ids": ids, "text": (
+                    f"{best.id} improves the fit (delta AICc = {best.delta_aicc:.1f}) but its parameters are "
+                    f"correlated with what the model already fits: {pairs}; these data cannot tell them apart. "
+                    f"{SEPARATING_MEASUREMENT.get(best.id, 'An independent measurement')[:1].upper()}"
+                    f"{SEPARATING_MEASUREMENT.get(best.id, 'an independent measurement')[1:]} would separate them.")})
+            elif not rivals:
+                selected.append(best.id)
     # Candidates never significant but confounded in their own test (the round in which
     # they improved the fit most): report the group too.
     strongest: dict[str, CandidateTest] = {}
@@ -1175,12 +1232,15 @@ def _finding(base_res, final_res, decided, selected, confounded, base_rms, final
     return " ".join(parts)
 
 
-def diagnose_command(trajectories: Sequence[Path], *, config: Path | None = None, output: Path) -> str:
-    """`dropfilm diagnose TRAJ.csv [...] -o diagnosis.json`: returns the text to print."""
+def diagnose_command(trajectories: Sequence[Path], *, config: Path | None = None, output: Path,
+                     workers: int | None = None) -> str:
+    """`dropfilm diagnose TRAJ.csv [...] -o diagnosis.json [--workers N]`: returns the text to print."""
     from dropfilm.identify import load_drops
     from dropfilm.trajectory import atomic_write_text
+    if workers is not None and workers < 1:
+        raise InputError(f"--workers must be at least 1, got {workers}")
     drops = load_drops(trajectories, config=config)
-    result = diagnose(drops)
+    result = diagnose(drops, workers=workers)
     output = Path(output)
     atomic_write_text(output, result.to_json())
     lines = [f"wrote {output}", result.finding]

@@ -507,7 +507,10 @@ def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start
     for passes in range(1, MAX_NOISE_PASSES + 1):
         sol = _minimise(prob)
         n_sim += prob.n_sim
-        if passes == 1:
+        if passes == 1 and start is None:
+            # (a cold start only: a start given is a fit already made, e.g. the diagnosis's refits of
+            # its working model with an effect added, whose misfit is the effect's and whose other
+            # starts it tries itself)
             sol, prob, n_sim = _restart_if_misfit(sol, prob, model, free, n_sim, quiet)
         theta = prob.theta(sol.x)
         if kept is not None and not np.isfinite(_start_cost(model, theta)):
@@ -589,7 +592,10 @@ def _restart_if_misfit(sol, prob: _Problem, model: _Model, free: np.ndarray, n_s
     that follows would take its residuals for noise and keep it (seen: a campaign of three drops
     whose first fit ended at chi^2 89 per degree of freedom, C_L 0.4 off everywhere, while the
     same campaign's data a reader revision apart fitted at 1.2). The lowest cost over the starts
-    of :func:`_safe_start` is kept."""
+    of :func:`_safe_start` is kept. Only for a cold start (``output_error(start=None)``): the
+    diagnosis refits its working model from its own fit, and there every refit of a candidate
+    that does not explain the misfit would probe every start (a 40-frame film's diagnosis took
+    151 s instead of 66 s on a 2-core machine)."""
     dof = max(sol.fun.size - int(free.sum()), 1)
     if 2.0 * sol.cost / dof <= RESTART_CHI2 or not prob.others:
         return sol, prob, n_sim
