@@ -95,3 +95,24 @@ def test_a_worker_runs_one_thread_per_library():
                              initializer=init_single_thread) as pool:
         counts = pool.submit(_counts_after_imports).result()
     assert counts and all(n == 1 for n in counts.values()), counts
+
+
+def _pool_inside_a_worker():
+    from dropfilm.diagnose import _pool_for
+    from dropfilm.identify import output_error
+    return _pool_for(output_error, [], None, 6) is None
+
+
+def test_a_worker_starts_no_pool_of_its_own():
+    # a diagnosis run inside a one-core worker (a batch of campaigns, say) refits in that worker
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    from dropfilm.diagnose import _pool_for
+    from dropfilm.workers import init_single_thread
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=init_single_thread) as pool:
+        assert pool.submit(_pool_inside_a_worker).result()
+    here = _pool_for(output_error, [], 2, 6)             # and outside one, two workers make a pool
+    assert here is not None
+    here.shutdown()

@@ -61,6 +61,7 @@ from scipy import stats
 from dropfilm.aero import COEFF_NAMES
 from dropfilm.effects import Effect, catalog, ordered
 from dropfilm.errors import InputError
+from dropfilm import workers as worker_state
 from dropfilm.workers import init_single_thread
 
 log = logging.getLogger(__name__)
@@ -1000,9 +1001,11 @@ DIAGNOSE_WORKERS: int | None = None        # None: the CPU count
 
 def _pool_for(fit_fn, drops, workers: int | None, n_tasks: int):
     """A process pool for a round's candidate refits, or None where they run in this process
-    (one worker, one task, or a fit function or data that cannot be sent to another process)."""
-    n = workers if workers is not None else (DIAGNOSE_WORKERS or os.cpu_count() or 1)
-    n = min(int(n), n_tasks)
+    (one worker, one task, a fit function or data that cannot be sent to another process, or this
+    process itself a one-core worker of a pool: :data:`dropfilm.workers.IN_WORKER`)."""
+    if workers is None:
+        workers = 1 if worker_state.IN_WORKER else (DIAGNOSE_WORKERS or os.cpu_count() or 1)
+    n = min(int(workers), n_tasks)
     if n < 2:
         return None
     try:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import os
 
 _LIMITS = None     # threadpoolctl's handle: the limits hold for the worker's life
+IN_WORKER = False  # this process is a one-core worker: it starts no pools of its own (dropfilm.diagnose)
 THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
@@ -23,7 +24,8 @@ def init_single_thread() -> None:
     The environment variables hold for the libraries not loaded yet; threadpoolctl limits
     those already loaded (it sees only those), so the BLAS users are imported first.
     """
-    global _LIMITS
+    global _LIMITS, IN_WORKER
+    IN_WORKER = True
     for name in THREAD_VARIABLES:
         os.environ[name] = "1"
     import numpy  # noqa: F401
