@@ -47,6 +47,7 @@ import numpy as np
 
 from dropfilm.locate import store as store_mod
 from dropfilm.locate.colour import store_region
+from dropfilm.locate.edges import median
 
 BG_FRAMES = 5            # frames either side whose sky is looked up (3, 5, 8 measured: README)
 BG_MARGIN_BLURS = 3.0    # a look is taken only this many blurs (plus BG_MARGIN_PX) outside that frame's store
@@ -265,7 +266,7 @@ class SkyBackground:
         cnt = fin.sum(axis=0)
         mean = np.where(fin, A, 0.0).sum(axis=0) / np.maximum(cnt, 1)
         dev = np.abs(A - mean[None])
-        scale = 1.4826 * float(np.median(dev[fin]))
+        scale = 1.4826 * float(median(dev[fin]))
         use = fin & (dev <= BG_REJECT * max(scale, 1e-6))
         cnt = use.sum(axis=0)
         bg = np.where(cnt > 0, np.sum(np.where(use, A, 0.0), axis=0) / np.maximum(cnt, 1), np.nan)

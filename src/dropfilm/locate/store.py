@@ -41,7 +41,7 @@ import cv2
 import numpy as np
 from scipy.special import ndtr
 
-from dropfilm.locate.edges import EdgeFit, column_profiles, fit_edges_shared_shape, fit_erf_edges, robust_line
+from dropfilm.locate.edges import EdgeFit, column_profiles, fit_edges_shared_shape, fit_erf_edges, median, robust_line
 from dropfilm.locate import roundel as _roundel
 from dropfilm.locate.uncertainty import integrated_time, residual_acf, sandwich_variance
 
@@ -143,7 +143,7 @@ def _silhouette_edges(gray, cols, centre_rows, sides, search: int, out: int = 6,
     for sd in (-1.0, 1.0):
         m = (sides == sd) & fit.ok
         if np.count_nonzero(m) >= 10:
-            ramp[sides == sd] = np.median(fit.ramp[m])
+            ramp[sides == sd] = median(fit.ramp[m])
     # the sky is not flat across the edge where a cloud is behind it: its slope, measured beyond the
     # window, is taken out of the profile (the blurred sky-side ramp about the fitted edge; the edge's
     # error of at most a tenth of a pixel moves that ramp by a second-order amount, so once is enough)
@@ -197,7 +197,7 @@ def _sky_gradient(gray, cols, first, lo, below, search: int, sides, contrast) ->
     g = np.sum(pc * vc, axis=1) / np.sum(pc * pc, axis=1)
     rms = np.sqrt(np.mean((vc - g[:, None] * pc) ** 2, axis=1))
     noise = np.median(np.abs(np.diff(vals, axis=1)), axis=1) / (0.6745 * np.sqrt(2.0))
-    ref = float(np.median(noise[inside])) if np.any(inside) else 0.0
+    ref = float(median(noise[inside])) if np.any(inside) else 0.0
     good = inside & np.isfinite(contrast) & (rms < np.maximum(2.0 * ref, 0.02 * np.abs(contrast)))
     out = np.zeros(len(g))
     h = SKY_SMOOTH // 2
@@ -310,13 +310,13 @@ def cylinder_width(widths: np.ndarray, tol: float, expected: float, min_count: i
     left = np.searchsorted(w, w - tol, side="left")
     right = np.searchsorted(w, w + tol, side="right")
     count = right - left
-    best, best_score = float(np.median(w)), -1.0
+    best, best_score = float(median(w)), -1.0
     taken = np.zeros(len(w), bool)
     for i in np.argsort(-count, kind="stable"):
         if taken[i] or count[i] < min_count:
             continue
         members = w[left[i]:right[i]]
-        c = float(np.median(members))
+        c = float(median(members))
         taken[left[i]:right[i]] = True
         prior = np.exp(-0.5 * ((c - expected) / (0.1 * expected)) ** 2) if np.isfinite(expected) else 1.0
         score = count[i] * prior
@@ -365,7 +365,7 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
         return ax
     lt, lb, cyl, m, var_m, uref, e, axis_pose, edge_rho, edge_tau, _, _ = ax
     phi, radius = axis_pose.phi_deg, axis_pose.radius
-    blur = float(np.median(np.concatenate([f_t.s[cyl], f_b.s[cyl]])))
+    blur = float(median(np.concatenate([f_t.s[cyl], f_b.s[cyl]])))
     half_cap = max(half, int(np.ceil(3 * blur)))
     s_tail0, s_nose0 = 0.0, pose.length
     if coarse_ends:
@@ -385,7 +385,7 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
     var_across = 0.25 * (lt.cov[0, 0] + lb.cov[0, 0]) + du * du * var_m
     cov_across_phi = _across_phi_cov(du, var_m, m, e)
     sigma_tail = float(np.sqrt(0.5 * (sig_st**2 + var_across)))
-    snr = float(np.median(np.abs(np.concatenate([f_t.contrast[cyl], f_b.contrast[cyl]]))
+    snr = float(median(np.abs(np.concatenate([f_t.contrast[cyl], f_b.contrast[cyl]]))
                           / np.maximum(np.concatenate([f_t.noise[cyl], f_b.noise[cyl]]), 1e-6)))
     n_pts = int(np.count_nonzero(lt.inliers) + np.count_nonzero(lb.inliers))
     expected = 2.0 * max(abs(e[0]) * (L - a_t - a_n), 1.0) / step
@@ -420,14 +420,14 @@ def _axis_from_edges(top, bottom, pose: StorePose, flying_left: bool, step: int,
     # store still hangs under the pylon, the top edge's background is the pylon, of nearly the
     # store's colour (in a colour projection that separates the store from the sky, nearly its level)
     ct, cb = np.abs(f_t.contrast), np.abs(f_b.contrast)
-    ref = max(float(np.median(ct[both])), float(np.median(cb[both])))
+    ref = max(float(median(ct[both])), float(median(cb[both])))
     both &= (ct >= MIN_EDGE_CONTRAST * ref) & (cb >= MIN_EDGE_CONTRAST * ref)
     if np.count_nonzero(both) < 20:
         return StoreFailure("no-store")
     width = v_b - v_t
     # the cylinder: columns whose width is the cylinder's (caps are narrower; where the store
     # still touches the pylon the top edge found is a shading step inside the body)
-    tol = max(0.35, 4.0 * float(np.median(np.hypot(f_t.sigma_x0[both], f_b.sigma_x0[both]))))
+    tol = max(0.35, 4.0 * float(median(np.hypot(f_t.sigma_x0[both], f_b.sigma_x0[both]))))
     wm = cylinder_width(width[both], tol, 2.0 * pose.radius / abs(pose.e[0]))
     cyl = both & (np.abs(width - wm) < tol)
     if np.count_nonzero(cyl) < 15:
@@ -447,9 +447,9 @@ def _axis_from_edges(top, bottom, pose: StorePose, flying_left: bool, step: int,
         clean = cyl & ~near
         if np.count_nonzero(clean) >= MIN_CLEAN_COLUMNS:
             cyl = clean
-        ref_b = float(np.median(cb[cyl]))
+        ref_b = float(median(cb[cyl]))
         cyl_b = cyl | (span & ok_b & (cb >= MIN_EDGE_CONTRAST * ref_b)
-                       & (np.sign(f_b.contrast) == np.sign(np.median(f_b.contrast[cyl]))))
+                       & (np.sign(f_b.contrast) == np.sign(median(f_b.contrast[cyl]))))
     lt = robust_line(u_t[cyl], v_t[cyl], f_t.sigma_x0[cyl])
     lb = robust_line(u_b[cyl_b], v_b[cyl_b], f_b.sigma_x0[cyl_b])
     if lt is None or lb is None:
@@ -824,7 +824,7 @@ def _coarse_end(gray, pose: StorePose, s_end: float, direction: float, span: flo
     if direction < 0:
         prof, s = prof[::-1], s[::-1]               # from inside the body outward
     k = max(3, len(prof) // 8)
-    body, sky = float(np.median(prof[:k])), float(np.median(prof[-k:]))
+    body, sky = float(median(prof[:k])), float(median(prof[-k:]))
     if abs(body - sky) < 1e-3 or len(prof) < 2 * STEP_HALF_PX + 2:
         return s_end
     c = np.concatenate([[0.0], np.cumsum(prof)])
@@ -1081,7 +1081,6 @@ def _fit_cap(lines: CapLines, a_guess: float, fixed_a: bool = False, out: dict |
     A = np.stack([np.ones_like(g), direction * (g - 1.0)], axis=1)
     if fixed_a:
         A = A[:, :1]
-    from dropfilm.locate.edges import median      # np.median's value without its overhead
     sig2 = sig**2
     w = ok / sig2
     corr = np.zeros_like(g)
