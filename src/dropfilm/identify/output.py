@@ -594,8 +594,9 @@ def _restart_if_misfit(sol, prob: _Problem, model: _Model, free: np.ndarray, n_s
     same campaign's data a reader revision apart fitted at 1.2). The lowest cost over the starts
     of :func:`_safe_start` is kept. Only for a cold start (``output_error(start=None)``): the
     diagnosis refits its working model from its own fit, and there every refit of a candidate
-    that does not explain the misfit would probe every start (a 40-frame film's diagnosis took
-    151 s instead of 66 s on a 2-core machine)."""
+    that does not explain the misfit would probe every start (a 40-frame film's diagnosis, in one
+    process on a 2-core machine: 151 s with the restart in every refit, 83 s with it for the
+    baseline only)."""
     dof = max(sol.fun.size - int(free.sum()), 1)
     if 2.0 * sol.cost / dof <= RESTART_CHI2 or not prob.others:
         return sol, prob, n_sim
