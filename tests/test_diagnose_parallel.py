@@ -116,3 +116,31 @@ def test_a_worker_starts_no_pool_of_its_own():
     here = _pool_for(output_error, [], 2, 6)             # and outside one, two workers make a pool
     assert here is not None
     here.shutdown()
+
+
+_LOGGING_SCRIPT = """
+import logging, multiprocessing, sys
+from concurrent.futures import ProcessPoolExecutor
+from dropfilm.workers import init_single_thread, log_setup
+
+def warn():
+    logging.getLogger("dropfilm.test").warning("from the worker")
+
+if __name__ == "__main__":
+    logging.basicConfig(level=int(sys.argv[1]), format="dropfilm: %(levelname)s: %(message)s", stream=sys.stderr)
+    with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=init_single_thread,
+                             initargs=(log_setup(),)) as pool:
+        pool.submit(warn).result()
+"""
+
+
+@pytest.mark.parametrize("level", [30, 40])
+def test_a_workers_warnings_read_as_the_command_lines(tmp_path, level):
+    # the command line's format on stderr, and --quiet (ERROR) silences the workers too
+    import subprocess
+    script = tmp_path / "warn.py"
+    script.write_text(_LOGGING_SCRIPT)
+    proc = subprocess.run([sys.executable, str(script), str(level)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert lines == (["dropfilm: WARNING: from the worker"] if level == 30 else []), proc.stderr

@@ -11,21 +11,38 @@ with one BLAS thread as with two (13.4 s) but half the CPU time (13.4 s against
 
 from __future__ import annotations
 
+import logging
 import os
+import sys
 
 _LIMITS = None     # threadpoolctl's handle: the limits hold for the worker's life
 IN_WORKER = False  # this process is a one-core worker: it starts no pools of its own (dropfilm.diagnose)
 THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 
 
-def init_single_thread() -> None:
+def log_setup() -> tuple | None:
+    """This process's logging (the root logger's level and its stderr handler's format), to pass
+    to :func:`init_single_thread` so that a worker's warnings read as the command line's do and
+    ``--quiet`` silences them too; None where no plain stream handler is configured."""
+    root = logging.getLogger()
+    for h in root.handlers:
+        if type(h) is logging.StreamHandler and h.stream in (sys.stderr, sys.__stderr__) \
+                and type(h.formatter) is logging.Formatter:
+            return root.level, h.formatter._fmt
+    return None
+
+
+def init_single_thread(log: tuple | None = None) -> None:
     """A pool initializer: BLAS and OpenCV on one thread in this (worker) process.
 
     The environment variables hold for the libraries not loaded yet; threadpoolctl limits
-    those already loaded (it sees only those), so the BLAS users are imported first.
+    those already loaded (it sees only those), so the BLAS users are imported first. ``log``:
+    the parent's :func:`log_setup`, repeated here (a ``spawn`` worker starts unconfigured).
     """
     global _LIMITS, IN_WORKER
     IN_WORKER = True
+    if log is not None:
+        logging.basicConfig(level=log[0], format=log[1], stream=sys.stderr)
     for name in THREAD_VARIABLES:
         os.environ[name] = "1"
     import numpy  # noqa: F401
