@@ -1022,6 +1022,23 @@ def _cost_order(effect: Effect) -> int:
     return len(effect.starts) + (1 if effect.id in DATA_STARTS else 0)
 
 
+def _refit_candidates(pool, args: list, effects: list) -> tuple[list, object]:
+    """``_test_candidate(*a)`` for each of a round's ``args``, in order: in ``pool``'s workers (the
+    candidates with the most starts submitted first) when there are two or more, else here.
+    Returns the results and the pool to use next (None once its workers have failed)."""
+    if pool is not None and len(args) > 1:
+        order = sorted(range(len(args)), key=lambda i: -_cost_order(effects[i]))
+        try:
+            futures = {i: pool.submit(_test_candidate, *args[i]) for i in order}
+            return [futures[i].result() for i in range(len(args))], pool
+        except BrokenProcessPool as exc:
+            # e.g. a script without the ``if __name__ == "__main__":`` guard that ``spawn`` needs
+            log.warning("diagnose: the worker processes failed (%s); the candidates are refitted in "
+                        "this process", exc)
+            pool = None
+    return [_test_candidate(*a) for a in args], pool
+
+
 def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit: FitFunction | None = None,
              baseline=None, max_rounds: int = 4, workers: int | None = None) -> Diagnosis:
     """Locate the model's mismatch with the film and test the candidate effects.
@@ -1070,31 +1087,14 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
     rounds = []
     remaining = list(candidates)
     adequate_baseline = not base_mismatched
-    with contextlib.ExitStack() as stack:
-        pool, parallel = None, True
+    pool = _pool_for(fit_fn, drops, workers, len(remaining))     # the rounds after the first retest fewer
+    with pool if pool is not None else contextlib.nullcontext():
         for rnd in range(1, max_rounds + 1):
             if not remaining:
                 break
-            if pool is None and parallel and len(remaining) > 1:
-                pool = _pool_for(fit_fn, drops, workers, len(remaining))
-                parallel = pool is not None
-                if pool is not None:
-                    stack.enter_context(pool)
             mismatched = base_mismatched if current_fit is base else inadequate_channels(current_fit, drops, noise)
             args = [(drops, fit_fn, list(current_effects), current_fit, current_aicc, e, noise, rnd) for e in remaining]
-            results = None
-            if pool is not None and len(remaining) > 1:
-                order = sorted(range(len(args)), key=lambda i: -_cost_order(remaining[i]))
-                try:
-                    futures = {i: pool.submit(_test_candidate, *args[i]) for i in order}
-                    results = [futures[i].result() for i in range(len(args))]
-                except BrokenProcessPool as exc:
-                    # e.g. a script without the ``if __name__ == "__main__":`` guard that ``spawn`` needs
-                    log.warning("diagnose: the worker processes failed (%s); the candidates are refitted in "
-                                "this process", exc)
-                    pool, parallel = None, False
-            if results is None:
-                results = [_test_candidate(*a) for a in args]
+            results, pool = _refit_candidates(pool, args, remaining)
             tests = []
             fits = {}
             for e, (t, f) in zip(remaining, results):
