@@ -89,3 +89,47 @@ def test_singular_margin_gives_up_on_a_folding_model():
     b = simulate(STORE, FLIGHT, [SEED_TRUTH], InitialState(theta_deg=2.0), t)
     for f in FIELDS:
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+
+
+def test_a_term_declared_alpha_dot_free_is_evaluated_once_with_the_same_motion():
+    """A term that declares ``alpha_dot_free`` is not re-evaluated at the root (drag, the flow
+    field: a fit calls the right-hand side ~10^5 times); the motion is the undeclared term's to
+    the bit, and the catalog's declared terms do not depend on alpha-dot."""
+    from dropfilm.config import Film, FilmConfig
+    from dropfilm.dynamics import AeroInput
+    from dropfilm.effects import catalog
+
+    t = np.arange(40) / 64.0
+    calls = {"n": 0}
+
+    def lift(s):
+        calls["n"] += 1
+        return 0.02 * np.exp(-s.separation_m / 0.5), 0.01, -0.002
+
+    def declared(s):
+        return lift(s)
+    declared.alpha_dot_free = True
+    a = simulate(STORE, FLIGHT, [SEED_TRUTH, lift], InitialState(theta_deg=2.0), t, rtol=1e-6, atol=1e-6,
+                 method="RK45")
+    n_plain, calls["n"] = calls["n"], 0
+    b = simulate(STORE, FLIGHT, [SEED_TRUTH, declared], InitialState(theta_deg=2.0), t, rtol=1e-6, atol=1e-6,
+                 method="RK45")
+    for f in FIELDS:
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
+    assert calls["n"] < 0.6 * n_plain, (calls["n"], n_plain)
+    # the catalog's declarations hold: the same state at two alpha-dots gives the same coefficients
+    cfg = FilmConfig(store=STORE, flight=FLIGHT, film=Film(frame_rate_hz=64.0, release_frame=1,
+                                                           flight_direction="right", roundel_diameter_m=0.6))
+    P = 3
+    st = {k: np.linspace(0.1, 0.3, P) for k in AeroInput.__dataclass_fields__}
+    declared_terms = 0
+    for eff in catalog(cfg).values():
+        p = np.tile(np.array(eff.guess, float), (P, 1)) + 0.1
+        for term in eff.terms(p):
+            if getattr(term, "alpha_dot_free", False):
+                declared_terms += 1
+                lo = term(AeroInput(**{**st, "alpha_dot": np.full(P, -2.0)}))
+                hi = term(AeroInput(**{**st, "alpha_dot": np.full(P, 3.0)}))
+                for x, y in zip(lo, hi):
+                    np.testing.assert_array_equal(np.broadcast_to(x, (P,)), np.broadcast_to(y, (P,)))
+    assert declared_terms >= 2

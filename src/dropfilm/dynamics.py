@@ -140,6 +140,12 @@ class _Rhs:
         # the polynomials' coefficients, index first: (6,) / (7,) or (6, P) / (7, P)
         self.pcl = sum(np.asarray(t.cl, float).T for t in poly) if poly else None
         self.pcm = sum(np.asarray(t.cm, float).T for t in poly) if poly else None
+        # (their rows, taken once: indexing them anew at every evaluation is a cost of its own)
+        self._cl = tuple(self.pcl) if poly else None
+        self._cm = tuple(self.pcm) if poly else None
+        # terms that declare C_L independent of alpha-dot (``alpha_dot_free``: drag, the flow field) are
+        # evaluated once per solve; for any other the solve checks, by evaluating them at the root
+        self._others_ad_free = all(getattr(t, "alpha_dot_free", False) for t in self.others)
         self.margin = None              # set by simulate (singular_margin) for the integration only
 
     # ------------------------------------------------------------ coefficients
@@ -163,13 +169,13 @@ class _Rhs:
 
     def _poly_cl(self, a, ad):
         """Polynomial C_L (Eq. 9) at alpha a (deg) and alpha-dot ad (as PolynomialAero.cl_of)."""
-        c = self.pcl
+        c = self._cl
         a2, ad2 = a * a, ad * ad
         return c[0] + a * (c[1] + c[3] * a2) + ad * (c[2] + c[4] * ad2 + c[5] * a2)
 
     def _poly_cm(self, a, ad):
         """Polynomial C_M (Eq. 11) (as PolynomialAero.cm_of)."""
-        c = self.pcm
+        c = self._cm
         a2, ad2 = a * a, ad * ad
         return c[0] + a * (c[1] + c[3] * a2 + c[6] * ad2) + ad * (c[2] + c[4] * ad2 + c[5] * a2)
 
@@ -205,30 +211,36 @@ class _Rhs:
         """
         poly = self.pcl is not None
         ad0 = base
-        ocl0, ocd, ocm = self._others(st, ad0) if st is not None else (0.0, 0.0, 0.0)
+        others = st is not None
+        ocl0, ocd, ocm = self._others(st, ad0) if others else (0.0, 0.0, 0.0)
+        # (the arithmetic is written out so that each step is one array operation: this runs some 10^5
+        # times a fit on ~20-member arrays, where each operation's call overhead is the cost; the
+        # results are those of the plain expressions, operation for operation)
         if poly:
-            c = self.pcl
+            c = self._cl
             a2 = a * a
             # f(ad) = B + K1 ad + K3 ad^3
-            B = k * (c[0] + a * (c[1] + c[3] * a2) + ocl0) - base
+            lin = c[0] + a * (c[1] + c[3] * a2)
+            B = k * (lin + ocl0 if others else lin) - base
             K1 = K1_raw = 1.0 + k * (c[2] + c[5] * a2)
             K3 = k * c[4]
-            if (np.abs(K1) < 1e-3).any():
+            K3x3 = 3.0 * K3
+            if not np.abs(K1).min() >= 1e-3:          # (NaN too: as np.any(|K1| < 1e-3) then does nothing)
                 K1 = np.where(np.abs(K1) < 1e-3, 1.0, K1)
             ad = -B / K1
             for _ in range(30):
                 ad2 = ad * ad
-                slope = K1 + 3.0 * K3 * ad2
-                if (np.abs(slope) < 1e-3).any():
+                slope = K1 + K3x3 * ad2
+                if not np.abs(slope).min() >= 1e-3:
                     slope = np.where(np.abs(slope) < 1e-3, 1.0, slope)
                 step = (B + ad * (K1 + K3 * ad2)) / slope
                 ad = ad - step
-                if (np.abs(step) < 1e-11).all():
+                if np.abs(step).max() < 1e-11:
                     break
         else:
             ad = base - k * ocl0          # f is linear
         o_slope = 0.0
-        if st is not None:
+        if others and not self._others_ad_free:
             ocl, ocd, ocm = self._others(st, ad)
             shape = np.shape(ad)
             if not np.array_equal(np.broadcast_to(ocl, shape), np.broadcast_to(ocl0, shape), equal_nan=True):
@@ -239,7 +251,7 @@ class _Rhs:
                         sec = (ocl - ocl_prev) / (ad - ad_prev)
                     o_slope = np.where(np.isfinite(sec) & (ad != ad_prev), sec, o_slope)
                     if poly:
-                        c = self.pcl
+                        c = self._cl
                         pcl = self._poly_cl(a, ad)
                         pd = c[2] + 3.0 * c[4] * ad * ad + c[5] * a * a
                     else:
@@ -255,11 +267,13 @@ class _Rhs:
             ocl0 = ocl
         cl, cd, cm = ocl0, ocd, ocm
         if poly:
-            cl = cl + self._poly_cl(a, ad)
-            cm = cm + self._poly_cm(a, ad)
+            cl = cl + self._poly_cl(a, ad) if others else self._poly_cl(a, ad)
+            cm = cm + self._poly_cm(a, ad) if others else self._poly_cm(a, ad)
         if self.margin is not None:
             # f'(ad) at the root (the other terms' part from their secant slope)
-            fp = (K1_raw + 3.0 * K3 * ad * ad if poly else 1.0) + k * o_slope
+            fp = (K1_raw + K3x3 * ad * ad if poly else 1.0)
+            if others:
+                fp = fp + k * o_slope
             if not np.all(fp > self.margin):
                 raise SingularAlphaDot(
                     f"the implicit alpha-dot equation became singular (f' = 1 + k dC_L/d(alpha-dot) = "
@@ -286,6 +300,29 @@ class _Rhs:
         dq = (-0.5 * self.rho * self.S * self.l / self.I) * V2 * cm  # Eq. 5c
         return du, dw, dq, ad, cl, cd, cm
 
+    def _accelerations(self, t: float, y):
+        """du, dw, dq for states y (6, P) at the time t (a float): :meth:`derived`'s, the integrator's
+        share of it (the coefficients not broadcast; a C_D of none left out of the sums)."""
+        x, z, u, w, theta, q = y
+        V2 = u * u + w * w
+        V = np.sqrt(V2)
+        gamma = np.arctan2(w, u)
+        a = np.degrees(gamma - theta)
+        st = self._input(np.full(u.shape, t), x, z, u, w, theta, q, V, gamma, a) if self.others else None
+        k = (0.5 * self.rho * self.S / self.m) * V
+        base = self.g * u / V2 - q
+        _, cl, cd, cm = self.solve(base, k, a, st)
+        kV = k * V
+        sg, cg = w / V, u / V
+        if type(cd) is float and cd == 0.0:
+            du = kV * (cl * sg)
+            dw = self.g - kV * (cl * cg)
+        else:
+            du = kV * (cl * sg - cd * cg)
+            dw = self.g - kV * (cl * cg + cd * sg)
+        dq = (-0.5 * self.rho * self.S * self.l / self.I) * V2 * cm
+        return du, dw, dq
+
     def solve_alpha_dot(self, t, x, z, u, w, theta, q):
         """The implicit alpha-dot (see :meth:`solve`)."""
         return self.derived(t, np.array([x, z, u, w, theta, q]))[3]
@@ -296,8 +333,7 @@ class _Rhs:
             raise RuntimeError(f"integration needed more than {self.max_evaluations} evaluations "
                                "(a stiff or exploding model)")
         y = yflat.reshape(6, -1)
-        tt = np.full(y.shape[1], t)
-        du, dw, dq, *_ = self.derived(tt, y)
+        du, dw, dq = self._accelerations(t, y)
         return np.concatenate([y[2], y[3], du, dw, y[5], dq])
 
 

@@ -118,6 +118,7 @@ class Drag(Effect):
 
         def drag(s):
             return 0.0, cd0, 0.0
+        drag.alpha_dot_free = True        # (dynamics: its C_L does not depend on alpha-dot)
         return [drag]
 
 
@@ -136,6 +137,7 @@ class Interference(Effect):
         def interference(s):
             f = np.exp(-s.separation_m / length)
             return dcl0 * f, 0.0, dcm0 * f
+        interference.alpha_dot_free = True
         return [interference]
 
 
