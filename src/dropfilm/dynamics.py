@@ -99,6 +99,9 @@ class SimResult:
 
 
 TUMBLE_LIMIT_RAD = np.radians(90.0)
+# the reductions of the solve's checks, without ndarray.min/max's Python-level wrapper (each check costs
+# about as much as the wrapper: the solve runs ~10^6 of them in a diagnosis)
+_MIN, _MAX = np.minimum.reduce, np.maximum.reduce
 
 
 class SingularAlphaDot(RuntimeError):
@@ -225,17 +228,17 @@ class _Rhs:
             K1 = K1_raw = 1.0 + k * (c[2] + c[5] * a2)
             K3 = k * c[4]
             K3x3 = 3.0 * K3
-            if not np.abs(K1).min() >= 1e-3:          # (NaN too: as np.any(|K1| < 1e-3) then does nothing)
+            if not _MIN(np.abs(K1), None) >= 1e-3:          # (NaN too: as np.any(|K1| < 1e-3) then does nothing)
                 K1 = np.where(np.abs(K1) < 1e-3, 1.0, K1)
             ad = -B / K1
             for _ in range(30):
                 ad2 = ad * ad
                 slope = K1 + K3x3 * ad2
-                if not np.abs(slope).min() >= 1e-3:
+                if not _MIN(np.abs(slope), None) >= 1e-3:
                     slope = np.where(np.abs(slope) < 1e-3, 1.0, slope)
                 step = (B + ad * (K1 + K3 * ad2)) / slope
                 ad = ad - step
-                if np.abs(step).max() < 1e-11:
+                if _MAX(np.abs(step), None) < 1e-11:
                     break
         else:
             ad = base - k * ocl0          # f is linear
