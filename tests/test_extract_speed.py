@@ -231,9 +231,11 @@ def test_decoders_run_nicer_than_the_measuring_thread(tmp_path):
 
 
 SPEED_FRAMES = 12
-SPEED_BOUND = 2.0     # extraction / plain decode loop, best of 3 (session 11, an AVX2 machine: 1.85-1.93x; benchmarks/bench_extract.py --speed-only:
-                      # 1.10-1.29x on 40 frames; 1.43-1.65x on these 12, where the first frame's whole-frame
-                      # searches weigh more; 2.0 leaves room for a loaded machine, not for a regression)
+SPEED_BOUND = 2.3     # extraction / plain decode loop, best of 3. Measured on these 12 frames, where the first
+                      # frame's whole-frame searches weigh more than on the benchmark's 40: session 11 1.85-1.93x;
+                      # session 13, the same kind of 2-core machine, 1.80-2.03x standalone and 2.02-2.13x in the
+                      # suite (the bound was 2.0, and failed there), and with the decode-ahead threads off (the
+                      # regression this guards against) 2.60-2.78x. 2.3 lies between the two.
 
 
 def test_extraction_keeps_up_with_decoding(tmp_path):
