@@ -31,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
+from dropfilm.aero import cl_regressors, cm_regressors
 from dropfilm.identify import equation_error, load_drops, output_error
 from dropfilm.identify.known_truth import (SEED_ANGLE_HALF_WIDTH_DEG, SEED_POSITION_HALF_WIDTH_M,
                                            coefficient_function_errors, make_drops)
@@ -43,9 +44,22 @@ LEVELS = {
 }
 
 
+def _coloured_bound(fit, td) -> tuple[float, float]:
+    """The RMS over the visited (alpha, alpha-dot) of the C_L and C_M standard deviations from the
+    fit's coloured-residual covariance (``covariance_alt``, Morelli's correction), as
+    coefficient_function_errors gives them from the white one."""
+    a = np.concatenate([s.alpha_deg for s in td.truth])
+    q = np.concatenate([s.alpha_dot for s in td.truth])
+    C = np.asarray(fit.covariance_alt, float)
+    out = []
+    for X, blk in ((cl_regressors(a, q), slice(0, 6)), (cm_regressors(a, q), slice(6, 13))):
+        out.append(float(np.sqrt(np.mean(np.einsum("...i,ij,...j->...", X, C[blk, blk], X)))))
+    return tuple(out)
+
+
 def accuracy(level: str, seeds) -> dict:
     """Per-method RMS coefficient-function errors over ``seeds`` at noise ``level``."""
-    rows = {"oe": [], "ee": [], "bound": [], "time": [], "converged": 0}
+    rows = {"oe": [], "ee": [], "bound": [], "coloured": [], "time": [], "converged": 0}
     for seed in seeds:
         td = make_drops(seed=seed, **LEVELS[level])
         t0 = time.perf_counter()
@@ -58,8 +72,9 @@ def accuracy(level: str, seeds) -> dict:
         rows["oe"].append((e_oe["cl_rms"], e_oe["cm_rms"]))
         rows["ee"].append((e_ee["cl_rms"], e_ee["cm_rms"]))
         rows["bound"].append((e_oe["cl_bound"], e_oe["cm_bound"]))
+        rows["coloured"].append(_coloured_bound(oe, td))
     rms = lambda v: np.sqrt(np.mean(np.square(v), axis=0))
-    out = {k: rms(rows[k]) for k in ("oe", "ee", "bound")}
+    out = {k: rms(rows[k]) for k in ("oe", "ee", "bound", "coloured")}
     out["n"] = len(rows["time"])
     out["converged"] = rows["converged"]
     out["median_fit_s"] = statistics.median(rows["time"])
@@ -111,11 +126,14 @@ def main(argv=None) -> int:
         a = accuracy(level, range(args.seeds))
         print(f"\naccuracy at '{level}' noise ({LEVELS[level]}), {a['n']} seeds, "
               f"output-error converged in {a['converged']}/{a['n']}, median fit {a['median_fit_s']:.2f} s")
-        print(f"  {'':6s} {'OE rms':>9s} {'EE rms':>9s} {'CR bound':>9s} {'OE/CR':>7s} {'EE/CR':>7s} {'OE/EE':>7s}")
+        print(f"  {'':6s} {'OE rms':>9s} {'EE rms':>9s} {'CR bound':>9s} {'OE/CR':>7s} {'EE/CR':>7s} {'OE/EE':>7s}"
+              f" {'coloured':>9s} {'OE/col':>7s}")
         for j, f in enumerate(("C_L", "C_M")):
-            oe, ee, cr = a["oe"][j], a["ee"][j], a["bound"][j]
-            print(f"  {f:6s} {oe:9.4f} {ee:9.4f} {cr:9.4f} {oe / cr:7.2f} {ee / cr:7.2f} {oe / ee:7.2f}")
-        print("  goal: OE/CR <= 1.2 and OE/EE < 1 on both")
+            oe, ee, cr, cc = a["oe"][j], a["ee"][j], a["bound"][j], a["coloured"][j]
+            print(f"  {f:6s} {oe:9.4f} {ee:9.4f} {cr:9.4f} {oe / cr:7.2f} {ee / cr:7.2f} {oe / ee:7.2f}"
+                  f" {cc:9.4f} {oe / cc:7.2f}")
+        print("  goal: OE/CR <= 1.2 and OE/EE < 1 on both; 'coloured': the bound corrected for coloured residuals "
+              "(std_errors_coloured), which on these white-noise drops should equal the CR bound")
     return 0
 
 

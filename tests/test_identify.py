@@ -221,6 +221,24 @@ def test_coloured_residual_covariance_is_calibrated():
     assert np.all(ratio_w < 0.6) and np.all(ratio_c > 1.3 * ratio_w), (ratio_w, ratio_c)
 
 
+def test_output_error_coloured_covariance_is_calibrated_on_white_errors():
+    """On white measurement errors the coloured-residual covariance (Morelli's correction) must give
+    the Cramer-Rao (white) standard errors. The residuals of the fit lack the part it absorbed (the
+    hat matrix's share, largest at the lags over which the sensitivities vary), and without putting
+    it back the coloured figure was 0.74x the white one (median over the 13 coefficients of these
+    drops; 0.87-0.89x in the coefficient functions, which made C_L's coloured ratio on rendered film
+    1.53x instead of 1.36x). Measured with the share put back: 0.99x on these four seeds; over 64
+    seeds in the coefficient functions 1.03x (C_L) and 1.05x (C_M)
+    (benchmarks/bench_identify.py --seeds 64 --levels good --speed-runs 0)."""
+    ratios = []
+    for seed in range(4):
+        td = make_drops(seed=seed, **GOOD)
+        r = output_error(td.drops, quiet=True)
+        ratios.append(np.sqrt(np.diag(r.covariance_alt)[:13] / np.diag(r.covariance)[:13]))
+    med = float(np.median(ratios))
+    assert 0.9 < med < 1.1, (med, np.round(ratios, 3))
+
+
 def test_a_member_that_tumbles_leaves_the_batch_alone():
     """The fit integrates a drop's model and its perturbations as one batch, whose members share the
     integrator's steps and its tumble event. A member that tumbles (here C_M 100x the truth's, as a

@@ -34,10 +34,17 @@ error 0.0195 -> 0.0203; over 65 seeds 1.38x / 1.36x, the error +5 %, the bound +
 1.08x / 1.16x. Before it, what was left of C_L was in z:
 with the other channels' errors replaced by white noise of their own size, z's own error alone
 gives C_L 1.64x (1.31x under the clear sky; x's alone 1.01x, theta's 1.26x); three seeds (5, 6,
-11) carry most of it. C_L's target stays a strict xfail,
-and the measured levels are asserted. Under a clear sky (the same films with cloud cover 0, grain
-and all; twelve seeds in the benchmark, the first four here) C_L is 1.25x / 1.42x and C_M 1.12x /
-1.24x: the clouds add about a quarter of a bound to C_L's ratio, and the rest is there without them.
+11) carry most of it. Then (session 13) the coloured bound itself was found biased low: on white
+errors it gave 0.87x the white bound in the coefficient functions, because the residuals of a fit
+lack the part the fit absorbed (identify.output._coloured_covariance now puts the hat matrix's share
+back; tests/test_identify.py). With it C_L is 1.47x the white and 1.36x the coloured bound here, C_M
+1.07x / 1.02x: both targets met on these twelve seeds. With the reader's errors replaced by white
+noise of its own per-frame sigmas the same identification gives C_L 1.17x / 1.17x, C_M 1.17x /
+1.15x (benchmarks/bench_identify_floor.py, 96 draws; 1.35x / 1.32x against the uncalibrated coloured
+bound): much of what stands between C_L and the bound is the identification's own, and the reader
+adds the rest. Under a clear sky (the same films with cloud cover 0, grain
+and all; twelve seeds in the benchmark, the first four here) C_L is 1.25x / 1.24x and C_M 1.12x /
+1.08x: the clouds add about a quarter of a bound to C_L's ratio, and the rest is there without them.
 """
 
 from __future__ import annotations
@@ -89,7 +96,7 @@ def test_every_frame_read_and_identification_converges(runs):
 
 def test_measured_levels(runs):
     p = pooled(runs)
-    assert p["cl_coloured"] <= 2.1 and p["cl_white"] <= 2.1, p        # measured 1.53 / 1.47 (12 seeds)
+    assert p["cl_coloured"] <= 2.1 and p["cl_white"] <= 2.1, p        # measured 1.36 / 1.47 (12 seeds)
     # the bounds are not vacuous: well below the coefficients' spread over the visited points
     for r in runs:
         assert r["cl_white"] < 0.5 * r["spread"]["cl"], r
@@ -109,16 +116,16 @@ def test_reported_z_theta_correlation(runs):
     assert abs(np.median(measured) - np.median(reported)) < 0.1, (np.median(measured), np.median(reported))
 
 
-@pytest.mark.xfail(strict=True, reason="C_L error 1.47x its white bound pooled over 12 seeds but 1.53x the coloured "
-                                       "one (1.38x / 1.36x over 65 seeds; session 11, an AVX2 machine): README, "
-                                       "benchmarks/bench_reader_identify.py")
 def test_cl_within_1p5_bound(runs):
+    """Measured 1.47x the white and 1.36x the coloured bound (session 13; before the coloured bound's
+    calibration, 1.53x the coloured one, and a strict xfail here). The white figure is near the
+    line: over 65 seeds it was 1.38x (session 11)."""
     p = pooled(runs)
     assert p["cl_white"] <= 1.5 and p["cl_coloured"] <= 1.5, p
 
 
 def test_cm_within_1p5_bound(runs):
-    p = pooled(runs)                                                   # measured 1.08 / 1.16
+    p = pooled(runs)                                                   # measured 1.07 / 1.02
     assert p["cm_white"] <= 1.5 and p["cm_coloured"] <= 1.5, p
 
 
@@ -136,9 +143,10 @@ def clear_runs(tmp_path_factory):
 def test_clear_sky_levels(clear_runs):
     """The first four campaigns under a clear sky (cloud cover 0; the renderer draws the cloud field
     either way, so the store, the aircraft, the blur and the grain are the same film for film).
-    Measured here: C_L 1.29x the white and 1.48x the coloured bound, C_M 0.92x / 1.05x (twelve seeds,
-    the benchmark: C_L 1.25x / 1.42x, error 0.0161 against the cloudy films' 0.0202; C_M 1.12x /
-    1.24x; the three disjoint groups of four seeds gave C_L 1.14-1.32x / 1.25-1.56x). That the
+    Measured here: C_L 1.29x the white and 1.28x the coloured bound, C_M 0.92x / 0.91x (twelve seeds,
+    the benchmark: C_L 1.25x / 1.24x, error 0.0161 against the cloudy films' 0.0202; C_M 1.12x /
+    1.08x; with the coloured bound before its calibration, the three disjoint groups of four seeds
+    gave C_L 1.14-1.32x / 1.25-1.56x). That the
     clouds add error is the twelve seeds' finding: over these four the cloudy films happen to give
     the smaller C_L error (0.0143 against 0.0160), as four seeds' scatter allows."""
     p = pooled(clear_runs)
@@ -153,8 +161,8 @@ def test_clear_sky_correlated_fit(clear_runs):
     """Under a clear sky the reader's errors are what its model says (reduce.cg_covariance), and the
     fit that weighs them with their correlations (identify --correlated-errors) is the efficient one:
     measured here C_L error 0.0106 against the default fit's 0.0160 on the same films (0.66x), C_L
-    0.93x / 1.03x its bound, C_M 0.73x / 0.77x (error 0.00125 against 0.00137); over the twelve seeds
-    of the benchmark C_L 0.0118 against 0.0161, 1.02x / 1.12x, C_M 0.89x / 0.91x (the groups of four:
+    0.93x / 0.90x its bound, C_M 0.73x / 0.67x (error 0.00125 against 0.00137); over the twelve seeds
+    of the benchmark C_L 0.0118 against 0.0161, 1.02x / 0.98x, C_M 0.89x / 0.79x (the groups of four:
     C_L error 0.66-0.88x the default fit's). Under the clouds it is not (C_L
     1.47x / 1.49x here, 1.63x / 1.59x over 65 seeds; README): what the clouds behind the long edges
     add is outside that model."""
