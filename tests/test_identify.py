@@ -193,8 +193,9 @@ def test_coloured_residual_covariance_is_calibrated():
     400 replications: the empirical std of each coefficient is known to ~3.5 %. With
     40 samples per block and a correlation length of ~5 samples, the residuals'
     autocorrelation is itself biased low at long lags (residuals of a fit with a constant
-    sum to zero, so their lags sum to zero), which shows most on the constant term (~0.7
-    of the truth here); the slope terms come within 15 %. The white formula is ~2x too small.
+    sum to zero, so their lags sum to zero), which shows most on the constant term (~0.75
+    of the truth here, with the fit's white share put back; 0.73 without); the slope terms
+    come within 15 %. The white formula is ~2x too small.
     """
     rng = np.random.default_rng(42)
     n, blocks = 40, 3
@@ -219,6 +220,17 @@ def test_coloured_residual_covariance_is_calibrated():
     assert np.all((ratio_c > 0.6) & (ratio_c < 1.15)), ratio_c
     assert np.all(np.abs(ratio_c[1:] - 1) < 0.2), ratio_c
     assert np.all(ratio_w < 0.6) and np.all(ratio_c > 1.3 * ratio_w), (ratio_w, ratio_c)
+    # white errors: the coloured figure must be the white one's (the fit's own share of the errors put
+    # back into the residuals' autocovariance; without it the constant came out at 0.77 of the truth,
+    # the slopes at 0.88 and 0.94; measured with it 0.94, 0.96, 1.00, the white formula 0.96-1.01)
+    betas, se_c = [], []
+    for _ in range(400):
+        ys = [Xb @ np.array([1.0, 2.0, -1.0]) + rng.normal(size=n) for Xb in X]
+        b, cc, _, _ = _regress(X, ys)
+        betas.append(b)
+        se_c.append(np.sqrt(np.diag(cc)))
+    ratio_white = np.mean(se_c, axis=0) / np.std(betas, axis=0)
+    assert np.all(np.abs(ratio_white - 1) < 0.1), ratio_white
 
 
 def test_output_error_coloured_covariance_is_calibrated_on_white_errors():

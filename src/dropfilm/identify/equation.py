@@ -78,6 +78,12 @@ def _regress(X_blocks: list[np.ndarray], y_blocks: list[np.ndarray]):
     for Xb, r in zip(X_blocks, res):
         m = r.size
         acf = np.array([r[: m - k] @ r[k:] for k in range(m)]) / m   # biased estimate: R_d PSD
+        # the fit's own share of the errors put back (the residuals lack it: r = (I - H) e; as
+        # identify.output._coloured_covariance does): the mean of the block's hat matrix over each
+        # diagonal (its Toeplitz matrix is PSD too), scaled by the block's error variance
+        Hb = Xb @ XtX_inv @ Xb.T
+        h = np.array([np.trace(Hb, offset=k) for k in range(m)]) / m
+        acf = acf + acf[0] / max(1.0 - h[0], 1e-3) * h
         middle += Xb.T @ toeplitz(acf) @ Xb
     cov_c = XtX_inv @ middle @ XtX_inv
     return beta, cov_c, s2 * XtX_inv, res
