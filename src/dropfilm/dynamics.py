@@ -305,7 +305,9 @@ class _Rhs:
 
     def _accelerations(self, t: float, y):
         """du, dw, dq for states y (6, P) at the time t (a float): :meth:`derived`'s, the integrator's
-        share of it (the coefficients not broadcast; a C_D of none left out of the sums)."""
+        share of it (the coefficients not broadcast; a C_D of none left out of the sums). Its first
+        lines repeat derived's on purpose: a helper shared by the two would add back a call per
+        evaluation, the kind of overhead this method exists to save."""
         x, z, u, w, theta, q = y
         V2 = u * u + w * w
         V = np.sqrt(V2)
