@@ -65,6 +65,27 @@ def per_frame_coefficients(drop: Drop, smooths: dict[str, PolynomialSmooth], tau
         delta_s=cfg.delta_s())
 
 
+def coloured_middle(Jb: np.ndarray, r: np.ndarray, M_inv: np.ndarray) -> np.ndarray:
+    """One block's term J_b^T R_b J_b of Morelli's coloured-residual covariance M^-1 [sum_b ...] M^-1:
+    R_b the Toeplitz matrix of the block's error autocovariance, from its residuals ``r`` (biased
+    estimate: PSD) with the fit's own share put back.
+
+    The residuals of a least-squares fit are r = (I - H) e (H = J M^-1 J^T, the hat matrix), not the
+    errors e: they lack the part the fit absorbed, largest at the lags over which the sensitivities
+    vary. Under white errors of unit variance E[r_t r_(t+k)] = delta_k - H_(t,t+k), so the mean of
+    the block's H over each diagonal (its Toeplitz matrix is PSD too) is added back, scaled by the
+    block's error variance (the lag-0 autocovariance over 1 - the mean of H's diagonal): exact in
+    expectation for white errors, to first order for coloured ones. Without it, on white errors,
+    output-error's coloured bound was 0.74x the white one (the median over the 13 coefficients of
+    known-truth drops), and the equation-error's 0.77-0.94x the empirical errors."""
+    n = r.size
+    acf = np.array([r[: n - k] @ r[k:] for k in range(n)]) / n
+    Hb = Jb @ M_inv @ Jb.T
+    h = np.array([np.trace(Hb, offset=k) for k in range(n)]) / n
+    var = acf[0] / max(1.0 - h[0], 1e-3)
+    return Jb.T @ toeplitz(acf + var * h) @ Jb
+
+
 def _regress(X_blocks: list[np.ndarray], y_blocks: list[np.ndarray]):
     """OLS on pooled blocks; returns (beta, cov_coloured, cov_white, residual blocks)."""
     X = np.concatenate(X_blocks)
@@ -76,15 +97,7 @@ def _regress(X_blocks: list[np.ndarray], y_blocks: list[np.ndarray]):
     s2 = float(sum(np.sum(r**2) for r in res) / max(n - p, 1))
     middle = np.zeros((p, p))
     for Xb, r in zip(X_blocks, res):
-        m = r.size
-        acf = np.array([r[: m - k] @ r[k:] for k in range(m)]) / m   # biased estimate: R_d PSD
-        # the fit's own share of the errors put back (the residuals lack it: r = (I - H) e; as
-        # identify.output._coloured_covariance does): the mean of the block's hat matrix over each
-        # diagonal (its Toeplitz matrix is PSD too), scaled by the block's error variance
-        Hb = Xb @ XtX_inv @ Xb.T
-        h = np.array([np.trace(Hb, offset=k) for k in range(m)]) / m
-        acf = acf + acf[0] / max(1.0 - h[0], 1e-3) * h
-        middle += Xb.T @ toeplitz(acf) @ Xb
+        middle += coloured_middle(Xb, r, XtX_inv)
     cov_c = XtX_inv @ middle @ XtX_inv
     return beta, cov_c, s2 * XtX_inv, res
 

@@ -80,7 +80,6 @@ from dataclasses import dataclass
 from typing import Mapping, Sequence
 
 import numpy as np
-from scipy.linalg import toeplitz
 from scipy.optimize import least_squares
 
 from dropfilm.aero import COEFF_NAMES, PolynomialAero, cl_regressors, cm_regressors
@@ -88,7 +87,7 @@ from dropfilm.dynamics import simulate
 from dropfilm.effects import Effect
 from dropfilm.errors import InputError
 from dropfilm.identify.drops import Drop, check_drops
-from dropfilm.identify.equation import equation_error, release_state, smooth_drop
+from dropfilm.identify.equation import coloured_middle, equation_error, release_state, smooth_drop
 from dropfilm.identify.result import CHANNELS, Identification, collinearity, resim_check
 
 log = logging.getLogger(__name__)
@@ -443,32 +442,16 @@ def _relative_weights(drop: Drop) -> np.ndarray:
 
 
 def _coloured_covariance(J: np.ndarray, r: np.ndarray, rows: np.ndarray, M_inv: np.ndarray) -> np.ndarray:
-    """Morelli's correction: M^-1 [sum_blocks J_b^T R_b J_b] M^-1, blocks = drop x channel, R_b the
-    Toeplitz matrix of the block's residual autocovariance, taken from the residuals' sample
-    autocovariance with the fit's own share put back.
-
-    The residuals of a least-squares fit are r = (I - H) e (H = J M^-1 J^T, the hat matrix), not the
-    errors e: they lack the part the fit absorbed, which is largest at the lags over which the
-    sensitivities J vary (the fit's smooth parameters take out the errors' smooth part). Under white
-    errors of unit variance E[r_t r_(t+k)] = delta_k - H_(t,t+k), so the plain sample autocovariance
-    is low by the mean of H over the block's k-th diagonal, and with it the middle term: on white
-    residuals the uncorrected figure was 0.74x the white covariance's standard errors (the median
-    over the 13 coefficients of known-truth drops), 0.87-0.89x in the coefficient functions. That
-    share is added back, scaled by the block's error variance (its lag-0 autocovariance over
-    1 - the mean of H's diagonal): exact in expectation for white errors, and to first order for
-    coloured ones."""
+    """Morelli's correction: M^-1 [sum_blocks J_b^T R_b J_b] M^-1, blocks = drop x channel, each
+    block's term from its residuals with the fit's own share put back
+    (:func:`dropfilm.identify.equation.coloured_middle`: on white errors the result equals the white
+    covariance)."""
     middle = np.zeros((J.shape[1], J.shape[1]))
     for d in range(len(rows) - 1):
         n = (rows[d + 1] - rows[d]) // 3
         for c in range(3):
             sl = slice(rows[d] + c * n, rows[d] + (c + 1) * n)
-            e = r[sl]
-            Jb = J[sl]
-            Hb = Jb @ M_inv @ Jb.T
-            acf = np.array([e[: n - k] @ e[k:] for k in range(n)]) / n
-            h = np.array([np.trace(Hb, offset=k) for k in range(n)]) / n
-            var = acf[0] / max(1.0 - h[0], 1e-3)
-            middle += Jb.T @ toeplitz(acf + var * h) @ Jb
+            middle += coloured_middle(J[sl], r[sl], M_inv)
     return M_inv @ middle @ M_inv
 
 
