@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import json
+import logging
+import os
+import shutil
 
 import numpy as np
 import pytest
 
 from dropfilm.cli import main
-from dropfilm.pipeline import run_command
+from dropfilm.pipeline import extract_stage, run_command
 from dropfilm.trajectory import read_trajectory_csv
 from test_pipeline_films import film_copy
 
@@ -16,18 +19,29 @@ CONTRACT_KEYS = {"coefficients", "std_errors", "units", "method", "films", "fram
 COEFFS = {"CL0", "a1", "a2", "a3", "a4", "a5", "CM0", "b1", "b2", "b3", "b4", "b5", "b6"}
 
 
-def _run_two(tmp_path_factory, tmp_path, diagnose: bool):
-    a = film_copy(tmp_path_factory, tmp_path / "drop_a", "clean-a", 1)
-    b = film_copy(tmp_path_factory, tmp_path / "drop_b", "clean-b", 2)
-    out = tmp_path / "out"
-    return out, run_command([a, b], out, progress=False, diagnose=diagnose)
+@pytest.fixture(scope="module")
+def pooled_run(tmp_path_factory):
+    """Two films run without the diagnosis: (film folder, OUT, the summary text)."""
+    tmp = tmp_path_factory.mktemp("two")
+    a = film_copy(tmp_path_factory, tmp / "drop_a", "clean-a", 1)
+    b = film_copy(tmp_path_factory, tmp / "drop_b", "clean-b", 2)
+    out = tmp / "out"
+    return tmp, out, run_command([a, b], out, progress=False, diagnose=False)
 
 
 @pytest.mark.slow
-def test_run_two_films_diagnosed(tmp_path_factory, tmp_path):
-    """With the diagnosis stage: its records, figure and summary lines. The run time is the
-    diagnosis's (a dozen output-error refits): 25 s CPU at 13:20, much more on later trees."""
-    out, text = _run_two(tmp_path_factory, tmp_path, diagnose=True)
+def test_run_two_films_diagnosed(pooled_run, tmp_path, caplog):
+    """With the diagnosis stage, run into a copy of the pooled run's OUT: the films' extractions are
+    reused (unchanged inputs), the records, figure and summary lines are the diagnosis's. The run time
+    is the diagnosis's (a dozen output-error refits)."""
+    films, pooled_out, _ = pooled_run
+    out = tmp_path / "out"
+    shutil.copytree(pooled_out, out)
+    before = {n: (out / n / "trajectory.csv").read_bytes() for n in ("drop_a", "drop_b")}
+    with caplog.at_level(logging.INFO, logger="dropfilm.pipeline"):
+        text = run_command([films / "drop_a", films / "drop_b"], out, progress=False, diagnose=True)
+    assert sum("reused" in r.getMessage() for r in caplog.records) == 2
+    assert {n: (out / n / "trajectory.csv").read_bytes() for n in before} == before
     diag = json.loads((out / "diagnosis.json").read_text())
     assert {"baseline", "mismatches", "candidates", "selected", "confounded", "final"} <= set(diag)
     assert diag["selected"] == []          # clean films of the seed's model: nothing beyond it
@@ -37,11 +51,11 @@ def test_run_two_films_diagnosed(tmp_path_factory, tmp_path):
     assert "diagnosis: selected" in text and "<img " in (out / "report.html").read_text()
 
 
-def test_run_two_films_pooled(tmp_path_factory, tmp_path):
+def test_run_two_films_pooled(pooled_run):
     """The main job without the diagnosis: two drops of one store, output-error pooled, reported."""
-    out, text = _run_two(tmp_path_factory, tmp_path, diagnose=False)
+    films, out, text = pooled_run
     for name in ("drop_a", "drop_b"):
-        assert (out / name / "film.toml").read_text() == (tmp_path / name / "film.toml").read_text()
+        assert (out / name / "film.toml").read_text() == (films / name / "film.toml").read_text()
         assert len(list((out / name / "overlays").glob("*.png"))) == 20
     trajs = [read_trajectory_csv(out / n / "trajectory.csv") for n in ("drop_a", "drop_b")]
     ident = json.loads((out / "identification.json").read_text())
@@ -95,3 +109,49 @@ def test_run_one_film_layout(tmp_path_factory, tmp_path, capsys):
                                                                "contact_sheet"}
     assert "drag" not in (out / "report.html").read_text()
     assert not list(out.rglob("*.part"))
+
+
+def test_an_unchanged_extraction_is_reused_and_a_changed_one_redone(tmp_path, caplog, capsys):
+    """extract_stage keeps a film's extraction in OUT while film.toml and every frame file are
+    unchanged (and the CSV and overlays are the ones it wrote); any change, or reuse=False, extracts again
+    and clears the old overlays."""
+    import synth
+    film = tmp_path / "drop_c"                    # small and short: the bookkeeping is tested, not the reader
+    synth.render_film("clean-c", film, seed=5, overrides={"frames": 6, "camera": {"width_px": 800, "height_px": 600}})
+    out = tmp_path / "out"
+    out.mkdir()
+    csv = out / "trajectory.csv"
+
+    def stage(**kw):
+        caplog.clear()
+        with caplog.at_level(logging.INFO, logger="dropfilm.pipeline"):
+            [fo] = extract_stage([film], out, progress=False, **kw)
+        return fo, any("reused" in r.getMessage() for r in caplog.records)
+
+    first, reused = stage()
+    assert not reused and first.frames == 6 and (out / "extraction.json").is_file()
+    stamp = csv.stat().st_mtime_ns
+    again, reused = stage()
+    assert reused and (again.frames, again.frames_used) == (first.frames, first.frames_used)
+    assert csv.stat().st_mtime_ns == stamp
+    # a frame file touched (a rescan): extracted again
+    frame = sorted(film.glob("frame_*"))[3]
+    st = frame.stat()
+    os.utime(frame, ns=(st.st_atime_ns, st.st_mtime_ns + 1_000_000_000))
+    (out / "overlays" / "overlay_99999.png").write_bytes(b"stale")
+    _, reused = stage()
+    assert not reused and not (out / "overlays" / "overlay_99999.png").exists()
+    _, reused = stage()
+    assert reused
+    # the CSV edited, an overlay lost, film.toml changed, or reuse refused: extracted again each time
+    csv.write_text(csv.read_text().replace("\n", "\n", 1) + "\n")
+    assert not stage()[1] and stage()[1]
+    next((out / "overlays").glob("overlay_*.png")).unlink()
+    assert not stage()[1] and stage()[1]
+    (film / "film.toml").write_text((film / "film.toml").read_text() + "\n# rescanned\n")
+    assert not stage()[1] and stage()[1]
+    assert not stage(reuse=False)[1]
+    # the command line's way to refuse reuse, documented in its help
+    with pytest.raises(SystemExit):
+        main(["run", "--help"])
+    assert "--re-extract" in capsys.readouterr().out

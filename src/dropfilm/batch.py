@@ -129,7 +129,8 @@ def fingerprint(film_dir: Path) -> dict:
     return {"film_toml_sha256": hashlib.sha256(toml).hexdigest(), "frames": frames}
 
 
-def _sha256_file(path: Path) -> str:
+def sha256_file(path: Path) -> str:
+    """A file's SHA-256 (hex), read in 1 MB blocks."""
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
@@ -155,7 +156,7 @@ def previous_result(job: FilmJob, out_root: Path) -> FilmResult | None:
     frames, used = int(m.get("frames", 0)), int(m.get("frames_used", 0))
     csv_path = out_dir / TRAJECTORY
     if m.get("status") == "done":
-        if not csv_path.is_file() or _sha256_file(csv_path) != m.get("output_sha256"):
+        if not csv_path.is_file() or sha256_file(csv_path) != m.get("output_sha256"):
             return None
         return FilmResult(job.name, "skipped", frames, used,
                           trajectory=csv_path.relative_to(out_root).as_posix())
@@ -219,7 +220,7 @@ def extract_one(job: FilmJob, out_root: str) -> FilmResult:
     manifest = {"dropfilm": __version__, "film": job.name, "film_dir": job.film_dir,
                 "extractor": job.extractor, "inputs": job.fingerprint, "status": status,
                 "frames": frames, "frames_used": used, "reason": reason, "retry": retry,
-                "output_sha256": _sha256_file(csv_path) if have_csv else None,
+                "output_sha256": sha256_file(csv_path) if have_csv else None,
                 "worker": {"host": socket.gethostname(), "pid": os.getpid()}}
     atomic_write_text(out_dir / MANIFEST, json.dumps(manifest, indent=1) + "\n")
     traj = csv_path.relative_to(Path(out_root)).as_posix() if have_csv else ""
@@ -364,4 +365,4 @@ def read_batch_csv(path: Path) -> list[dict]:
 
 __all__ = ["FilmJob", "FilmResult", "find_films", "film_name", "fingerprint", "plan_jobs",
            "previous_result", "extract_one", "batch_command", "batch_csv_text", "summary_text",
-           "read_batch_csv", "BATCH_COLUMNS", "FRAME_EXTENSIONS"]
+           "read_batch_csv", "sha256_file", "BATCH_COLUMNS", "FRAME_EXTENSIONS"]

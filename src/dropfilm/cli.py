@@ -62,7 +62,7 @@ def _cmd_diagnose(args) -> int:
 def _cmd_run(args) -> int:
     from dropfilm.pipeline import run_command
     print(run_command([Path(p) for p in args.films], Path(args.output), progress=not args.quiet,
-                      diagnose=not args.no_diagnose, method=args.method))
+                      diagnose=not args.no_diagnose, method=args.method, reuse=not args.re_extract))
     return 0
 
 
@@ -180,6 +180,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-diagnose", action="store_true", help="skip the diagnosis stage")
     p.add_argument("--method", choices=("output-error", "equation-error"), default="output-error",
                    help="identification method (default output-error; equation-error is the seed's)")
+    p.add_argument("--re-extract", action="store_true",
+                   help="extract every film again (by default a film extracted into OUT by an earlier run "
+                        "is reused while its film.toml and frame files are unchanged)")
     _add_common(p)
     p.set_defaults(func=_cmd_run)
 

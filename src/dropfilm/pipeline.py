@@ -4,9 +4,10 @@ Stages, each reading the record the one before wrote:
 
 1. extract every film (:func:`dropfilm.extract.extract_film`) to
    ``OUT/trajectory.csv`` (one film) or ``OUT/<film>/trajectory.csv`` (several),
-   with the QA overlays beside it (``overlays/``) and a copy of the film's
+   with the QA overlays beside it (``overlays/``), a copy of the film's
    ``film.toml`` (so that OUT is self-contained and ``dropfilm report OUT`` needs
-   nothing else);
+   nothing else) and ``extraction.json`` (what was extracted from which inputs: a later
+   run into the same OUT reuses the extraction while the film is unchanged);
 2. identify, all films pooled (output-error, :mod:`dropfilm.identify`):
    ``OUT/identification.json``, ``OUT/per_frame.csv`` (alpha, alpha-dot, C_L,
    C_D, C_M per frame) and ``OUT/resim.csv`` (measured and re-simulated x, z,
@@ -145,8 +146,43 @@ def have_module(name: str) -> bool:
 
 
 # ------------------------------------------------------------------ stages
-def extract_stage(films: Sequence[Path], out: Path, *, progress: bool) -> list[FilmOutput]:
-    """Extract each film into OUT (layout in the module doc); film.toml copied beside each CSV."""
+EXTRACTION_RECORD = "extraction.json"
+
+
+def _record_path(out: Path, fo: FilmOutput) -> Path:
+    return out / (f"{fo.dir}/{EXTRACTION_RECORD}" if fo.dir else EXTRACTION_RECORD)
+
+
+def reusable_extraction(out: Path, fo: FilmOutput, inputs: dict) -> dict | None:
+    """An earlier run's extraction of this film in OUT, if it still stands: the record
+    (``extraction.json``) of the same dropfilm version and the same inputs (film.toml and every
+    frame file's name, size and modification time: :func:`dropfilm.batch.fingerprint`), with
+    its trajectory.csv unchanged (SHA-256) and its overlays all there. Else None."""
+    from dropfilm.batch import sha256_file
+    try:
+        rec = json.loads(_record_path(out, fo).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(rec, dict) or rec.get("dropfilm") != __version__ or rec.get("inputs") != inputs:
+        return None
+    traj = out / fo.trajectory
+    if not traj.is_file() or sha256_file(traj) != rec.get("trajectory_sha256"):
+        return None
+    overlays = out / fo.overlays
+    if not all((overlays / name).is_file() for name in rec.get("overlays", [None])):
+        return None
+    return rec
+
+
+def extract_stage(films: Sequence[Path], out: Path, *, progress: bool, reuse: bool = True) -> list[FilmOutput]:
+    """Extract each film into OUT (layout in the module doc); film.toml copied beside each CSV.
+
+    With ``reuse``, a film whose extraction in OUT still stands (:func:`reusable_extraction`)
+    is not extracted again: a second run into the same OUT (another method, the diagnosis
+    added) costs only the stages after extraction. Otherwise the film's record and old
+    overlays are removed first and the record is written last, so that a run stopped half-way
+    never leaves a record vouching for a partial extraction."""
+    from dropfilm.batch import sha256_file, fingerprint
     from dropfilm.extract import extract_film
     names = film_names(films)
     single = len(films) == 1
@@ -154,8 +190,25 @@ def extract_stage(films: Sequence[Path], out: Path, *, progress: bool) -> list[F
     for film, name in zip(films, names):
         fo = FilmOutput(name=name, source=str(Path(film).resolve()), dir="" if single else name)
         atomic_write_text(out / fo.config, (Path(film) / "film.toml").read_text(encoding="utf-8"))
-        summary = extract_film(Path(film), out / fo.trajectory, overlays=out / fo.overlays, progress=progress)
+        inputs = fingerprint(Path(film))
+        rec = reusable_extraction(out, fo, inputs) if reuse else None
+        if rec is not None:
+            log.info("%s: unchanged since its extraction into %s: reused (%d frames, %d usable)", name, out,
+                     rec["frames"], rec["frames_used"])
+            outputs.append(FilmOutput(name, fo.source, fo.dir, int(rec["frames"]), int(rec["frames_used"])))
+            continue
+        _record_path(out, fo).unlink(missing_ok=True)
+        overlays = out / fo.overlays
+        if overlays.is_dir():
+            for old in overlays.glob("overlay_*.png"):        # an earlier extraction's: they would mislead
+                old.unlink()
+        summary = extract_film(Path(film), out / fo.trajectory, overlays=overlays, progress=progress)
         log.info("%s: %s", name, summary.text())
+        record = {"dropfilm": __version__, "source": fo.source, "inputs": inputs,
+                  "frames": int(summary.n_frames), "frames_used": int(summary.n_usable),
+                  "trajectory_sha256": sha256_file(out / fo.trajectory),
+                  "overlays": sorted(p.name for p in overlays.glob("overlay_*.png"))}
+        atomic_write_text(_record_path(out, fo), json.dumps(record, indent=1) + "\n")
         outputs.append(FilmOutput(name, fo.source, fo.dir, int(summary.n_frames), int(summary.n_usable)))
     return outputs
 
@@ -202,7 +255,7 @@ def diagnose_stage(out: Path, drops, baseline=None):
 
 
 def run_command(films: Sequence[Path], out: Path, progress: bool = True, diagnose: bool = True,
-                method: str = "output-error") -> str:
+                method: str = "output-error", reuse: bool = True) -> str:
     """Extract, identify (pooled), diagnose and report; returns the one-screen summary.
 
     Parameters
@@ -212,6 +265,8 @@ def run_command(films: Sequence[Path], out: Path, progress: bool = True, diagnos
     progress : progress bars on stderr (terminal only).
     diagnose : run the diagnosis stage (when the module is installed).
     method : identification method, "output-error" (default) or "equation-error" (the seed's).
+    reuse : keep a film's extraction from an earlier run into OUT while its inputs are unchanged
+        (:func:`extract_stage`); False extracts every film again.
     """
     films = [Path(f) for f in films]
     if method not in ("output-error", "equation-error"):
@@ -223,7 +278,7 @@ def run_command(films: Sequence[Path], out: Path, progress: bool = True, diagnos
     out = Path(out)
     check_output(out)
     remove_stale_records(out)
-    outputs = extract_stage(films, out, progress=progress)
+    outputs = extract_stage(films, out, progress=progress, reuse=reuse)
     drops, ident = identify_stage(out, outputs, method=method)
     diag = None
     if diagnose and have_module("diagnose"):
