@@ -151,6 +151,11 @@ def test_an_unchanged_extraction_is_reused_and_a_changed_one_redone(tmp_path, ca
     (film / "film.toml").write_text((film / "film.toml").read_text() + "\n# rescanned\n")
     assert not stage()[1] and stage()[1]
     assert not stage(reuse=False)[1]
+    # a record that is not one (hand-edited, half-written by something else): extracted again, no crash
+    rec = json.loads((out / "extraction.json").read_text())
+    for broken in ({**rec, "overlays": None}, {k: v for k, v in rec.items() if k != "frames"}, [rec]):
+        (out / "extraction.json").write_text(json.dumps(broken))
+        assert not stage()[1] and stage()[1]
     # the command line's way to refuse reuse, documented in its help
     with pytest.raises(SystemExit):
         main(["run", "--help"])

@@ -44,7 +44,9 @@ def _load_text(text: str):
         return load_config(p)
 
 
-SETTINGS = settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# derandomize: the same examples on every run and machine (a CI run must not find what the last one missed);
+# the cases a random run once found are kept below as plain tests
+SETTINGS = settings(max_examples=80, deadline=None, derandomize=True, suppress_health_check=[HealthCheck.too_slow])
 
 
 @SETTINGS
@@ -99,3 +101,13 @@ def test_csv_rows_under_the_real_header(rows):
         _one_line_error(exc)
     else:
         assert len(traj) >= 1
+
+
+def test_huge_integers_are_input_errors():
+    """Found by a random run: usable = 9.223372036854776e+18 (2^63) is a finite whole number that
+    overflowed the integer array (OverflowError, not the one-line InputError)."""
+    import pytest
+    blanks = "," * (len(HEADER.split(",")) - 3)
+    for frame, usable in (("1", "9.223372036854776e+18"), ("1e300", "1"), ("-9.3e18", "0")):
+        with pytest.raises(InputError, match="expected an integer"):
+            parse_trajectory_csv(f"{HEADER}\n{frame},,{usable}{blanks}", "t.csv")

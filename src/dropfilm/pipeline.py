@@ -163,13 +163,15 @@ def reusable_extraction(out: Path, fo: FilmOutput, inputs: dict) -> dict | None:
         rec = json.loads(_record_path(out, fo).read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
-    if not isinstance(rec, dict) or rec.get("dropfilm") != __version__ or rec.get("inputs") != inputs:
+    if (not isinstance(rec, dict) or rec.get("dropfilm") != __version__ or rec.get("inputs") != inputs
+            or not all(isinstance(rec.get(k), int) for k in ("frames", "frames_used"))):
         return None
     traj = out / fo.trajectory
     if not traj.is_file() or sha256_file(traj) != rec.get("trajectory_sha256"):
         return None
+    names = rec.get("overlays")
     overlays = out / fo.overlays
-    if not all((overlays / name).is_file() for name in rec.get("overlays", [None])):
+    if not isinstance(names, list) or not all(isinstance(n, str) and (overlays / n).is_file() for n in names):
         return None
     return rec
 

@@ -220,7 +220,8 @@ def parse_trajectory_csv(text: str, name: str = "trajectory.csv") -> Trajectory:
                 data[c].append(raw.strip())
             elif c in _INT:
                 v = _parse_float(raw, where)
-                if not math.isfinite(v) or v != int(v):
+                # (beyond 2^53 a float no longer holds every integer, and 2^63 overflows the arrays)
+                if not math.isfinite(v) or v != int(v) or abs(v) >= 2.0**53:
                     raise InputError(f"{where}: expected an integer, got {raw.strip()[:40]!r}")
                 data[c].append(int(v))
             else:
