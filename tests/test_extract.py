@@ -138,7 +138,9 @@ def test_cli_extract(tmp_path, capsys):
     assert main(["extract", str(tmp_path / "film"), "-o", str(tmp_path / "t.csv"), "-q",
                  "--overlays", str(tmp_path / "qa")]) == 0
     assert "3 usable" in capsys.readouterr().out
-    assert len(list((tmp_path / "qa").glob("*.png"))) == 3
+    qa = sorted((tmp_path / "qa").iterdir())
+    assert [p.suffix for p in qa] == [".jpg"] * 3
+    assert all(cv2.imread(str(p)) is not None for p in qa)        # real images, decodable
     assert main(["extract", str(tmp_path / "nope"), "-o", str(tmp_path / "t.csv")]) == 2
 
 

@@ -56,7 +56,7 @@ def test_run_two_films_pooled(pooled_run):
     films, out, text = pooled_run
     for name in ("drop_a", "drop_b"):
         assert (out / name / "film.toml").read_text() == (films / name / "film.toml").read_text()
-        assert len(list((out / name / "overlays").glob("*.png"))) == 20
+        assert len(list((out / name / "overlays").glob("overlay_*.jpg"))) == 20
     trajs = [read_trajectory_csv(out / n / "trajectory.csv") for n in ("drop_a", "drop_b")]
     ident = json.loads((out / "identification.json").read_text())
     assert CONTRACT_KEYS <= set(ident) and set(ident["coefficients"]) == COEFFS == set(ident["std_errors"])
@@ -146,7 +146,7 @@ def test_an_unchanged_extraction_is_reused_and_a_changed_one_redone(tmp_path, ca
     # the CSV edited, an overlay lost, film.toml changed, or reuse refused: extracted again each time
     csv.write_text(csv.read_text().replace("\n", "\n", 1) + "\n")
     assert not stage()[1] and stage()[1]
-    next((out / "overlays").glob("overlay_*.png")).unlink()
+    next((out / "overlays").glob("overlay_*.jpg")).unlink()
     assert not stage()[1] and stage()[1]
     (film / "film.toml").write_text((film / "film.toml").read_text() + "\n# rescanned\n")
     assert not stage()[1] and stage()[1]
@@ -160,3 +160,28 @@ def test_an_unchanged_extraction_is_reused_and_a_changed_one_redone(tmp_path, ca
     with pytest.raises(SystemExit):
         main(["run", "--help"])
     assert "--re-extract" in capsys.readouterr().out
+
+
+def test_several_films_extracted_in_workers_are_the_same_bytes(tmp_path, capsys):
+    """Two films extracted by two worker processes and in this process, one after the other: the same
+    trajectory.csv bytes, the same overlays and records; a worker count below 1 is bad input (exit 2)."""
+    import synth
+    films = []
+    for name, seed in (("clean-c", 5), ("clean-a", 6)):
+        films.append(tmp_path / name)
+        synth.render_film(name, films[-1], seed=seed,
+                          overrides={"frames": 6, "camera": {"width_px": 800, "height_px": 600}})
+    outs = {}
+    for n in (2, 1):
+        outs[n] = tmp_path / f"out{n}"
+        outs[n].mkdir()
+        fos = extract_stage(films, outs[n], progress=False, workers=n)
+        assert [f.name for f in fos] == ["clean-c", "clean-a"] and all(f.frames == 6 for f in fos)
+    for name in ("clean-c", "clean-a"):
+        a, b = outs[2] / name, outs[1] / name
+        assert (a / "trajectory.csv").read_bytes() == (b / "trajectory.csv").read_bytes()
+        assert sorted(p.name for p in (a / "overlays").iterdir()) == sorted(p.name for p in (b / "overlays").iterdir())
+        ra, rb = (json.loads((d / "extraction.json").read_text()) for d in (a, b))
+        assert ra == rb
+    assert main(["run", str(films[0]), "-o", str(tmp_path / "bad"), "--workers", "0", "-q"]) == 2
+    assert "--workers must be at least 1" in capsys.readouterr().err

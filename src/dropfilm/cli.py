@@ -62,7 +62,8 @@ def _cmd_diagnose(args) -> int:
 def _cmd_run(args) -> int:
     from dropfilm.pipeline import run_command
     print(run_command([Path(p) for p in args.films], Path(args.output), progress=not args.quiet,
-                      diagnose=not args.no_diagnose, method=args.method, reuse=not args.re_extract))
+                      diagnose=not args.no_diagnose, method=args.method, reuse=not args.re_extract,
+                      workers=args.workers))
     return 0
 
 
@@ -183,6 +184,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--re-extract", action="store_true",
                    help="extract every film again (by default a film extracted into OUT by an earlier run "
                         "is reused while its film.toml and frame files are unchanged)")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="worker processes for extracting several films at once (default: half the CPU "
+                        "count, each film decoding ahead on a second core) and for the diagnosis's refits "
+                        "(default: CPU count); the results do not depend on it")
     _add_common(p)
     p.set_defaults(func=_cmd_run)
 

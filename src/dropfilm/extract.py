@@ -58,6 +58,18 @@ class ExtractSummary:
 
 
 
+# The QA overlays are JPEG: a person looks at them, and at quality 95 the drawn lines and circles read as
+# in a PNG, while a grainy 1600 x 1200 frame encodes in 11 ms (PNG: 96 ms, more than measuring the
+# frame) into 0.5 MB (PNG: 2.6 MB).
+OVERLAY_JPEG_QUALITY = 95
+OVERLAY_GLOB = "overlay_*.jpg"
+
+
+def overlay_name(frame: int) -> str:
+    """The QA overlay's file name of a frame (``overlay_00012.jpg``)."""
+    return f"overlay_{frame:05d}.jpg"
+
+
 def measure_frame(image: np.ndarray, cfg, *, reader: FilmReader | None = None, frame: int = 1,
                   file: str = "") -> FrameMeasurement:
     """Measure one decoded frame (any dtype, grey or BGR colour) as the film reader would.
@@ -94,7 +106,8 @@ def measure_frames(film_dir: str | Path, cfg, *, template: np.ndarray | None = N
                 res = reader.measure(fr.frame, fr.image, fr.path.name, fr.colour)
                 out.append(res.measurement)
                 if overlays is not None:
-                    cv2.imwrite(str(Path(overlays) / f"overlay_{fr.frame:05d}.png"), draw_overlay(fr.image, res))
+                    cv2.imwrite(str(Path(overlays) / overlay_name(fr.frame)), draw_overlay(fr.image, res),
+                                [cv2.IMWRITE_JPEG_QUALITY, OVERLAY_JPEG_QUALITY])
             bar.update()
     if info is not None:
         info.update(store_in_colour=reader.store_in_colour, colour_gain=reader.colour_gain,
@@ -114,7 +127,7 @@ def extract_film(film_dir: str | Path, out_csv: str | Path, *, overlays: str | P
     out_csv : path
         trajectory.csv to write (contract columns, then the extras), atomically.
     overlays : path, optional
-        Folder for QA images (one PNG per frame with the detections drawn).
+        Folder for QA images (one JPEG per frame with the detections drawn: :func:`overlay_name`).
     template : path, optional
         A roundel template image, cropped to the roundel's outer ring.
     template_from_first_frame : bool

@@ -30,6 +30,7 @@ import io
 import json
 import logging
 import math
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
@@ -176,20 +177,47 @@ def reusable_extraction(out: Path, fo: FilmOutput, inputs: dict) -> dict | None:
     return rec
 
 
-def extract_stage(films: Sequence[Path], out: Path, *, progress: bool, reuse: bool = True) -> list[FilmOutput]:
+def _extract_one(film: str, csv: str, overlays: str, progress: bool = False) -> tuple[int, int, str]:
+    """Extract one film of a run (in this process or a worker's): (frames, usable, summary line)."""
+    from dropfilm.extract import extract_film
+    s = extract_film(Path(film), Path(csv), overlays=Path(overlays), progress=progress)
+    return int(s.n_frames), int(s.n_usable), s.text()
+
+
+def extract_workers(workers: int | None, n_films: int) -> int:
+    """Worker processes for extracting ``n_films`` films: ``workers``, at most one per film; 1 means in
+    this process. The default is half the CPU count: each film's reader keeps a second core busy
+    decoding ahead (:data:`dropfilm.frames.DECODE_AHEAD`), in a worker as in this process. On 2 cores
+    that is this process: three 40-frame 1600 x 1200 films took 9.2-9.8 s here one after the other,
+    9.3 s in two workers decoding ahead and 10.5 s in two single-core workers."""
+    n = max(1, (os.cpu_count() or 1) // 2) if workers is None else int(workers)
+    if n < 1:
+        raise InputError(f"run: --workers must be at least 1, not {workers}")
+    return max(1, min(n, n_films))
+
+
+def extract_stage(films: Sequence[Path], out: Path, *, progress: bool, reuse: bool = True,
+                  workers: int | None = None) -> list[FilmOutput]:
     """Extract each film into OUT (layout in the module doc); film.toml copied beside each CSV.
 
     With ``reuse``, a film whose extraction in OUT still stands (:func:`reusable_extraction`)
     is not extracted again: a second run into the same OUT (another method, the diagnosis
     added) costs only the stages after extraction. Otherwise the film's record and old
-    overlays are removed first and the record is written last, so that a run stopped half-way
-    never leaves a record vouching for a partial extraction."""
-    from dropfilm.batch import sha256_file, fingerprint
-    from dropfilm.extract import extract_film
+    overlays are removed first and the record is written when its extraction is complete, so that
+    a run stopped half-way keeps the films finished and never leaves a record vouching for a
+    partial extraction.
+
+    Several films to extract go to ``workers`` processes (:func:`extract_workers`; BLAS and OpenCV
+    on one thread each, the reader decoding ahead on a second: :func:`dropfilm.workers.init_single_thread`);
+    the trajectories are the same bytes as in this process.
+    """
+    from dropfilm.batch import fingerprint, sha256_file
+    from dropfilm.extract import OVERLAY_GLOB
     names = film_names(films)
     single = len(films) == 1
-    outputs = []
-    for film, name in zip(films, names):
+    outputs: list[FilmOutput | None] = [None] * len(films)
+    todo = []
+    for i, (film, name) in enumerate(zip(films, names)):
         fo = FilmOutput(name=name, source=str(Path(film).resolve()), dir="" if single else name)
         atomic_write_text(out / fo.config, (Path(film) / "film.toml").read_text(encoding="utf-8"))
         inputs = fingerprint(Path(film))
@@ -197,21 +225,47 @@ def extract_stage(films: Sequence[Path], out: Path, *, progress: bool, reuse: bo
         if rec is not None:
             log.info("%s: unchanged since its extraction into %s: reused (%d frames, %d usable)", name, out,
                      rec["frames"], rec["frames_used"])
-            outputs.append(FilmOutput(name, fo.source, fo.dir, int(rec["frames"]), int(rec["frames_used"])))
+            outputs[i] = FilmOutput(name, fo.source, fo.dir, int(rec["frames"]), int(rec["frames_used"]))
             continue
         _record_path(out, fo).unlink(missing_ok=True)
         overlays = out / fo.overlays
         if overlays.is_dir():
-            for old in overlays.glob("overlay_*.png"):        # an earlier extraction's: they would mislead
-                old.unlink()
-        summary = extract_film(Path(film), out / fo.trajectory, overlays=overlays, progress=progress)
-        log.info("%s: %s", name, summary.text())
-        record = {"dropfilm": __version__, "source": fo.source, "inputs": inputs,
-                  "frames": int(summary.n_frames), "frames_used": int(summary.n_usable),
-                  "trajectory_sha256": sha256_file(out / fo.trajectory),
-                  "overlays": sorted(p.name for p in overlays.glob("overlay_*.png"))}
+            for old in overlays.glob("overlay_*.*"):          # an earlier extraction's (PNG before session 14)
+                if old.suffix.lower() in (".jpg", ".png"):
+                    old.unlink()
+        todo.append((i, fo, inputs))
+
+    def done(i: int, fo: FilmOutput, inputs: dict, result: tuple[int, int, str]) -> None:
+        frames, usable, text = result
+        log.info("%s: %s", fo.name, text)
+        overlays = out / fo.overlays
+        record = {"dropfilm": __version__, "source": fo.source, "inputs": inputs, "frames": frames,
+                  "frames_used": usable, "trajectory_sha256": sha256_file(out / fo.trajectory),
+                  "overlays": sorted(p.name for p in overlays.glob(OVERLAY_GLOB))}
         atomic_write_text(_record_path(out, fo), json.dumps(record, indent=1) + "\n")
-        outputs.append(FilmOutput(name, fo.source, fo.dir, int(summary.n_frames), int(summary.n_usable)))
+        outputs[i] = FilmOutput(fo.name, fo.source, fo.dir, frames, usable)
+
+    n = extract_workers(workers, len(todo))
+    if n == 1:
+        for i, fo, inputs in todo:
+            done(i, fo, inputs, _extract_one(fo.source, str(out / fo.trajectory), str(out / fo.overlays), progress))
+        return outputs
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from dropfilm.progress import ProgressBar
+    from dropfilm.workers import init_single_thread, log_setup
+    with ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=init_single_thread, initargs=(log_setup(),)) as ex, \
+            ProgressBar(total=len(todo), label=f"extract ({n} workers)", enabled=progress) as bar:
+        jobs = {ex.submit(_extract_one, fo.source, str(out / fo.trajectory), str(out / fo.overlays)): (i, fo, inputs)
+                for i, fo, inputs in todo}
+        try:
+            for fut in as_completed(jobs):
+                done(*jobs[fut], fut.result())
+                bar.update()
+        except BaseException:
+            ex.shutdown(wait=True, cancel_futures=True)      # the films finished keep their records
+            raise
     return outputs
 
 
@@ -246,10 +300,10 @@ def diagnosis_residuals_csv_text(diag, drops) -> str:
     return buf.getvalue()
 
 
-def diagnose_stage(out: Path, drops, baseline=None):
+def diagnose_stage(out: Path, drops, baseline=None, workers: int | None = None):
     """The diagnosis (:func:`dropfilm.diagnose.diagnose`): diagnosis.json and its residuals."""
     from dropfilm.diagnose import diagnose
-    diag = diagnose(drops, baseline=baseline)
+    diag = diagnose(drops, baseline=baseline, workers=workers)
     atomic_write_text(out / "diagnosis.json", diag.to_json())
     if diag.baseline_fit is not None and diag.final_fit is not None:
         atomic_write_text(out / "diagnosis_residuals.csv", diagnosis_residuals_csv_text(diag, drops))
@@ -257,7 +311,7 @@ def diagnose_stage(out: Path, drops, baseline=None):
 
 
 def run_command(films: Sequence[Path], out: Path, progress: bool = True, diagnose: bool = True,
-                method: str = "output-error", reuse: bool = True) -> str:
+                method: str = "output-error", reuse: bool = True, workers: int | None = None) -> str:
     """Extract, identify (pooled), diagnose and report; returns the one-screen summary.
 
     Parameters
@@ -269,22 +323,26 @@ def run_command(films: Sequence[Path], out: Path, progress: bool = True, diagnos
     method : identification method, "output-error" (default) or "equation-error" (the seed's).
     reuse : keep a film's extraction from an earlier run into OUT while its inputs are unchanged
         (:func:`extract_stage`); False extracts every film again.
+    workers : worker processes for extracting several films (default: half the CPU count,
+        :func:`extract_workers`) and for the diagnosis's refits (default: the CPU count); the results
+        do not depend on it.
     """
     films = [Path(f) for f in films]
     if method not in ("output-error", "equation-error"):
         raise InputError(f"run: unknown method {method!r} (expected output-error or equation-error)")
     if not films:
         raise InputError("run: give at least one FILM folder")
+    extract_workers(workers, 1)                   # a bad worker count is bad input, found before any write
     for film in films:
         check_film(film)
     out = Path(out)
     check_output(out)
     remove_stale_records(out)
-    outputs = extract_stage(films, out, progress=progress, reuse=reuse)
+    outputs = extract_stage(films, out, progress=progress, reuse=reuse, workers=workers)
     drops, ident = identify_stage(out, outputs, method=method)
     diag = None
     if diagnose and have_module("diagnose"):
-        diag = diagnose_stage(out, drops, baseline=ident)
+        diag = diagnose_stage(out, drops, baseline=ident, workers=workers)
     elif diagnose:
         log.warning("the diagnosis stage (dropfilm.diagnose) is not installed: skipped")
     _write_run_json(out, outputs, {"diagnosis": diag is not None})
