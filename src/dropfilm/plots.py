@@ -38,8 +38,8 @@ CHANNELS = ("x_m", "z_m", "theta_deg")
 DPI = 100
 
 
-def _figure(width_in: float, height_in: float) -> Figure:
-    fig = Figure(figsize=(width_in, height_in), dpi=DPI, layout="constrained")
+def _figure(width_in: float, height_in: float, layout: str | None = "constrained") -> Figure:
+    fig = Figure(figsize=(width_in, height_in), dpi=DPI, layout=layout)
     FigureCanvasAgg(fig)
     return fig
 
@@ -222,7 +222,10 @@ def contact_sheet(paths: Sequence[Path], *, max_images: int = 24, ncols: int = 6
     n = max(len(paths), 1)
     ncols = min(ncols, n)
     nrows = int(math.ceil(n / ncols))
-    fig = _figure(2.0 * ncols, 1.7 * nrows + 0.4)
+    # a fixed grid (constrained layout would spend half the figure's drawing time placing 24 equal tiles)
+    height = 1.7 * nrows + 0.4
+    fig = _figure(2.0 * ncols, height, layout=None)
+    fig.subplots_adjust(left=0.01, right=0.99, bottom=0.01, top=1.0 - 0.62 / height, wspace=0.06, hspace=0.25)
     axes = np.atleast_1d(fig.subplots(nrows, ncols, squeeze=False)).ravel()
     for ax in axes:
         ax.set_axis_off()
