@@ -134,7 +134,7 @@ def build_parser() -> argparse.ArgumentParser:
                                    "(a folder with film.toml and one image per frame) and write trajectory.csv.")
     p.add_argument("film", metavar="FILM", help="film folder (film.toml + frame images)")
     p.add_argument("-o", "--output", required=True, metavar="CSV", help="trajectory.csv to write")
-    p.add_argument("--overlays", metavar="DIR", help="write QA images with the detections drawn")
+    p.add_argument("--overlays", metavar="DIR", help="write QA images (one JPEG a frame) with the detections drawn")
     p.add_argument("--template", metavar="IMAGE", help="roundel template image, or 'first-frame': cut it from the first "
                                                        "frame where the ring model finds the roundel (default: the ring model)")
     p.add_argument("--store-colour", choices=("auto", "luma"), default="auto",

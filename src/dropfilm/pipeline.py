@@ -230,7 +230,7 @@ def extract_stage(films: Sequence[Path], out: Path, *, progress: bool, reuse: bo
         _record_path(out, fo).unlink(missing_ok=True)
         overlays = out / fo.overlays
         if overlays.is_dir():
-            for old in overlays.glob("overlay_*.*"):          # an earlier extraction's (PNG before session 14)
+            for old in overlays.glob("overlay_*.*"):          # an earlier extraction's (PNG in older versions)
                 if old.suffix.lower() in (".jpg", ".png"):
                     old.unlink()
         todo.append((i, fo, inputs))
