@@ -378,9 +378,13 @@ def summary_text(out: Path, films: Sequence[FilmOutput], ident: dict, diag: dict
     lines.append(f"re-simulation rms deviation: x {_fmt(rms.get('x_m'), 3)} m, z {_fmt(rms.get('z_m'), 3)} m, "
                  f"theta {_fmt(rms.get('theta_deg'), 3)} deg")
     for r in ident.get("resim", []):
-        pct = r.get("percent_of_travel", {})
-        parts = [f"{c.split('_')[0]} {_fmt((pct.get(c) or {}).get('max'), 2)} %" for c in CHANNELS]
-        lines.append(f"  {r.get('film')}: max deviation / travel: " + ", ".join(parts))
+        # z and theta as the seed checks them (per cent of their travel); x in mm: x - U t travels only a
+        # few mm in a drop without much drag, and a per cent of that says nothing about the fit
+        pct, mx, tr = r.get("percent_of_travel", {}), r.get("max", {}), r.get("travel", {})
+        x_mm = [None if v is None else 1e3 * v for v in (mx.get("x_m"), tr.get("x_m"))]
+        lines.append(_clip(f"  {r.get('film')}: max deviation: z {_fmt((pct.get('z_m') or {}).get('max'), 2)} %, "
+                           f"theta {_fmt((pct.get('theta_deg') or {}).get('max'), 2)} % of travel; "
+                           f"x {_fmt(x_mm[0], 2)} mm (x - U t travels {_fmt(x_mm[1], 2)} mm)"))
     if diag is None:
         lines.append("diagnosis: not run")
     else:

@@ -258,13 +258,16 @@ def _identification_section(ident: dict | None) -> str:
     txt = (f"<p>Method: {_e(ident.get('method', '?'))}; films: {_e(', '.join(map(str, ident.get('films', []))))}; "
            f"{_e(ident.get('frames_used', '?'))} frames used. alpha in degrees, alpha-dot in rad/s (Eqs. 9, 11).</p>")
     t = _table(("coefficient", "value", "standard error", "relative (%)"), rows, "coef")
+    # x's deviation in metres beside its travel (x - U t moves only mm without much drag: a per cent of
+    # that says nothing about the fit); z's and theta's as the seed checks them, per cent of travel
     rs = [(_e(r.get("film")), _e(r.get("frames_reached")),
            *[_num((r.get("rms") or {}).get(ch), 3) for ch in CHANNELS],
-           *[_num(((r.get("percent_of_travel") or {}).get(ch) or {}).get("max"), 3) for ch in CHANNELS])
+           _num((r.get("max") or {}).get("x_m"), 3), _num((r.get("travel") or {}).get("x_m"), 3),
+           *[_num(((r.get("percent_of_travel") or {}).get(ch) or {}).get("max"), 3) for ch in CHANNELS[1:]])
           for r in ident.get("resim", [])]
-    rs.append(("all (rms)", "", *[_num(rms.get(ch), 3) for ch in CHANNELS], "", "", ""))
+    rs.append(("all (rms)", "", *[_num(rms.get(ch), 3) for ch in CHANNELS], "", "", "", ""))
     t2 = _table(("film", "frames reached", "rms x (m)", "rms z (m)", "rms theta (deg)",
-                 "max x / travel (%)", "max z / travel (%)", "max theta / travel (%)"), rs)
+                 "max x (m)", "travel of x - U t (m)", "max z / travel (%)", "max theta / travel (%)"), rs)
     return txt + t + "<h3>Re-simulation against the measurements</h3>" + t2
 
 
