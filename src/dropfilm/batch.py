@@ -53,6 +53,7 @@ from dropfilm import __version__
 from dropfilm.errors import InputError
 from dropfilm.progress import ProgressBar
 from dropfilm.trajectory import atomic_write_text, ensure_writable_dir
+from dropfilm.workers import check_workers
 
 log = logging.getLogger(__name__)
 
@@ -320,8 +321,7 @@ def batch_command(root: Path, out: Path, *, workers: int | None = None, schedule
     connect_timeout_s : how long to try to reach ``scheduler``, seconds.
     """
     root, out = Path(root), Path(out)
-    if workers is not None and workers < 1:
-        raise InputError(f"--workers must be at least 1, got {workers}")
+    check_workers(workers)
     jobs = plan_jobs(root, out, extractor)   # bad input is reported before anything is written
     ensure_writable_dir(out)
     out_root = out.resolve()

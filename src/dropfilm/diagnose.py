@@ -62,7 +62,7 @@ from dropfilm.aero import COEFF_NAMES
 from dropfilm.effects import Effect, catalog, ordered
 from dropfilm.errors import InputError
 from dropfilm import workers as worker_state
-from dropfilm.workers import init_single_thread
+from dropfilm.workers import check_workers, init_single_thread
 
 log = logging.getLogger(__name__)
 
@@ -1240,8 +1240,7 @@ def diagnose_command(trajectories: Sequence[Path], *, config: Path | None = None
     """`dropfilm diagnose TRAJ.csv [...] -o diagnosis.json [--workers N]`: returns the text to print."""
     from dropfilm.identify import load_drops
     from dropfilm.trajectory import atomic_write_text
-    if workers is not None and workers < 1:
-        raise InputError(f"--workers must be at least 1, got {workers}")
+    check_workers(workers)
     drops = load_drops(trajectories, config=config)
     result = diagnose(drops, workers=workers)
     output = Path(output)

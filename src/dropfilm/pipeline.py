@@ -39,6 +39,7 @@ from dropfilm import __version__
 from dropfilm.config import load_config
 from dropfilm.errors import InputError
 from dropfilm.trajectory import atomic_write_text, ensure_writable_dir
+from dropfilm.workers import check_workers
 
 log = logging.getLogger(__name__)
 
@@ -191,8 +192,6 @@ def extract_workers(workers: int | None, n_films: int) -> int:
     that is this process: three 40-frame 1600 x 1200 films took 9.2-9.8 s here one after the other,
     9.3 s in two workers decoding ahead and 10.5 s in two single-core workers."""
     n = max(1, (os.cpu_count() or 1) // 2) if workers is None else int(workers)
-    if n < 1:
-        raise InputError(f"run: --workers must be at least 1, not {workers}")
     return max(1, min(n, n_films))
 
 
@@ -213,6 +212,8 @@ def extract_stage(films: Sequence[Path], out: Path, *, progress: bool, reuse: bo
     """
     from dropfilm.batch import fingerprint, sha256_file
     from dropfilm.extract import OVERLAY_GLOB
+    from dropfilm.report import OVERLAY_SUFFIXES
+    check_workers(workers)
     names = film_names(films)
     single = len(films) == 1
     outputs: list[FilmOutput | None] = [None] * len(films)
@@ -230,8 +231,8 @@ def extract_stage(films: Sequence[Path], out: Path, *, progress: bool, reuse: bo
         _record_path(out, fo).unlink(missing_ok=True)
         overlays = out / fo.overlays
         if overlays.is_dir():
-            for old in overlays.glob("overlay_*.*"):          # an earlier extraction's (PNG in older versions)
-                if old.suffix.lower() in (".jpg", ".png"):
+            for old in overlays.glob("overlay_*"):            # an earlier extraction's (PNG in older versions)
+                if old.suffix.lower() in OVERLAY_SUFFIXES:
                     old.unlink()
         todo.append((i, fo, inputs))
 
@@ -332,7 +333,7 @@ def run_command(films: Sequence[Path], out: Path, progress: bool = True, diagnos
         raise InputError(f"run: unknown method {method!r} (expected output-error or equation-error)")
     if not films:
         raise InputError("run: give at least one FILM folder")
-    extract_workers(workers, 1)                   # a bad worker count is bad input, found before any write
+    check_workers(workers)                        # a bad worker count is bad input, found before any write
     for film in films:
         check_film(film)
     out = Path(out)

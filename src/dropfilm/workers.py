@@ -15,9 +15,17 @@ import logging
 import os
 import sys
 
+from dropfilm.errors import InputError
+
 _LIMITS = None     # threadpoolctl's handle: the limits hold for the worker's life
 IN_WORKER = False  # this process is a one-core worker: it starts no pools of its own (dropfilm.diagnose)
 THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+def check_workers(workers: int | None) -> None:
+    """Raise :class:`~dropfilm.errors.InputError` (one line) unless ``workers`` is None or at least 1."""
+    if workers is not None and workers < 1:
+        raise InputError(f"--workers must be at least 1, got {workers}")
 
 
 def log_setup() -> tuple | None:
