@@ -106,3 +106,112 @@ def test_iter_frames_is_lazy(tmp_path):
     first = next(gen)
     assert first.frame == 1
     gen.close()
+
+
+# -- files as they come from scanners, cameras and other programs (found by a search for what breaks) --
+
+def _jpeg(img, quality=90) -> bytes:
+    return cv2.imencode(".jpg", img, [cv2.IMWRITE_JPEG_QUALITY, quality])[1].tobytes()
+
+
+def _with_app_segments(jpeg: bytes, payloads) -> bytes:
+    """``jpeg`` with APPn segments (APP1 for a payload of bytes, e.g. an EXIF thumbnail) after its SOI."""
+    segs = b"".join(b"\xff\xe1" + struct.pack(">H", len(p) + 2) + p for p in payloads)
+    return jpeg[:2] + segs + jpeg[2:]
+
+
+def test_jpeg_with_data_after_its_end_marker_is_read(tmp_path):
+    img = _img(64, 80)
+    p = tmp_path / "frame_1.jpg"
+    p.write_bytes(_jpeg(img) + b"TRAILER" * 40)          # a camera's or phone's trailer: more than 64 bytes
+    assert read_frame(p).shape == (64, 80)
+
+
+def test_jpeg_truncated_in_its_scan_is_refused_despite_a_thumbnails_end_marker(tmp_path):
+    img = _img(120, 160, seed=4)
+    thumb = _jpeg(_img(8, 8, seed=5))                     # an embedded thumbnail: its own FF D9 near the start
+    full = _with_app_segments(_jpeg(img), [b"Exif\x00\x00" + thumb])
+    p = tmp_path / "frame_1.jpg"
+    p.write_bytes(full)
+    assert read_frame(p).shape == (120, 160)
+    p.write_bytes(full[: len(full) - 200])
+    with pytest.raises(ValueError, match="truncated JPEG"):
+        read_frame(p)
+
+
+def test_jpeg_whose_frame_header_sits_behind_a_megabyte_of_metadata(tmp_path):
+    img = _img(50, 70, seed=2)
+    big = [bytes(60_000)] * 20                             # 1.2 MB of APP1 segments (an ICC profile, a maker note)
+    p = tmp_path / "frame_1.jpg"
+    p.write_bytes(_with_app_segments(_jpeg(img), big))
+    assert read_frame(p).shape == (50, 70)
+
+
+def test_the_format_is_read_from_the_bytes_not_the_extension(tmp_path):
+    img = _img(40, 60, seed=3)
+    (tmp_path / "frame_1.png").write_bytes(_jpeg(img, 100))        # a JPEG saved as .png
+    cv2.imwrite(str(tmp_path / "frame_2.png"), img)
+    (tmp_path / "frame_2.png").rename(tmp_path / "frame_2.tif")     # a PNG saved as .tif
+    a, b = read_frame(tmp_path / "frame_1.png"), read_frame(tmp_path / "frame_2.tif")
+    assert a.shape == b.shape == (40, 60)
+    assert np.array_equal(b, img) and np.max(np.abs(a.astype(int) - img)) < 12
+    (tmp_path / "frame_3.png").write_bytes(b"GIF89a" + bytes(40))
+    with pytest.raises(ValueError, match="not a PNG, JPEG, TIFF or BMP"):
+        read_frame(tmp_path / "frame_3.png")
+
+
+def test_tiff_opencv_cannot_decode_is_read_as_its_first_page_in_bgr(tmp_path):
+    tifffile = pytest.importorskip("tifffile")
+    rng = np.random.default_rng(8)
+    rgb = rng.random((30, 40, 3)).astype(np.float16)                 # float16: OpenCV cannot decode it
+    p = tmp_path / "frame_1.tif"
+    tifffile.imwrite(p, rgb, photometric="rgb")
+    got = read_frame(p)
+    assert got.dtype == np.float16 and got.shape == (30, 40, 3)
+    assert np.array_equal(got, rgb[:, :, ::-1])                       # OpenCV's channel order
+    pages = rng.random((50, 30, 40)).astype(np.float16)              # 50 pages: a stack, not one image
+    tifffile.imwrite(tmp_path / "frame_2.tif", pages)
+    got = read_frame(tmp_path / "frame_2.tif")
+    assert got.shape == (30, 40) and np.array_equal(got, pages[0])
+
+
+def test_tiff_pixels_no_frame_can_have(tmp_path):
+    tifffile = pytest.importorskip("tifffile")
+    rng = np.random.default_rng(9)
+    ga = rng.random((20, 30, 2)).astype(np.float16)                 # grey and alpha
+    tifffile.imwrite(tmp_path / "frame_1.tif", ga, photometric="minisblack", planarconfig="contig",
+                     extrasamples=["unassalpha"])
+    got = read_frame(tmp_path / "frame_1.tif")
+    assert got.shape == (20, 30) and np.array_equal(got, ga[:, :, 0])
+    tifffile.imwrite(tmp_path / "frame_2.tif", (rng.random((20, 30)) + 1j).astype(np.complex64))
+    with pytest.raises(ValueError, match="unsupported pixel type complex64"):
+        read_frame(tmp_path / "frame_2.tif")
+    (tmp_path / "film.toml").write_text("")
+    frames = list(iter_frames(list_frames(tmp_path), convert=to_gray))
+    assert frames[0].image is not None and frames[0].image.shape == (20, 30)
+    assert frames[1].image is None and "complex64" in frames[1].error
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "mkfifo"), reason="no named pipes here")
+def test_a_pipe_named_like_a_frame_is_skipped_not_opened(tmp_path, caplog):
+    import os
+    cv2.imwrite(str(tmp_path / "frame_1.png"), _img())
+    os.mkfifo(tmp_path / "frame_2.png")                 # opening it to read would block for ever
+    (tmp_path / "frame.png").write_bytes(b"x")          # no frame number
+    with caplog.at_level(logging.WARNING):
+        files = list_frames(tmp_path)
+    assert [f.frame for f in files] == [1]
+    msg = " ".join(r.getMessage() for r in caplog.records)
+    assert "frame_2.png" in msg and "frame.png" in msg and "no frame number" in msg
+
+
+def test_frames_too_large_for_the_decode_budget_are_read_one_ahead(tmp_path, monkeypatch):
+    from dropfilm import frames as frames_mod
+    for n in range(1, 7):
+        cv2.imwrite(str(tmp_path / f"frame_{n}.png"), _img(seed=n))
+    files = list_frames(tmp_path)
+    monkeypatch.setattr(frames_mod, "DECODE_AHEAD_BYTES", 10)        # not even one frame fits
+    ahead = list(iter_frames(files, prefetch=True, convert=to_gray))
+    seq = list(iter_frames(files, prefetch=False, convert=to_gray))
+    assert [f.frame for f in ahead] == [1, 2, 3, 4, 5, 6]
+    assert all(np.array_equal(a.image, s.image) for a, s in zip(ahead, seq))

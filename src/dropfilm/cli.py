@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 from pathlib import Path
 
@@ -223,6 +224,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _quiet_opencv(verbose: bool) -> None:
+    """OpenCV's own log off (on with --verbose): a frame it cannot decode is reported once, as a row's
+    reason and one warning line, not also as OpenCV's multi-line ERROR from inside its TIFF reader. Set
+    for this process and, through the environment, for the worker processes it starts."""
+    os.environ["OPENCV_LOG_LEVEL"] = "INFO" if verbose else "SILENT"
+    try:
+        import cv2.utils.logging as cv_log
+        cv_log.setLogLevel(cv_log.LOG_LEVEL_INFO if verbose else cv_log.LOG_LEVEL_SILENT)
+    except (ImportError, AttributeError):   # pragma: no cover - an OpenCV build without its logging module
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -231,6 +244,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     level = logging.DEBUG if args.verbose else (logging.ERROR if args.quiet else logging.WARNING)
     logging.basicConfig(level=level, format="dropfilm: %(levelname)s: %(message)s", stream=sys.stderr)
+    _quiet_opencv(args.verbose)
     try:
         return int(args.func(args) or 0)
     except InputError as exc:

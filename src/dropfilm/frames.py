@@ -3,11 +3,13 @@
 Frame number = the last integer in the file name (``frame_0012.png`` -> 12); the
 frames sort by it, and a missing number is a dropped frame (its time keeps its
 place downstream, Eq. 4). Images: png, jpg/jpeg, tif/tiff, bmp, 8- or 16-bit,
-grey or colour. The sidecars a film folder holds (``*.csv``, ``*.json``,
-``*.toml``, ``*.md``) are ignored silently; any other non-image file is skipped
-with one warning. A frame whose header announces more than ``max_pixels`` pixels
-is refused before decoding (a decompression bomb), and a file that cannot be
-decoded is reported as a :class:`Frame` with ``error`` set, never an exception.
+grey or colour; the format is read from the file's first bytes, whatever its
+extension says. The sidecars a film folder holds (``*.csv``, ``*.json``,
+``*.toml``, ``*.md``) are ignored silently; any other file that is not a frame (not
+an image, no frame number, not a regular file) is skipped with one warning. A frame
+whose header announces more than ``max_pixels`` pixels is refused before decoding (a
+decompression bomb), and a file that cannot be decoded is reported as a
+:class:`Frame` with ``error`` set, never an exception.
 
 Images are returned as decoded (numpy ``uint8``/``uint16``/float, shape (H, W)
 or (H, W, C) in OpenCV's BGR order); :func:`to_gray` converts a region to float
@@ -16,9 +18,11 @@ grey in [0, 1] so that the expensive conversion happens only where it is needed.
 
 from __future__ import annotations
 
+import io
 import logging
 import os
 import re
+import stat
 import struct
 import sys
 import threading
@@ -82,20 +86,27 @@ def list_frames(folder: str | Path) -> list[FrameFile]:
     found: dict[int, Path] = {}
     skipped: list[str] = []
     for p in sorted(folder.iterdir()):
-        if p.is_dir() or p.name.startswith("."):
+        if p.name.startswith("."):
+            continue
+        try:
+            mode = p.stat().st_mode
+        except OSError:
+            mode = None                    # a broken link: listed, and reported when it cannot be read
+        if mode is not None and stat.S_ISDIR(mode):
             continue
         suffix = p.suffix.lower()
         if suffix in SIDECAR_SUFFIXES:
             continue
         n = frame_number(p.name) if suffix in IMAGE_SUFFIXES else None
-        if n is None:
+        if n is None or (mode is not None and not stat.S_ISREG(mode)):    # (a pipe or a device would block)
             skipped.append(p.name)
             continue
         if n in found:
             raise InputError(f"{folder}: files {found[n].name} and {p.name} are both frame {n}")
         found[n] = p
     if skipped:
-        log.warning("%s: skipped %d non-image file(s): %s", folder, len(skipped), ", ".join(skipped[:5]))
+        log.warning("%s: skipped %d file(s) that are not frames (not an image file, or no frame number in the "
+                    "name): %s", folder, len(skipped), ", ".join(skipped[:5]) + (", ..." if len(skipped) > 5 else ""))
     if not found:
         raise InputError(f"{folder}: no frame images (png, jpg, tif, bmp with a frame number in the name)")
     return [FrameFile(n, found[n]) for n in sorted(found)]
@@ -115,88 +126,172 @@ def _bmp_size(head: bytes) -> tuple[int, int] | None:
     return None
 
 
-def _jpeg_size(path: Path) -> tuple[int, int] | None:
-    with open(path, "rb") as fh:
-        data = fh.read(1 << 20)  # the SOF marker sits in the first few kB of any real JPEG
-    if data[:2] != b"\xff\xd8":
+def _jpeg_layout(fh) -> tuple[int, int, int] | None:
+    """(width, height, offset of the first scan) of a JPEG from its segments, or None.
+
+    Walks the segments by their lengths (seeking, however far in the frame header sits behind large
+    metadata segments: an ICC profile, a maker note). The first scan (SOS) after the frame header
+    (SOF) is the image's own: an embedded EXIF thumbnail lies inside an APP1 segment, skipped whole.
+    """
+    fh.seek(0)
+    if fh.read(2) != b"\xff\xd8":
         return None
-    i = 2
-    while i + 9 < len(data):
-        if data[i] != 0xFF:
-            i += 1
-            continue
-        marker = data[i + 1]
-        if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7 or marker == 0xFF:
-            i += 1 if marker == 0xFF else 2
-            continue
-        seg = struct.unpack(">H", data[i + 2:i + 4])[0]
+    size = None
+    while True:
+        b = fh.read(1)
+        while b and b != b"\xff":              # (bytes between segments: tolerated, as decoders do)
+            b = fh.read(1)
+        m = fh.read(1)
+        while m == b"\xff":                    # fill bytes
+            m = fh.read(1)
+        if not m:
+            return None
+        marker = m[0]
+        if marker in (0x01, 0xD8) or 0xD0 <= marker <= 0xD7:
+            continue                           # standalone markers
+        if marker == 0xD9:
+            return None                        # an end of image before any scan
+        raw = fh.read(2)
+        if len(raw) < 2:
+            return None
+        seg = struct.unpack(">H", raw)[0]
+        if seg < 2:
+            return None
         if 0xC0 <= marker <= 0xCF and marker not in (0xC4, 0xC8, 0xCC):
-            h, w = struct.unpack(">HH", data[i + 5:i + 9])
-            return w, h
-        i += 2 + seg
+            body = fh.read(5)
+            if len(body) < 5:
+                return None
+            h, w = struct.unpack(">HH", body[1:5])
+            size = (w, h)
+            fh.seek(seg - 2 - 5, 1)
+            continue
+        if marker == 0xDA:
+            return (size[0], size[1], fh.tell() - 4) if size is not None else None
+        fh.seek(seg - 2, 1)
+
+
+def _sniff(head: bytes) -> str | None:
+    """The image format from a file's first bytes (the extension can be wrong): png, jpeg, bmp, tiff."""
+    if head[:8] == b"\x89PNG\r\n\x1a\n":
+        return "png"
+    if head[:3] == b"\xff\xd8\xff":
+        return "jpeg"
+    if head[:2] == b"BM":
+        return "bmp"
+    if head[:4] in (b"II*\x00", b"MM\x00*", b"II+\x00", b"MM\x00+"):
+        return "tiff"
     return None
+
+
+def _tiff_page(path: Path):
+    """The first page of a TIFF (tifffile): (shape, dtype, samples axis planar?) without reading pixels."""
+    import tifffile
+    with tifffile.TiffFile(path) as tf:
+        page = tf.pages[0]
+        return tuple(page.shape), np.dtype(page.dtype), int(getattr(page, "samplesperpixel", 1)), \
+            int(getattr(page, "planarconfig", 1))
+
+
+def _tiff_hw(shape: tuple, samples: int, planar: int) -> tuple[int, int]:
+    if len(shape) == 3 and samples > 1 and planar == 2:
+        return int(shape[1]), int(shape[2])       # separate planes: (samples, height, width)
+    return int(shape[0]), int(shape[1])
 
 
 def image_size(path: str | Path) -> tuple[int, int] | None:
-    """(width, height) read from the file header without decoding, or None if unknown."""
+    """(width, height) read from the file header without decoding, or None if unknown.
+
+    The format is taken from the file's first bytes, not its extension."""
     path = Path(path)
-    suffix = path.suffix.lower()
     with open(path, "rb") as fh:
         head = fh.read(32)
-    if suffix == ".png":
-        return _png_size(head)
-    if suffix == ".bmp":
-        return _bmp_size(head)
-    if suffix in (".jpg", ".jpeg"):
-        return _jpeg_size(path)
-    if suffix in (".tif", ".tiff"):
-        import tifffile
+        kind = _sniff(head)
+        if kind == "png":
+            return _png_size(head)
+        if kind == "bmp":
+            return _bmp_size(head)
+        if kind == "jpeg":
+            got = _jpeg_layout(fh)
+            return got[:2] if got is not None else None
+    if kind == "tiff":
         try:
-            with tifffile.TiffFile(path) as tf:
-                shape = tf.pages[0].shape
+            shape, _, samples, planar = _tiff_page(path)
         except Exception:  # noqa: BLE001 - any header failure means "cannot tell"
             return None
-        if len(shape) == 3 and shape[0] <= 4 < shape[2]:
-            shape = shape[1:]  # planar (C, H, W)
-        return int(shape[1]), int(shape[0])
+        if len(shape) < 2:
+            return None
+        h, w = _tiff_hw(shape, samples, planar)
+        return w, h
     return None
 
 
+def _read_tiff_first_page(path: Path, max_pixels: int) -> np.ndarray | None:
+    """A TIFF that OpenCV cannot decode (float16, LZMA, many samples, ...), by tifffile: its first page
+    only (a multi-page file is not a stack to read whole), checked against the pixel limit from its
+    header, as stored in OpenCV's layout (H, W[, C]) with colour in BGR order."""
+    import tifffile
+    shape, dtype, samples, planar = _tiff_page(path)
+    h, w = _tiff_hw(shape, samples, planar)
+    if h * w > max_pixels:
+        raise ValueError(f"{w}x{h} pixels exceeds the limit of {max_pixels}")
+    img = tifffile.imread(path, key=0)
+    if img.ndim == 3 and samples > 1 and planar == 2:
+        img = np.moveaxis(img, 0, -1)
+    if img.ndim == 3 and img.shape[2] >= 3:
+        img = np.ascontiguousarray(img[:, :, [2, 1, 0] + list(range(3, img.shape[2]))])   # RGB -> BGR
+    return img
+
+
 def read_frame(path: str | Path, *, max_pixels: int = MAX_PIXELS) -> np.ndarray:
-    """Decode one frame file as stored (uint8/uint16, grey (H, W) or BGR (H, W, C)).
+    """Decode one frame file as stored (uint8/uint16/float, grey (H, W) or BGR (H, W, C)).
+
+    The format is taken from the file's first bytes (a JPEG saved as .png is read as a JPEG).
 
     Raises
     ------
     ValueError
-        The file cannot be decoded, is truncated, or announces more than
-        ``max_pixels`` pixels (checked from the header before decoding).
+        The file cannot be decoded, is truncated, holds no pixels a frame can have (complex
+        numbers, say), or announces more than ``max_pixels`` pixels (checked from the header
+        before decoding).
     """
     path = Path(path)
     try:
-        size = image_size(path)
+        with open(path, "rb") as fh:
+            head = fh.read(32)
+        kind = _sniff(head)
+        size = image_size(path) if kind is not None else None
     except (OSError, struct.error) as exc:
         raise ValueError(f"cannot read header ({exc.__class__.__name__})") from None
+    if kind is None:
+        raise ValueError("not a PNG, JPEG, TIFF or BMP image")
     if size is None:
         raise ValueError("not a readable image header")
     if size[0] * size[1] > max_pixels:
         raise ValueError(f"{size[0]}x{size[1]} pixels exceeds the limit of {max_pixels}")
-    suffix = path.suffix.lower()
-    if suffix in (".jpg", ".jpeg"):
-        with open(path, "rb") as fh:
-            fh.seek(-min(64, path.stat().st_size), 2)
-            if b"\xff\xd9" not in fh.read():  # EOI marker (some writers append a few bytes after it)
-                raise ValueError("truncated JPEG (no end-of-image marker)")
-    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None and suffix in (".tif", ".tiff"):
-        import tifffile
+    if kind == "jpeg":
+        data = path.read_bytes()
+        sos = _jpeg_layout(io.BytesIO(data))
+        # a truncated JPEG decodes to a picture grey below the cut (the decoder only warns): the image's
+        # end-of-image marker must follow its first scan (entropy-coded data never holds FF D9; trailing
+        # data after the marker, as cameras and phones append, is allowed)
+        if sos is None or data.find(b"\xff\xd9", sos[2]) < 0:
+            raise ValueError("truncated JPEG (no end-of-image marker after the image data)")
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    else:
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None and kind == "tiff":
         try:
-            img = tifffile.imread(path)
+            img = _read_tiff_first_page(path, max_pixels)
+        except ValueError:
+            raise
         except Exception:  # noqa: BLE001 - decoding failure of any kind becomes a reason
             img = None
     if img is None:
         raise ValueError("cannot decode image")
-    if img.ndim == 3 and img.shape[2] == 1:
-        img = img[:, :, 0]
+    if img.dtype.kind not in "uif":
+        raise ValueError(f"unsupported pixel type {img.dtype}")
+    if img.ndim == 3 and img.shape[2] in (1, 2):
+        img = img[:, :, 0]                          # grey, or grey and alpha
     if img.ndim not in (2, 3) or img.shape[0] * img.shape[1] == 0:
         raise ValueError(f"unexpected image shape {img.shape}")
     return img
@@ -251,8 +346,9 @@ def iter_frames(files: list[FrameFile], *, max_pixels: int = MAX_PIXELS, prefetc
             img = read_frame(ff.path, max_pixels=max_pixels)
             col = img if keep_colour and is_colour(img) else None
             return Frame(ff.frame, ff.path, convert(img) if convert is not None else img, colour=col)
-        except (ValueError, OSError) as exc:
-            return Frame(ff.frame, ff.path, None, str(exc))
+        except (ValueError, OSError, cv2.error, TypeError) as exc:    # (cv2, numpy: a pixel layout no conversion takes)
+            return Frame(ff.frame, ff.path, None, str(exc).strip().splitlines()[-1] if str(exc).strip() else
+                         type(exc).__name__)
 
     if prefetch is None:
         prefetch = DECODE_AHEAD
@@ -275,7 +371,9 @@ def iter_frames(files: list[FrameFile], *, max_pixels: int = MAX_PIXELS, prefetc
             if not sized and current.image is not None:
                 # the depth the film's frames fit in the byte budget (a frame and what it is converted to)
                 size = current.image.nbytes + (current.colour.nbytes if current.colour is not None else 0)
-                depth = max(depth, min(int(DECODE_MAX_DEPTH), int(DECODE_AHEAD_BYTES // max(size, 1))))
+                fit = int(DECODE_AHEAD_BYTES // max(size, 1))
+                # (frames so large that DECODE_DEPTH of them overflow the budget: one ahead, not more)
+                depth = max(depth, min(int(DECODE_MAX_DEPTH), fit)) if fit >= depth else max(1, fit)
                 sized = True
             while nxt < len(files) and len(pending) < depth:   # keep `depth` frames decoding ahead
                 pending.append(pool.submit(load, files[nxt]))
