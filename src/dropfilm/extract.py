@@ -15,6 +15,7 @@ beats luma, the roundel and the aircraft's axis in luma.
 from __future__ import annotations
 
 import logging
+import struct
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -24,7 +25,7 @@ import numpy as np
 
 from dropfilm.config import load_config
 from dropfilm.errors import InputError
-from dropfilm.frames import MAX_PIXELS, is_colour, iter_frames, list_frames, read_frame, to_gray
+from dropfilm.frames import MAX_PIXELS, image_size, is_colour, iter_frames, list_frames, read_frame, to_gray
 from dropfilm.locate.track import FilmReader, draw_overlay
 from dropfilm.progress import ProgressBar
 from dropfilm.reduce import reduce
@@ -83,6 +84,20 @@ def measure_frame(image: np.ndarray, cfg, *, reader: FilmReader | None = None, f
     return reader.measure(frame, gray, file, colour).measurement
 
 
+def film_frame_size(files) -> tuple[int, int] | None:
+    """The film's frame size (width, height): the most common among the frame files' headers (the first
+    frame's on a tie), None where no header can be read."""
+    sizes: Counter = Counter()
+    for f in files:
+        try:
+            got = image_size(f.path)
+        except (OSError, ValueError, struct.error):
+            got = None
+        if got is not None:
+            sizes[got] += 1
+    return sizes.most_common(1)[0][0] if sizes else None
+
+
 def measure_frames(film_dir: str | Path, cfg, *, template: np.ndarray | None = None,
                    overlays: Path | None = None, progress: bool = False, max_pixels: int = MAX_PIXELS,
                    template_from_first_frame: bool = False, info: dict | None = None,
@@ -92,6 +107,7 @@ def measure_frames(film_dir: str | Path, cfg, *, template: np.ndarray | None = N
     ``info`` (a dict), if given, receives how the store was read (``store_in_colour``,
     ``colour_gain``, ``luma_cnr``: :mod:`dropfilm.locate.colour`)."""
     files = list_frames(film_dir)
+    size = film_frame_size(files)
     reader = FilmReader(cfg, template=template, template_from_first_frame=template_from_first_frame)
     keep = store_colour != "luma"
     out: list[FrameMeasurement] = []
@@ -102,8 +118,22 @@ def measure_frames(film_dir: str | Path, cfg, *, template: np.ndarray | None = N
             if fr.image is None:
                 log.warning("%s: frame %d not decoded: %s", fr.path.name, fr.frame, fr.error)
                 out.append(FrameMeasurement(frame=fr.frame, file=fr.path.name, reason="decode-error"))
+            elif size is not None and (fr.image.shape[1], fr.image.shape[0]) != size:
+                # another scan's format (a crop, a thumbnail, a rescan at another resolution): its pixels are
+                # not the film's, and tracking across it would carry its false detections into the next frames
+                log.warning("%s: frame %d is %dx%d px, the film's frames %dx%d: not measured", fr.path.name,
+                            fr.frame, fr.image.shape[1], fr.image.shape[0], *size)
+                out.append(FrameMeasurement(frame=fr.frame, file=fr.path.name, reason="frame-size"))
             else:
-                res = reader.measure(fr.frame, fr.image, fr.path.name, fr.colour)
+                try:
+                    res = reader.measure(fr.frame, fr.image, fr.path.name, fr.colour)
+                except Exception as exc:  # noqa: BLE001 - a frame no part of the reader foresaw: a row, not a crash
+                    log.warning("%s: frame %d not measured (%s: %s); the next frame is searched afresh",
+                                fr.path.name, fr.frame, type(exc).__name__, (str(exc).strip().splitlines() or [""])[-1])
+                    reader.lose_track()
+                    out.append(FrameMeasurement(frame=fr.frame, file=fr.path.name, reason="reader-error"))
+                    bar.update()
+                    continue
                 out.append(res.measurement)
                 if overlays is not None:
                     cv2.imwrite(str(Path(overlays) / overlay_name(fr.frame)), draw_overlay(fr.image, res),

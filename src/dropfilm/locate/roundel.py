@@ -132,9 +132,11 @@ def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), ra
         user_r = template.shape[1] / 2.0
     scales: list[tuple[float, int]] = []
     r = radius_range[0]
+    # (no reduction below 8 px a side: a frame too small for the roundel searched has no roundel to find)
+    top = int(np.clip(np.floor(np.log2(max(min(H, W) / 8.0, 1.0))), 0, 4))
     while r <= radius_range[1] * 1.0001:
         # each scale is searched on a reduction where the roundel is 5-10 px in radius
-        scales.append((r, int(2 ** np.clip(np.floor(np.log2(max(r / 5.0, 1.0))), 0, 4))))
+        scales.append((r, int(2 ** np.clip(np.floor(np.log2(max(r / 5.0, 1.0))), 0, top))))
         r *= step
 
     def edges_at(f: int) -> np.ndarray:

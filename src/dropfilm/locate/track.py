@@ -102,6 +102,14 @@ class FilmReader:
         self.sky_motion = background_mod.SkyMotion()
         self._proj = None           # the colour projection the last store fit was read in (None: luma)
 
+    def lose_track(self) -> None:
+        """Forget the last frame's roundel and fuselage edge: the next frame's are searched afresh. The
+        store's history stays (the frames in it were measured; its prediction extrapolates across the gap,
+        as across a dropped frame), and so do the film's decisions (ring ratios, colour, sizes)."""
+        self.roundel = None
+        self.roundel_patch = None
+        self.edge = None
+
     # ------------------------------------------------------------------ roundel
     def _roundel(self, gray: np.ndarray):
         r = self.roundel
