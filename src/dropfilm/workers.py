@@ -79,3 +79,76 @@ def init_film_worker() -> None:
     from dropfilm import frames
     frames.DECODE_AHEAD = False
     init_single_thread()
+
+
+def _spare_core() -> bool:
+    """This process may fork a helper onto another core: Linux (a fork elsewhere is unsafe or absent),
+    at least two cores to run on, and no other Python thread alive (a fork copies only the caller's
+    thread; one holding a lock would leave it held in the child)."""
+    if not sys.platform.startswith("linux") or not hasattr(os, "fork"):
+        return False
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):   # pragma: no cover
+        cores = os.cpu_count() or 1
+    import threading
+    return cores >= 2 and threading.active_count() == 1
+
+
+def fork_map(fn, items, *, enabled: bool = True) -> list:
+    """``[fn(x) for x in items]``, the second half computed in a forked child on another core.
+
+    For short, pure, numpy-bound work on data already in memory, where a spawned process would
+    spend longer importing numpy, SciPy and OpenCV (0.45 s) than the work takes, and threads hold
+    the GIL: the film-level refit of :meth:`dropfilm.locate.track.FilmReader.finish`. The child
+    inherits the items (copy on write), computes its half and sends the results back pickled
+    through a pipe; ``fn``'s results should be small (deltas, not whole fits). The results are
+    the same as computed in this process, in the order of ``items``.
+
+    Runs everything here when ``enabled`` is false, with fewer than 4 items, or where no core is
+    to spare (:func:`_spare_core`). A child that fails in any way (an exception, a signal, a
+    truncated answer) costs only time: its half is then computed here.
+
+    The only other threads when the reader forks are native ones, parked: OpenBLAS's (which
+    re-creates its pool in a forked child) and OpenCV's (which the child does not call). The child
+    leaves with ``os._exit``: no exit handlers, no buffered output of the parent's written twice.
+    """
+    import pickle
+    import warnings
+    items = list(items)
+    if not enabled or len(items) < 4 or not _spare_core():
+        return [fn(x) for x in items]
+    half = len(items) // 2
+    mine, theirs = items[:half], items[half:]
+    r, w = os.pipe()
+    with warnings.catch_warnings():
+        # Python >= 3.12 warns of any fork in a process with other (here native, parked) threads
+        warnings.filterwarnings("ignore", category=DeprecationWarning, message=r".*fork\(\).*")
+        pid = os.fork()
+    if pid == 0:                                   # the child
+        try:
+            os.close(r)
+            try:
+                data = pickle.dumps(("ok", [fn(x) for x in theirs]), protocol=pickle.HIGHEST_PROTOCOL)
+            except BaseException as exc:  # noqa: BLE001 - any failure: the parent computes this half
+                data = pickle.dumps(("failed", f"{type(exc).__name__}: {exc}"))
+            with os.fdopen(w, "wb") as fh:
+                fh.write(data)
+        finally:
+            os._exit(0)
+    os.close(w)
+    fh = os.fdopen(r, "rb")
+    try:
+        out = [fn(x) for x in mine]
+        data = fh.read()
+    finally:
+        fh.close()                 # (first: a child blocked writing to the pipe then gets EPIPE and leaves)
+        os.waitpid(pid, 0)
+    try:
+        status, got = pickle.loads(data)
+    except Exception:  # noqa: BLE001 - a truncated or empty answer (the child was killed)
+        status, got = "failed", "no answer"
+    if status != "ok" or len(got) != len(theirs):
+        logging.getLogger(__name__).debug("fork_map: the child's half failed (%s); computed here", got)
+        got = [fn(x) for x in theirs]
+    return out + list(got)

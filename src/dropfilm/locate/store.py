@@ -602,8 +602,40 @@ def _refit_axis(fit: StoreFit, rows, f, ok, caps=None):
                             fit.axis_pose, flying_left, pr.step, span=cylinder_span(fit, caps))
 
 
+def phase_parts(fit: StoreFit, got, caps: tuple[float, float] | None = None) -> dict:
+    """One frame's share of :func:`edge_phase_bias`: side -> (Fourier terms, rows, weights) of its
+    long edge's inlier points with the frame's weighted line projected out (Frisch-Waugh), for each
+    side whose edge sweeps at least MIN_PHASE_TRAVEL_PX of rows; ``got``: the frame's
+    :func:`film_rows`. Empty where the frame says nothing about the bias."""
+    out: dict = {}
+    pr = fit.edge_profiles
+    if got is None or fit.axis_pose is None:
+        return out
+    rows, f, ok = got
+    if not np.all(np.isfinite(rows[ok])):
+        return out
+    ax = _refit_axis(fit, rows, f, ok, caps)
+    if isinstance(ax, StoreFailure):
+        return out
+    lt = ax[0]
+    n = len(pr.cols)
+    for side, line, sl, cyl in ((-1, lt, slice(0, n), ax[2]), (1, ax[11], slice(n, 2 * n), ax[10])):
+        u, v, sg = pr.cols[cyl], rows[sl][cyl], f.sigma_x0[sl][cyl]
+        if len(line.inliers) != len(u) or abs(line.slope) * (u.max() - u.min()) < MIN_PHASE_TRAVEL_PX:
+            continue
+        k = line.inliers
+        u, v, w = u[k], v[k], 1.0 / np.maximum(sg[k], 1e-4) ** 2
+        # the frame's weighted line projected out of the rows and of the Fourier terms
+        L = np.column_stack([np.ones(len(u)), u - np.average(u, weights=w)])
+        X = _phase_basis(v)
+        G = L.T @ (L * w[:, None])
+        proj = lambda y: y - L @ np.linalg.solve(G, L.T @ (w[:, None] * y if y.ndim == 2 else w * y))  # noqa: E731
+        out[side] = (proj(X), proj(v), w)
+    return out
+
+
 def edge_phase_bias(fits, shape: tuple | None, caps: tuple[float, float] | None = None,
-                    rows=None) -> PhaseBias | None:
+                    rows=None, parts=None) -> PhaseBias | None:
     """The film's pixel-phase bias of the long edges (:class:`PhaseBias`), calibrated on its own frames.
 
     Each side's bias is fitted to the edge points of every frame at once (each side on its own:
@@ -614,36 +646,15 @@ def edge_phase_bias(fits, shape: tuple | None, caps: tuple[float, float] | None 
     the bias is not attenuated by what a frame's line absorbs of it; a frame whose edge sweeps
     less than MIN_PHASE_TRAVEL_PX of rows along its columns says little about it and is left out.
     None where the film offers too few points (a store level in every frame cannot calibrate it).
-    ``rows``: the frames' :func:`film_rows` (in the order of ``fits``), if already computed.
+    ``rows``: the frames' :func:`film_rows` (in the order of ``fits``), if already computed;
+    ``parts``: their :func:`phase_parts`, if already computed (then ``fits`` and ``rows`` are unused).
     """
-    fits = list(fits)
-    if rows is None:
-        rows = [film_rows(fit, shape) for fit in fits]
-    acc = {-1: [], 1: []}
-    for fit, got in zip(fits, rows):
-        pr = fit.edge_profiles
-        if got is None or fit.axis_pose is None:
-            continue
-        rows, f, ok = got
-        if not np.all(np.isfinite(rows[ok])):
-            continue
-        ax = _refit_axis(fit, rows, f, ok, caps)
-        if isinstance(ax, StoreFailure):
-            continue
-        lt = ax[0]
-        n = len(pr.cols)
-        for side, line, sl, cyl in ((-1, lt, slice(0, n), ax[2]), (1, ax[11], slice(n, 2 * n), ax[10])):
-            u, v, sg = pr.cols[cyl], rows[sl][cyl], f.sigma_x0[sl][cyl]
-            if len(line.inliers) != len(u) or abs(line.slope) * (u.max() - u.min()) < MIN_PHASE_TRAVEL_PX:
-                continue
-            k = line.inliers
-            u, v, w = u[k], v[k], 1.0 / np.maximum(sg[k], 1e-4) ** 2
-            # the frame's weighted line projected out of the rows and of the Fourier terms
-            L = np.column_stack([np.ones(len(u)), u - np.average(u, weights=w)])
-            X = _phase_basis(v)
-            G = L.T @ (L * w[:, None])
-            proj = lambda y: y - L @ np.linalg.solve(G, L.T @ (w[:, None] * y if y.ndim == 2 else w * y))
-            acc[side].append((proj(X), proj(v), w))
+    if parts is None:
+        fits = list(fits)
+        if rows is None:
+            rows = [film_rows(fit, shape) for fit in fits]
+        parts = [phase_parts(fit, got, caps) for fit, got in zip(fits, rows)]
+    acc = {-1: [p[-1] for p in parts if -1 in p], 1: [p[1] for p in parts if 1 in p]}
     coef, sigma, count = {}, {}, {}
     for side, parts in acc.items():
         if not parts:

@@ -12,11 +12,12 @@ from __future__ import annotations
 
 import logging
 from contextlib import nullcontext
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
 
 import cv2
 import numpy as np
 
+from dropfilm import frames as frames_mod
 from dropfilm.config import FilmConfig
 from dropfilm.locate import axis as axis_mod
 from dropfilm.locate import background as background_mod
@@ -26,6 +27,7 @@ from dropfilm.locate import store as store_mod
 from dropfilm.locate import uncertainty
 from dropfilm.smooth import local_line
 from dropfilm.trajectory import FrameMeasurement
+from dropfilm.workers import fork_map
 
 log = logging.getLogger(__name__)
 
@@ -41,6 +43,10 @@ ROUNDEL_RECOVERY_DIAMETERS = 3.0   # a lost roundel is searched for within this 
 RING_AGREEMENT_CHI2 = 25.0         # the rings' diameters (radius / ratio) agree on the first tracked frame within
                                    # this chi-square per dof (5 sigma), or the film's diameter is the outer ring's
 FUSE_HALF_FRAMES = 12        # the film's length at a frame is predicted from the frames within +- this many
+# The film-level refit (finish) runs after the last frame, when the decoders have left their core idle: its
+# per-frame steps go half to a forked child there (dropfilm.workers.fork_map; the same results). Only where
+# the reader decodes ahead (frames.DECODE_AHEAD): a batch worker, one of several films, has no core to spare.
+REFIT_ON_SPARE_CORE = True
 
 
 def _wrap_deg(a: float) -> float:
@@ -378,12 +384,26 @@ class FilmReader:
             return list(measurements)
         todo = {m.frame: self.store_fits[m.frame] for m in measurements
                 if m.frame in self.store_fits and not m.reason and np.isfinite(m.tail_u_px)}
+        spare = REFIT_ON_SPARE_CORE and frames_mod.DECODE_AHEAD
+        keys = list(todo)
         # the film's limb shape for every frame's long edges (no frame on its own, pylon-misled shape)
         shape = self.edge_shape = store_mod.film_edge_shape(todo.values())
-        # and the edge locator's pixel-phase bias, calibrated on the film's tilted frames
-        rows = {f: store_mod.film_rows(fit, shape) for f, fit in todo.items()}     # one edge refit a frame
-        self.phase_bias = store_mod.edge_phase_bias(todo.values(), shape, ratios, rows=list(rows.values()))
-        todo = {f: store_mod.refit_edges(fit, shape, self.phase_bias, ratios, rows=rows[f]) for f, fit in todo.items()}
+        # and the edge locator's pixel-phase bias, calibrated on the film's tilted frames; each frame's edges
+        # refitted once with the shape (without one, the frame's own fit is reused: nothing to compute)
+        if shape is None:
+            rows = {f: store_mod.film_rows(todo[f], shape) for f in keys}
+            parts = fork_map(lambda f: store_mod.phase_parts(todo[f], rows[f], ratios), keys, enabled=spare)
+        else:
+            def rows_and_parts(f):
+                got = store_mod.film_rows(todo[f], shape)
+                return got, store_mod.phase_parts(todo[f], got, ratios)
+            both = fork_map(rows_and_parts, keys, enabled=spare)
+            rows = {f: b[0] for f, b in zip(keys, both)}
+            parts = [b[1] for b in both]
+        self.phase_bias = store_mod.edge_phase_bias(None, shape, ratios, parts=parts)
+        changed = fork_map(lambda f: _changes(todo[f], store_mod.refit_edges(todo[f], shape, self.phase_bias, ratios,
+                                                                             rows=rows[f])), keys, enabled=spare)
+        todo = {f: replace(todo[f], **d) if d else todo[f] for f, d in zip(keys, changed)}
         todo = self._pool_edge_correlation(todo)
         # the caps' sky slopes pooled over neighbouring frames (a cloud's gradient is slow, the grain is not)
         todo = store_mod.pool_sky_slopes(todo)
@@ -391,7 +411,9 @@ class FilmReader:
         self.background.flush()
         todo = background_mod.refit_with_background(todo, self.background)
         pooled: dict[str, list] = {"tail": [], "nose": []}
-        cores = {f: store_mod.caps_core(fit, *ratios) for f, fit in todo.items()}     # the cap fits, once a frame
+        keys = list(todo)
+        cores = dict(zip(keys, fork_map(lambda f: store_mod.caps_core(todo[f], *ratios), keys,   # the cap fits,
+                                        enabled=spare)))                                       # once a frame
         for f, fit in todo.items():
             res: dict = {}
             store_mod.refit_caps(fit, *ratios, residuals=res, core=cores[f])
@@ -487,6 +509,14 @@ class FilmReader:
             out[f] = (float(t[0]), float(t[1]), float(np.sqrt(0.5 * (var_along + fit.var_across))),
                       float(np.sqrt(var_along)))
         return out
+
+
+def _changes(old, new) -> dict:
+    """The fields of dataclass ``new`` that are not ``old``'s own objects (``dataclasses.replace`` keeps the
+    others): ``replace(old, **_changes(old, new))`` equals ``new``; small to send back from a fork_map child."""
+    if new is old:
+        return {}
+    return {f.name: getattr(new, f.name) for f in fields(new) if getattr(new, f.name) is not getattr(old, f.name)}
 
 
 def _tail_errors(fit: store_mod.StoreFit, sigma_along: float, sigma_aircraft_deg: float) -> dict:
