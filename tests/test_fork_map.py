@@ -14,7 +14,29 @@ from dropfilm import frames, workers
 from dropfilm.locate import track
 from dropfilm.workers import fork_map
 
-spare = pytest.mark.skipif(not workers._spare_core(), reason="no second core or no fork here")
+def _can_fork_here() -> bool:
+    import sys
+    return sys.platform.startswith("linux") and hasattr(os, "fork") and len(os.sched_getaffinity(0)) >= 2
+
+
+spare = pytest.mark.skipif(not _can_fork_here(), reason="no second core or no fork here")
+
+
+@pytest.fixture(autouse=True)
+def _no_stray_threads(monkeypatch):
+    # an earlier test's library may leave an idle thread for the process's life (Dask's offload pool):
+    # these tests are of fork_map's mechanics, so they look past it; _spare_core's own rule is tested apart
+    if _can_fork_here():
+        monkeypatch.setattr(workers, "_spare_core", lambda: True)
+
+
+@spare
+def test_a_fresh_reading_process_has_a_core_to_spare():
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-c", "from dropfilm.workers import _spare_core; print(_spare_core())"],
+                         capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "True"
 
 
 def _work(x):
@@ -88,8 +110,9 @@ def test_an_error_in_the_parents_half_propagates_without_a_stranded_child():
 
 
 @spare
-def test_a_python_thread_alive_means_no_fork():
+def test_a_python_thread_alive_means_no_fork(monkeypatch):
     import threading
+    monkeypatch.undo()                  # the real rule
     stop = threading.Event()
     t = threading.Thread(target=stop.wait)
     t.start()

@@ -126,8 +126,11 @@ def fingerprint(film_dir: Path) -> dict:
                 st = entry.stat()
                 frames.append([entry.name, st.st_size, st.st_mtime_ns])
     frames.sort()
-    toml = (film_dir / "film.toml").read_bytes()
-    return {"film_toml_sha256": hashlib.sha256(toml).hexdigest(), "frames": frames}
+    try:
+        digest = hashlib.sha256((film_dir / "film.toml").read_bytes()).hexdigest()
+    except OSError:
+        digest = None        # (a dangling link, no permission: the extraction reports it, as the film's failure)
+    return {"film_toml_sha256": digest, "frames": frames}
 
 
 def sha256_file(path: Path) -> str:
@@ -154,7 +157,10 @@ def previous_result(job: FilmJob, out_root: Path) -> FilmResult | None:
     if (m is None or m.get("inputs") != job.fingerprint or m.get("extractor") != job.extractor
             or m.get("dropfilm") != __version__):
         return None
-    frames, used = int(m.get("frames", 0)), int(m.get("frames_used", 0))
+    try:
+        frames, used = int(m.get("frames", 0)), int(m.get("frames_used", 0))
+    except (TypeError, ValueError):
+        return None                                  # a damaged manifest: extract again
     csv_path = out_dir / TRAJECTORY
     if m.get("status") == "done":
         if not csv_path.is_file() or sha256_file(csv_path) != m.get("output_sha256"):
@@ -194,14 +200,18 @@ def extract_one(job: FilmJob, out_root: str) -> FilmResult:
     """Extract one film (see the module doc for the order of writes). Never raises for bad input."""
     t0 = time.perf_counter()
     out_dir = Path(job.out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     csv_path = out_dir / TRAJECTORY
-    # Manifest first, then the old output: a run killed from here on leaves no
-    # trajectory.csv that a manifest vouches for, and none from inputs that changed.
-    (out_dir / MANIFEST).unlink(missing_ok=True)
-    csv_path.unlink(missing_ok=True)
-    for stale in out_dir.glob(f".{TRAJECTORY}.*.part"):   # left by a killed atomic write
-        stale.unlink(missing_ok=True)
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+        # Manifest first, then the old output: a run killed from here on leaves no
+        # trajectory.csv that a manifest vouches for, and none from inputs that changed.
+        (out_dir / MANIFEST).unlink(missing_ok=True)
+        csv_path.unlink(missing_ok=True)
+        for stale in out_dir.glob(f".{TRAJECTORY}.*.part"):   # left by a killed atomic write
+            stale.unlink(missing_ok=True)
+    except OSError as exc:     # the film's output folder cannot be made or cleared (a file in the way)
+        return FilmResult(job.name, "failed", 0, 0, f"{out_dir}: cannot write the output folder "
+                          f"({exc.strerror or type(exc).__name__})", round(time.perf_counter() - t0, 3), "", True)
     frames = used = 0
     reason, retry = "", False
     try:

@@ -27,6 +27,10 @@ def _add_common(p: argparse.ArgumentParser) -> None:
 # ---------------------------------------------------------------- extract (frame reader)
 def _cmd_extract(args) -> int:
     from dropfilm.extract import extract_film
+    from dropfilm.trajectory import check_output_dir, check_output_file
+    check_output_file(Path(args.output))
+    if args.overlays:
+        check_output_dir(Path(args.overlays), "--overlays")
     first = args.template == "first-frame"
     summary = extract_film(Path(args.film), Path(args.output),
                            overlays=Path(args.overlays) if args.overlays else None,
@@ -40,6 +44,10 @@ def _cmd_extract(args) -> int:
 # ---------------------------------------------------------------- identify
 def _cmd_identify(args) -> int:
     from dropfilm.identify import identify_command
+    from dropfilm.trajectory import check_output_file
+    check_output_file(Path(args.output))
+    if args.per_frame:
+        check_output_file(Path(args.per_frame), "--per-frame")
     result_text = identify_command([Path(p) for p in args.trajectories],
                                    config=Path(args.config) if args.config else None,
                                    method=args.method, output=Path(args.output),
@@ -52,6 +60,8 @@ def _cmd_identify(args) -> int:
 # ---------------------------------------------------------------- diagnose
 def _cmd_diagnose(args) -> int:
     from dropfilm.diagnose import diagnose_command
+    from dropfilm.trajectory import check_output_file
+    check_output_file(Path(args.output))
     text = diagnose_command([Path(p) for p in args.trajectories],
                             config=Path(args.config) if args.config else None,
                             output=Path(args.output), workers=args.workers)
@@ -254,3 +264,17 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("dropfilm: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:
+        # a file that could not be read or written after the checks (a disk full, a permission changed)
+        if args.verbose:
+            raise
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"dropfilm: error: {where}{exc.strerror or type(exc).__name__}", file=sys.stderr)
+        return 2
+    except Exception as exc:  # noqa: BLE001 - one line for a user; the traceback with --verbose
+        if args.verbose:
+            raise
+        msg = " ".join(str(exc).split())[:300]
+        print(f"dropfilm: error: {args.command} failed ({type(exc).__name__}: {msg}); "
+              f"--verbose shows where", file=sys.stderr)
+        return 1

@@ -149,7 +149,7 @@ def load_config(path: str | Path) -> FilmConfig:
     """Read and validate a film.toml file."""
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise ConfigError(f"{path}: film.toml not found") from None
     except (OSError, UnicodeDecodeError) as exc:

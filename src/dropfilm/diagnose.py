@@ -1208,6 +1208,13 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
 
 def _finding(base_res, final_res, decided, selected, confounded, base_rms, final_rms, base_aicc, final_aicc) -> str:
     """The one-paragraph finding in plain words."""
+    unreached = [CHANNEL_WORDS[c] for c in CHANNELS if not math.isfinite(base_rms.get(c, math.nan))]
+    if unreached:
+        # (the re-simulation of the identified model leaves frames it cannot reach: it has no residual to read)
+        return ("The identified model does not re-simulate the whole drop (no residual in "
+                f"{', '.join(unreached)}: the model tumbles or stiffens before the last frames), so its fit is "
+                "not trustworthy and no mismatch can be located; a longer drop, or more drops pooled, "
+                "would identify it.")
     structured = [r for r in base_res if r.structured]
     if not structured and not selected and not confounded:
         return ("The identified model reproduces the film to within the measurement noise "

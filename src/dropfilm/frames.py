@@ -43,6 +43,7 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
 SIDECAR_SUFFIXES = (".csv", ".json", ".toml", ".md")
 MAX_PIXELS = 100_000_000  # 100 Mpx: ten times a large film scan, far below what would exhaust memory
 
+MAX_FRAME_NUMBER = 2**53 - 1   # frame numbers stay exact in float64 (t_s) and in every CSV reader
 _LAST_INT = re.compile(r"(\d+)(?!.*\d)")
 
 
@@ -98,6 +99,8 @@ def list_frames(folder: str | Path) -> list[FrameFile]:
         if suffix in SIDECAR_SUFFIXES:
             continue
         n = frame_number(p.name) if suffix in IMAGE_SUFFIXES else None
+        if n is not None and n > MAX_FRAME_NUMBER:
+            n = None                       # not a frame number a time can be computed from (a hash, a serial)
         if n is None or (mode is not None and not stat.S_ISREG(mode)):    # (a pipe or a device would block)
             skipped.append(p.name)
             continue

@@ -95,13 +95,18 @@ def check_output(out: Path) -> bool:
 
 
 def film_names(films: Sequence[Path]) -> list[str]:
-    """Output names: each folder's name, made unique with -2, -3 ... in order."""
-    seen: dict[str, int] = {}
+    """Output names: each folder's name, made unique with -2, -3 ... in order (unique also where a
+    folder's own name ends so: p/a, q/a, r/a-2 -> a, a-2, a-2-2)."""
+    used: set[str] = set()
     names = []
     for f in films:
         base = Path(f).resolve().name or "film"
-        seen[base] = seen.get(base, 0) + 1
-        names.append(base if seen[base] == 1 else f"{base}-{seen[base]}")
+        name, k = base, 1
+        while name in used:
+            k += 1
+            name = f"{base}-{k}"
+        used.add(name)
+        names.append(name)
     return names
 
 
@@ -336,8 +341,18 @@ def run_command(films: Sequence[Path], out: Path, progress: bool = True, diagnos
     check_workers(workers)                        # a bad worker count is bad input, found before any write
     for film in films:
         check_film(film)
+    seen: dict[Path, Path] = {}
+    for film in films:
+        key = film.resolve()
+        if key in seen:
+            raise InputError(f"run: {seen[key]} and {film} are the same film (it would be pooled twice)")
+        seen[key] = film
     out = Path(out)
     check_output(out)
+    if len(films) > 1:
+        for name in film_names(films):
+            if (out / name).exists() and not (out / name).is_dir():
+                raise InputError(f"{out / name}: is a file, where the film's output folder goes")
     remove_stale_records(out)
     outputs = extract_stage(films, out, progress=progress, reuse=reuse, workers=workers)
     drops, ident = identify_stage(out, outputs, method=method)

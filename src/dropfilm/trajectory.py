@@ -168,6 +168,38 @@ def ensure_writable_dir(out: str | Path) -> None:
         raise InputError(f"{out}: output folder is not writable ({exc.strerror or type(exc).__name__})") from None
 
 
+def _file_in_the_way(path: Path) -> Path | None:
+    """The nearest existing ancestor of ``path`` when it is not a folder (``a.csv/out.json``), else None."""
+    for anc in path.parents:
+        if anc.exists():
+            return None if anc.is_dir() else anc
+    return None
+
+
+def check_output_file(path: str | Path, option: str = "-o") -> None:
+    """Refuse, before any work, an output file that cannot be written (one line): a path that is a folder,
+    or one under a file; its folder is made (as the writer would make it) and proved writable."""
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(f"{option} {path}: is a folder; give the file to write (e.g. {path / 'out.csv'})"
+                         if option == "-o" else f"{option} {path}: is a folder, not a file")
+    anc = _file_in_the_way(path)
+    if anc is not None:
+        raise InputError(f"{option} {path}: {anc} is a file, not a folder")
+    ensure_writable_dir(path.parent)
+
+
+def check_output_dir(path: str | Path, option: str = "-o") -> None:
+    """Refuse, before any work, an output folder that cannot be made or written (one line)."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(f"{option} {path}: is a file, not a folder")
+    anc = _file_in_the_way(path)
+    if anc is not None:
+        raise InputError(f"{option} {path}: {anc} is a file, not a folder")
+    ensure_writable_dir(path)
+
+
 def trajectory_to_csv_text(traj: Trajectory) -> str:
     cols = REQUIRED_COLUMNS + EXTRA_COLUMNS
     buf = io.StringIO()
@@ -202,6 +234,11 @@ def parse_trajectory_csv(text: str, name: str = "trajectory.csv") -> Trajectory:
     if not rows:
         raise InputError(f"{name}: empty file (expected a header with {', '.join(REQUIRED_COLUMNS)})")
     header = [h.strip() for h in rows[0]]
+    if header and header[0].startswith("\ufeff"):
+        header[0] = header[0][1:]
+    twice = sorted({c for c in header if c and header.count(c) > 1})
+    if twice:
+        raise InputError(f"{name}: column(s) {', '.join(twice)} appear more than once in the header")
     missing = [c for c in REQUIRED_COLUMNS if c not in header]
     if missing:
         raise InputError(f"{name}: missing column(s): {', '.join(missing)}")
@@ -250,7 +287,7 @@ def parse_trajectory_csv(text: str, name: str = "trajectory.csv") -> Trajectory:
 def read_trajectory_csv(path: str | Path) -> Trajectory:
     path = Path(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = path.read_text(encoding="utf-8-sig")     # (a spreadsheet's "CSV UTF-8" starts with a BOM)
     except FileNotFoundError:
         raise InputError(f"{path}: no such file") from None
     except (OSError, UnicodeDecodeError) as exc:

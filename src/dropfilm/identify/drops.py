@@ -85,6 +85,17 @@ class Drop:
                              f"(t_s < 0); check [film] release_frame")
         if np.any(np.diff(used.t_s) <= 0):
             raise InputError(f"{label}: t_s must increase from one usable frame to the next")
+        # t_s is the nominal frame time (F - release_frame) / frame_rate_hz (Eq. 4): another tracker's clock,
+        # offset or in other units, would make every coefficient wrong without a word. A camera running a
+        # few per cent off its nominal rate stays far inside TIME_SLACK_FRAMES over a drop.
+        if len(used.t_s):
+            nominal = (np.asarray(used.frame, float) - cfg.film.release_frame) / cfg.film.frame_rate_hz
+            off = np.abs(np.asarray(used.t_s, float) - nominal)
+            k = int(np.argmax(off))
+            if off[k] * cfg.film.frame_rate_hz > TIME_SLACK_FRAMES:
+                raise InputError(f"{label}: frame {int(used.frame[k])} has t_s = {float(used.t_s[k]):.6g} s, but "
+                                 f"(frame - release_frame) / frame_rate_hz = {float(nominal[k]):.6g} s; check "
+                                 f"[film] release_frame and frame_rate_hz, or the CSV's t_s column")
 
         def sig(a):
             a = np.asarray(a, float)
@@ -102,6 +113,9 @@ class Drop:
                    z_m=np.asarray(used.z_m, float), theta_deg=np.asarray(used.theta_deg, float),
                    sigma_x_m=sx, sigma_z_m=sz, sigma_theta_deg=st, source=source, length_m=length,
                    corr=corr if ok else None)
+
+
+TIME_SLACK_FRAMES = 10.0   # t_s may differ from the nominal frame time by at most this many frame intervals
 
 
 def check_drops(drops: Sequence[Drop]) -> None:
@@ -138,6 +152,12 @@ def load_drops(csv_paths: Sequence[str | Path], config: str | Path | None = None
     or missing column, or too few usable frames (the message says how many are needed).
     """
     paths = [Path(p) for p in csv_paths]
+    seen: dict[Path, Path] = {}
+    for p in paths:
+        key = p.resolve()
+        if key in seen:
+            raise InputError(f"{seen[key]} and {p} are the same trajectory (it would be pooled twice)")
+        seen[key] = p
     shared_cfg = load_config(config) if config is not None else None
     names = _unique_names([p.parent.name if p.stem == "trajectory" and p.parent.name else p.stem
                            for p in paths])
