@@ -144,3 +144,21 @@ def test_refit_on_the_spare_core_is_identical(tmp_path, monkeypatch):
     assert s.n_usable == 6
     assert len(forks) == 3            # the edges' phase terms, their refit, the caps
     assert (tmp_path / "a.csv").read_text() == (tmp_path / "b.csv").read_text()
+
+
+@spare
+def test_a_failing_parent_does_not_wait_for_a_slow_child():
+    import time
+    parent = os.getpid()
+
+    def fn(x):
+        if os.getpid() == parent:
+            raise KeyError("parent")
+        time.sleep(30)                    # a child's half that would take long: killed, not waited for
+        return x
+
+    t0 = time.perf_counter()
+    with pytest.raises(KeyError):
+        fork_map(fn, range(6))
+    assert time.perf_counter() - t0 < 10
+    assert _no_zombie()

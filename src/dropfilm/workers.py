@@ -114,6 +114,7 @@ def fork_map(fn, items, *, enabled: bool = True) -> list:
     leaves with ``os._exit``: no exit handlers, no buffered output of the parent's written twice.
     """
     import pickle
+    import signal
     import warnings
     items = list(items)
     if not enabled or len(items) < 4 or not _spare_core():
@@ -138,11 +139,18 @@ def fork_map(fn, items, *, enabled: bool = True) -> list:
             os._exit(0)
     os.close(w)
     fh = os.fdopen(r, "rb")
+    done = False
     try:
         out = [fn(x) for x in mine]
         data = fh.read()
+        done = True
     finally:
         fh.close()                 # (first: a child blocked writing to the pipe then gets EPIPE and leaves)
+        if not done:               # this half failed (or was interrupted): the child's half is not wanted
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
         os.waitpid(pid, 0)
     try:
         status, got = pickle.loads(data)
