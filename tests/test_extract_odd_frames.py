@@ -88,3 +88,17 @@ def test_frames_too_small_for_a_roundel_give_rows_not_a_crash(tmp_path):
     s = extract_film(tmp_path / "film", tmp_path / "a.csv")
     assert s.n_frames == 3 and s.n_usable == 0 and s.reasons == {"no-roundel": 3}
     assert not roundel.search_roundel(np.zeros((9, 15), np.float32))
+
+
+def test_a_roundel_diameter_in_the_wrong_units_is_warned_of_and_the_store_still_found(tmp_path, caplog):
+    make_film(tmp_path / "ok", n=5)
+    make_film(tmp_path / "mm", n=5)
+    toml = tmp_path / "mm" / "film.toml"
+    toml.write_text(toml.read_text().replace("roundel_diameter_m = 0.75", "roundel_diameter_m = 750"))
+    good = extract_film(tmp_path / "ok", tmp_path / "a.csv").trajectory
+    with caplog.at_level(logging.WARNING):
+        s = extract_film(tmp_path / "mm", tmp_path / "b.csv")
+    warned = [r for r in caplog.records if "roundel_diameter_m = 750" in r.getMessage()]
+    assert len(warned) == 1 and "check its units" in warned[0].getMessage()
+    assert s.n_usable == 5                                   # (it had been a crash, then reader-error rows)
+    assert np.max(np.abs(s.trajectory.length_px - good.length_px)) < 0.05

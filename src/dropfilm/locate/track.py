@@ -43,6 +43,7 @@ ROUNDEL_RECOVERY_DIAMETERS = 3.0   # a lost roundel is searched for within this 
 RING_AGREEMENT_CHI2 = 25.0         # the rings' diameters (radius / ratio) agree on the first tracked frame within
                                    # this chi-square per dof (5 sigma), or the film's diameter is the outer ring's
 FUSE_HALF_FRAMES = 12        # the film's length at a frame is predicted from the frames within +- this many
+MIN_STORE_PX = 8.0           # a store expected shorter than this (from the roundel's true size) is a unit slip
 # The film-level refit (finish) runs after the last frame, when the decoders have left their core idle: its
 # per-frame steps go half to a forked child there (dropfilm.workers.fork_map; the same results). Only where
 # the reader decodes ahead (frames.DECODE_AHEAD): a batch worker, one of several films, has no core to spare.
@@ -107,6 +108,7 @@ class FilmReader:
         self.background = background_mod.SkyBackground()
         self.sky_motion = background_mod.SkyMotion()
         self._proj = None           # the colour projection the last store fit was read in (None: luma)
+        self._size_warned = False   # the roundel's true size gave an impossible store size (warned once)
 
     def lose_track(self) -> None:
         """Forget the last frame's roundel and fuselage edge: the next frame's are searched afresh. The
@@ -209,7 +211,13 @@ class FilmReader:
         D_m = self.cfg.film.roundel_diameter_m
         if D_m and roundel_diam:
             L = s.length_m * roundel_diam / D_m
-            return [(L, 0.5 * d_over_l * L)]
+            if MIN_STORE_PX <= L <= 2.0 * width:
+                return [(L, 0.5 * d_over_l * L)]
+            if not self._size_warned:       # (a unit slip in film.toml: the roundel's diameter in mm, say)
+                log.warning("film.toml: roundel_diameter_m = %g would make the %g m store %.3g px long beside the "
+                            "roundel's %.1f px; check its units: the store is searched at every size instead",
+                            D_m, s.length_m, L, roundel_diam)
+                self._size_warned = True
         sizes, L = [], width / 12.0
         while L < width / 1.5:
             sizes.append((L, 0.5 * d_over_l * L))
