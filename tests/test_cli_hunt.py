@@ -192,3 +192,14 @@ def test_a_write_that_fails_after_the_checks_is_one_line(tmp_path, drop, capsys,
     rc = main(["identify", str(drop), "-o", str(tmp_path / "i.json")])
     assert rc == 2
     assert "No space left on device" in _one_error_line(capsys)
+
+
+def test_a_single_films_drop_is_named_after_the_film_not_the_output_folder(tmp_path):
+    import json
+    from dropfilm.pipeline import run_command
+    out = tmp_path / "my-run"
+    run_command([ROOT / "fixtures" / "clean-a"], out, progress=False, diagnose=False)
+    ident = json.loads((out / "identification.json").read_text())
+    run = json.loads((out / "run.json").read_text())
+    assert ident["films"] == [f["name"] for f in run["films"]] == ["clean-a"]
+    assert {line.split(",")[0] for line in (out / "resim.csv").read_text().splitlines()[1:]} == {"clean-a"}

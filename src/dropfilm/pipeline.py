@@ -279,7 +279,7 @@ def identify_stage(out: Path, films: Sequence[FilmOutput], method: str = "output
     """Pooled fit of the films' trajectories (``method`` of :data:`dropfilm.identify.METHODS`);
     writes identification.json, per_frame.csv and resim.csv. Returns (drops, Identification)."""
     from dropfilm.identify import identify, load_drops
-    drops = load_drops([out / f.trajectory for f in films])
+    drops = load_drops([out / f.trajectory for f in films], names=[f.name for f in films])   # (one film: not OUT's name)
     ident = identify(drops, method=method)
     atomic_write_text(out / "identification.json", ident.to_json())
     atomic_write_text(out / "per_frame.csv", ident.per_frame_csv())

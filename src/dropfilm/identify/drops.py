@@ -145,8 +145,10 @@ def _unique_names(names: list[str]) -> list[str]:
     return out
 
 
-def load_drops(csv_paths: Sequence[str | Path], config: str | Path | None = None) -> list[Drop]:
-    """Read trajectory.csv files and their film.toml (beside each CSV unless ``config``).
+def load_drops(csv_paths: Sequence[str | Path], config: str | Path | None = None,
+               names: Sequence[str] | None = None) -> list[Drop]:
+    """Read trajectory.csv files and their film.toml (beside each CSV unless ``config``); ``names``: the
+    drops' names (default: a CSV named trajectory.csv is named after its folder, another after its stem).
 
     Raises :class:`InputError` with one line for a missing/malformed file, a NaN
     or missing column, or too few usable frames (the message says how many are needed).
@@ -159,8 +161,8 @@ def load_drops(csv_paths: Sequence[str | Path], config: str | Path | None = None
             raise InputError(f"{seen[key]} and {p} are the same trajectory (it would be pooled twice)")
         seen[key] = p
     shared_cfg = load_config(config) if config is not None else None
-    names = _unique_names([p.parent.name if p.stem == "trajectory" and p.parent.name else p.stem
-                           for p in paths])
+    names = _unique_names(list(names) if names is not None else
+                          [p.parent.name if p.stem == "trajectory" and p.parent.name else p.stem for p in paths])
     drops = []
     for path, name in zip(paths, names):
         traj = read_trajectory_csv(path)
