@@ -187,7 +187,7 @@ def _sniff(head: bytes) -> str | None:
 
 
 def _tiff_page(path: Path):
-    """The first page of a TIFF (tifffile): (shape, dtype, samples axis planar?) without reading pixels."""
+    """A TIFF's first page, from its header (tifffile): (shape, dtype, samples per pixel, planar configuration)."""
     import tifffile
     with tifffile.TiffFile(path) as tf:
         page = tf.pages[0]

@@ -181,8 +181,7 @@ def check_output_file(path: str | Path, option: str = "-o") -> None:
     or one under a file; its folder is made (as the writer would make it) and proved writable."""
     path = Path(path)
     if path.is_dir():
-        raise InputError(f"{option} {path}: is a folder; give the file to write (e.g. {path / 'out.csv'})"
-                         if option == "-o" else f"{option} {path}: is a folder, not a file")
+        raise InputError(f"{option} {path}: is a folder; {option} names the file to write")
     anc = _file_in_the_way(path)
     if anc is not None:
         raise InputError(f"{option} {path}: {anc} is a file, not a folder")
