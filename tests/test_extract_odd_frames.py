@@ -30,7 +30,7 @@ def test_a_frame_of_another_size_is_a_row_and_the_others_read_as_without_it(tmp_
     with caplog.at_level(logging.WARNING):
         s = extract_film(tmp_path / "film", tmp_path / "a.csv")
     assert s.n_frames == 7 and s.n_usable == 6 and s.reasons == {"frame-size": 1}
-    assert any("359x315" in r.getMessage() and "640x480" in r.getMessage() for r in caplog.records)
+    assert any("359x315" in r.getMessage() and "about 640x480" in r.getMessage() for r in caplog.records)
     extract_film(tmp_path / "gap", tmp_path / "b.csv")
     a, b = _rows(tmp_path / "a.csv"), _rows(tmp_path / "b.csv")
     assert a[4]["usable"] == "0" and a[4]["reason"] == "frame-size"
@@ -102,3 +102,19 @@ def test_a_roundel_diameter_in_the_wrong_units_is_warned_of_and_the_store_still_
     assert len(warned) == 1 and "check its units" in warned[0].getMessage()
     assert s.n_usable == 5                                   # (it had been a crash, then reader-error rows)
     assert np.max(np.abs(s.trajectory.length_px - good.length_px)) < 0.05
+
+
+def test_a_frame_cropped_by_a_few_pixels_is_measured_as_the_same_scene(tmp_path):
+    # scans cropped by hand differ by a few pixels: within 5 % the frame is the film's, and its
+    # trajectory (relative to the roundel) is the uncropped frame's
+    make_film(tmp_path / "film", n=6)
+    make_film(tmp_path / "crop", n=6)
+    f4 = tmp_path / "crop" / "frame_0004.png"
+    img = cv2.imread(str(f4), cv2.IMREAD_UNCHANGED)
+    cv2.imwrite(str(f4), img[2:-1, 3:-2])                       # 635 x 477 of 640 x 480
+    a = extract_film(tmp_path / "film", tmp_path / "a.csv").trajectory
+    b = extract_film(tmp_path / "crop", tmp_path / "b.csv").trajectory
+    assert b.usable.all()
+    assert abs(b.tail_u_px[3] - (a.tail_u_px[3] - 3)) < 0.02 and abs(b.tail_v_px[3] - (a.tail_v_px[3] - 2)) < 0.02
+    for col, tol in (("x_m", 2e-4), ("z_m", 2e-4), ("theta_deg", 0.01)):
+        assert np.max(np.abs(getattr(a, col) - getattr(b, col))) < tol, col

@@ -84,18 +84,32 @@ def measure_frame(image: np.ndarray, cfg, *, reader: FilmReader | None = None, f
     return reader.measure(frame, gray, file, colour).measurement
 
 
+# A frame within this fraction of the film's size in each dimension is measured: scans cropped by hand
+# differ by a few pixels, and the reduction is relative to the roundel, so a crop's offset cancels.
+FRAME_SIZE_TOLERANCE = 0.05
+
+
 def film_frame_size(files) -> tuple[int, int] | None:
-    """The film's frame size (width, height): the most common among the frame files' headers (the first
-    frame's on a tie), None where no header can be read."""
-    sizes: Counter = Counter()
+    """The film's frame size (width, height): the median width and height among the frame files' headers
+    (so that a few odd frames, even the first, do not set it), None where no header can be read."""
+    ws, hs = [], []
     for f in files:
         try:
             got = image_size(f.path)
         except (OSError, ValueError, struct.error):
             got = None
         if got is not None:
-            sizes[got] += 1
-    return sizes.most_common(1)[0][0] if sizes else None
+            ws.append(got[0])
+            hs.append(got[1])
+    return (int(np.median(ws)), int(np.median(hs))) if ws else None
+
+
+def of_film_size(shape, size: tuple[int, int] | None) -> bool:
+    """A decoded frame of ``shape`` is of the film's ``size`` (width, height) within FRAME_SIZE_TOLERANCE."""
+    if size is None:
+        return True
+    w, h = shape[1], shape[0]
+    return abs(w - size[0]) <= FRAME_SIZE_TOLERANCE * size[0] and abs(h - size[1]) <= FRAME_SIZE_TOLERANCE * size[1]
 
 
 def measure_frames(film_dir: str | Path, cfg, *, template: np.ndarray | None = None,
@@ -118,10 +132,10 @@ def measure_frames(film_dir: str | Path, cfg, *, template: np.ndarray | None = N
             if fr.image is None:
                 log.warning("%s: frame %d not decoded: %s", fr.path.name, fr.frame, fr.error)
                 out.append(FrameMeasurement(frame=fr.frame, file=fr.path.name, reason="decode-error"))
-            elif size is not None and (fr.image.shape[1], fr.image.shape[0]) != size:
+            elif not of_film_size(fr.image.shape, size):
                 # another scan's format (a crop, a thumbnail, a rescan at another resolution): its pixels are
                 # not the film's, and tracking across it would carry its false detections into the next frames
-                log.warning("%s: frame %d is %dx%d px, the film's frames %dx%d: not measured", fr.path.name,
+                log.warning("%s: frame %d is %dx%d px, the film's frames about %dx%d: not measured", fr.path.name,
                             fr.frame, fr.image.shape[1], fr.image.shape[0], *size)
                 out.append(FrameMeasurement(frame=fr.frame, file=fr.path.name, reason="frame-size"))
             else:
