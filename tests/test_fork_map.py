@@ -96,20 +96,6 @@ def test_a_child_killed_by_a_signal_leaves_its_half_to_the_parent():
 
 
 @spare
-def test_an_error_in_the_parents_half_propagates_without_a_stranded_child():
-    parent = os.getpid()
-
-    def fn(x):
-        if os.getpid() == parent:
-            raise KeyError("parent")
-        return np.zeros(200_000)          # more than a pipe holds: the child blocks writing until it is read
-
-    with pytest.raises(KeyError):
-        fork_map(fn, range(6))
-    assert _no_zombie()
-
-
-@spare
 def test_a_python_thread_alive_means_no_fork(monkeypatch):
     import threading
     monkeypatch.undo()                  # the real rule
@@ -147,15 +133,19 @@ def test_refit_on_the_spare_core_is_identical(tmp_path, monkeypatch):
 
 
 @spare
-def test_a_failing_parent_does_not_wait_for_a_slow_child():
+@pytest.mark.parametrize("child", ["big", "slow"])
+def test_an_error_in_the_parents_half_propagates_without_a_stranded_child(child):
+    # big: more than a pipe holds, the child blocks writing until it is read; slow: a child's half that
+    # would take long is killed, not waited for
     import time
     parent = os.getpid()
 
     def fn(x):
         if os.getpid() == parent:
             raise KeyError("parent")
-        time.sleep(30)                    # a child's half that would take long: killed, not waited for
-        return x
+        if child == "slow":
+            time.sleep(30)
+        return np.zeros(200_000)
 
     t0 = time.perf_counter()
     with pytest.raises(KeyError):

@@ -10,3 +10,22 @@ class InputError(Exception):
 
 class ConfigError(InputError):
     """film.toml is missing, malformed or inconsistent."""
+
+
+def check_distinct(paths, what: str, prefix: str = "") -> None:
+    """Raise :class:`InputError` if two of ``paths`` are the same file or folder (``what``: "film",
+    "trajectory"): it would be pooled twice."""
+    from pathlib import Path
+    seen: dict = {}
+    for p in paths:
+        key = Path(p).resolve()
+        if key in seen:
+            raise InputError(f"{prefix}{seen[key]} and {p} are the same {what} (it would be pooled twice)")
+        seen[key] = p
+
+
+def message_line(exc: BaseException) -> str:
+    """An exception's message as one line: its last non-empty line (OpenCV's errors end with the reason),
+    whitespace collapsed; the exception's type name where it has no message."""
+    lines = [ln for ln in str(exc).splitlines() if ln.strip()]
+    return " ".join(lines[-1].split()) if lines else type(exc).__name__

@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from dropfilm.config import load_config
-from dropfilm.errors import InputError
+from dropfilm.errors import InputError, message_line
 from dropfilm.frames import MAX_PIXELS, image_size, is_colour, iter_frames, list_frames, read_frame, to_gray
 from dropfilm.locate.track import FilmReader, draw_overlay
 from dropfilm.progress import ProgressBar
@@ -143,7 +143,7 @@ def measure_frames(film_dir: str | Path, cfg, *, template: np.ndarray | None = N
                     res = reader.measure(fr.frame, fr.image, fr.path.name, fr.colour)
                 except Exception as exc:  # noqa: BLE001 - a frame no part of the reader foresaw: a row, not a crash
                     log.warning("%s: frame %d not measured (%s: %s); the next frame is searched afresh",
-                                fr.path.name, fr.frame, type(exc).__name__, (str(exc).strip().splitlines() or [""])[-1])
+                                fr.path.name, fr.frame, type(exc).__name__, message_line(exc))
                     reader.lose_track()
                     out.append(FrameMeasurement(frame=fr.frame, file=fr.path.name, reason="reader-error"))
                     bar.update()

@@ -35,7 +35,7 @@ from typing import Iterator
 import cv2
 import numpy as np
 
-from dropfilm.errors import InputError
+from dropfilm.errors import InputError, message_line
 
 log = logging.getLogger(__name__)
 
@@ -201,31 +201,37 @@ def _tiff_hw(shape: tuple, samples: int, planar: int) -> tuple[int, int]:
     return int(shape[0]), int(shape[1])
 
 
-def image_size(path: str | Path) -> tuple[int, int] | None:
-    """(width, height) read from the file header without decoding, or None if unknown.
-
-    The format is taken from the file's first bytes, not its extension."""
-    path = Path(path)
-    with open(path, "rb") as fh:
+def _header(path: Path, data: bytes | None = None) -> tuple[str | None, tuple[int, int] | None, int | None]:
+    """(format, (width, height) or None, offset of a JPEG's first scan or None) from a file's header;
+    ``data``: the file's bytes, if already read. The format is taken from the first bytes, not the
+    extension."""
+    with (io.BytesIO(data) if data is not None else open(path, "rb")) as fh:
         head = fh.read(32)
         kind = _sniff(head)
         if kind == "png":
-            return _png_size(head)
+            return kind, _png_size(head), None
         if kind == "bmp":
-            return _bmp_size(head)
+            return kind, _bmp_size(head), None
         if kind == "jpeg":
             got = _jpeg_layout(fh)
-            return got[:2] if got is not None else None
+            return (kind, got[:2], got[2]) if got is not None else (kind, None, None)
     if kind == "tiff":
         try:
             shape, _, samples, planar = _tiff_page(path)
         except Exception:  # noqa: BLE001 - any header failure means "cannot tell"
-            return None
+            return kind, None, None
         if len(shape) < 2:
-            return None
+            return kind, None, None
         h, w = _tiff_hw(shape, samples, planar)
-        return w, h
-    return None
+        return kind, (w, h), None
+    return kind, None, None
+
+
+def image_size(path: str | Path) -> tuple[int, int] | None:
+    """(width, height) read from the file header without decoding, or None if unknown.
+
+    The format is taken from the file's first bytes, not its extension."""
+    return _header(Path(path))[1]
 
 
 def _read_tiff_first_page(path: Path, max_pixels: int) -> np.ndarray | None:
@@ -261,8 +267,8 @@ def read_frame(path: str | Path, *, max_pixels: int = MAX_PIXELS) -> np.ndarray:
     try:
         with open(path, "rb") as fh:
             head = fh.read(32)
-        kind = _sniff(head)
-        size = image_size(path) if kind is not None else None
+        data = path.read_bytes() if _sniff(head) == "jpeg" else None   # (a JPEG is decoded from these bytes)
+        kind, size, scan = _header(path, data)
     except (OSError, struct.error) as exc:
         raise ValueError(f"cannot read header ({exc.__class__.__name__})") from None
     if kind is None:
@@ -272,12 +278,10 @@ def read_frame(path: str | Path, *, max_pixels: int = MAX_PIXELS) -> np.ndarray:
     if size[0] * size[1] > max_pixels:
         raise ValueError(f"{size[0]}x{size[1]} pixels exceeds the limit of {max_pixels}")
     if kind == "jpeg":
-        data = path.read_bytes()
-        sos = _jpeg_layout(io.BytesIO(data))
         # a truncated JPEG decodes to a picture grey below the cut (the decoder only warns): the image's
         # end-of-image marker must follow its first scan (entropy-coded data never holds FF D9; trailing
         # data after the marker, as cameras and phones append, is allowed)
-        if sos is None or data.find(b"\xff\xd9", sos[2]) < 0:
+        if data.find(b"\xff\xd9", scan) < 0:
             raise ValueError("truncated JPEG (no end-of-image marker after the image data)")
         img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     else:
@@ -350,8 +354,7 @@ def iter_frames(files: list[FrameFile], *, max_pixels: int = MAX_PIXELS, prefetc
             col = img if keep_colour and is_colour(img) else None
             return Frame(ff.frame, ff.path, convert(img) if convert is not None else img, colour=col)
         except (ValueError, OSError, cv2.error, TypeError) as exc:    # (cv2, numpy: a pixel layout no conversion takes)
-            return Frame(ff.frame, ff.path, None, str(exc).strip().splitlines()[-1] if str(exc).strip() else
-                         type(exc).__name__)
+            return Frame(ff.frame, ff.path, None, message_line(exc))
 
     if prefetch is None:
         prefetch = DECODE_AHEAD

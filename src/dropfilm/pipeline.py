@@ -37,8 +37,8 @@ from typing import Sequence
 
 from dropfilm import __version__
 from dropfilm.config import load_config
-from dropfilm.errors import InputError
-from dropfilm.trajectory import atomic_write_text, ensure_writable_dir
+from dropfilm.errors import InputError, check_distinct
+from dropfilm.trajectory import atomic_write_text, check_output_dir
 from dropfilm.workers import check_workers
 
 log = logging.getLogger(__name__)
@@ -87,27 +87,16 @@ def check_film(film: Path) -> None:
 def check_output(out: Path) -> bool:
     """Make sure ``out`` can be written; returns True when this call created it."""
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise InputError(f"{out}: output exists and is not a folder")
     created = not out.exists()
-    ensure_writable_dir(out)
+    check_output_dir(out)
     return created
 
 
 def film_names(films: Sequence[Path]) -> list[str]:
-    """Output names: each folder's name, made unique with -2, -3 ... in order (unique also where a
-    folder's own name ends so: p/a, q/a, r/a-2 -> a, a-2, a-2-2)."""
-    used: set[str] = set()
-    names = []
-    for f in films:
-        base = Path(f).resolve().name or "film"
-        name, k = base, 1
-        while name in used:
-            k += 1
-            name = f"{base}-{k}"
-        used.add(name)
-        names.append(name)
-    return names
+    """Output names: each folder's name, made unique with -2, -3 ... in order
+    (:func:`dropfilm.identify.drops.unique_names`: p/a, q/a, r/a-2 -> a, a-2, a-2-2)."""
+    from dropfilm.identify.drops import unique_names
+    return unique_names([Path(f).resolve().name for f in films], empty="film")
 
 
 # ------------------------------------------------------------------ records written here
@@ -341,12 +330,7 @@ def run_command(films: Sequence[Path], out: Path, progress: bool = True, diagnos
     check_workers(workers)                        # a bad worker count is bad input, found before any write
     for film in films:
         check_film(film)
-    seen: dict[Path, Path] = {}
-    for film in films:
-        key = film.resolve()
-        if key in seen:
-            raise InputError(f"run: {seen[key]} and {film} are the same film (it would be pooled twice)")
-        seen[key] = film
+    check_distinct(films, "film", "run: ")
     out = Path(out)
     check_output(out)
     if len(films) > 1:

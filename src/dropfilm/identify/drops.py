@@ -9,7 +9,7 @@ from typing import Sequence
 import numpy as np
 
 from dropfilm.config import FilmConfig, load_config
-from dropfilm.errors import InputError
+from dropfilm.errors import InputError, check_distinct
 from dropfilm.trajectory import Trajectory, read_trajectory_csv
 
 # A drop needs enough frames for a smoothing polynomial with residual degrees of
@@ -132,16 +132,19 @@ def check_drops(drops: Sequence[Drop]) -> None:
                          f"the 13 coefficients of Eqs. 9 and 11 need at least {MIN_FRAMES_TOTAL}")
 
 
-def _unique_names(names: list[str]) -> list[str]:
-    out, seen = [], {}
-    for n in names:
-        n = n or "drop"
-        if n in seen:
-            seen[n] += 1
-            n = f"{n}-{seen[n]}"
-        else:
-            seen[n] = 1
-        out.append(n)
+def unique_names(names, empty: str = "drop") -> list[str]:
+    """The names made unique with -2, -3 ... in order (unique also where a name itself ends so:
+    a, a, a-2 -> a, a-2, a-2-2); an empty name is ``empty``."""
+    used: set[str] = set()
+    out = []
+    for base in names:
+        base = base or empty
+        name, k = base, 1
+        while name in used:
+            k += 1
+            name = f"{base}-{k}"
+        used.add(name)
+        out.append(name)
     return out
 
 
@@ -154,14 +157,9 @@ def load_drops(csv_paths: Sequence[str | Path], config: str | Path | None = None
     or missing column, or too few usable frames (the message says how many are needed).
     """
     paths = [Path(p) for p in csv_paths]
-    seen: dict[Path, Path] = {}
-    for p in paths:
-        key = p.resolve()
-        if key in seen:
-            raise InputError(f"{seen[key]} and {p} are the same trajectory (it would be pooled twice)")
-        seen[key] = p
+    check_distinct(paths, "trajectory")
     shared_cfg = load_config(config) if config is not None else None
-    names = _unique_names(list(names) if names is not None else
+    names = unique_names(list(names) if names is not None else
                           [p.parent.name if p.stem == "trajectory" and p.parent.name else p.stem for p in paths])
     drops = []
     for path, name in zip(paths, names):
