@@ -1,5 +1,5 @@
 """The reader's speed work changes no result: the decode-ahead pool (and its nicer threads),
-the banded grey conversion, the fast median and elimination, the erf step from the density's
+the banded grey conversion, the fast median and elimination, the robust line's pairs taken once, the erf step from the density's
 exponential, warm-started refits, the threaded roundel and store searches.
 
 Small and fast: a few tiny images and one short drawn film (640 x 480).
@@ -16,7 +16,7 @@ import pytest
 from dropfilm import frames
 from dropfilm.frames import iter_frames, list_frames, to_gray
 from dropfilm.locate import roundel
-from dropfilm.locate.edges import _solve_lists, fit_erf_edges, median
+from dropfilm.locate.edges import _solve_lists, fit_erf_edges, median, robust_line
 from test_extract import make_film
 
 
@@ -122,6 +122,62 @@ def test_batched_elimination_matches_lapack():
         assert np.array_equal(np.array(_solve_lists(lists, list(b))), x)     # nested lists as before
     singular = np.zeros((4, 4, 3))
     assert not np.any(np.isfinite(_solve_lists(singular, np.ones((4, 3)))[0]))
+
+
+def _robust_line_textbook(u, v, sig, huber=2.0, reject=4.0, iterations=6):
+    """robust_line as first written: Theil-Sen over the full matrix of pairs, plain IRLS expressions."""
+    good = np.isfinite(u) & np.isfinite(v) & np.isfinite(sig)
+    u, v, sig = u[good], v[good], np.maximum(sig[good], 1e-4)
+    idx = np.linspace(0, len(u) - 1, min(len(u), 60)).astype(int)
+    du = u[idx][:, None] - u[idx][None, :]
+    dv = v[idx][:, None] - v[idx][None, :]
+    m = np.abs(du) > 1e-9
+    slope = float(np.median(dv[m] / du[m]))
+    inter = float(np.median(v - slope * u))
+    res = (v - inter - slope * u) / sig
+    scale = max(1.4826 * float(np.median(np.abs(res - np.median(res)))), 1.0)
+    inv2 = 1.0 / sig**2
+    w = (np.abs(res) < max(reject * scale, 6.0)) * inv2
+    for _ in range(iterations):
+        S0 = float(w.sum())
+        uref = float(w @ u) / S0
+        du = u - uref
+        wdu = w * du
+        S1, S2 = float(wdu.sum()), float(wdu @ du)
+        b_ = float(wdu @ v) / S2
+        a_ = (float(w @ v) - b_ * S1) / S0
+        ares = np.abs((v - a_ - b_ * du) / sig)
+        w_new = (ares < reject) * np.minimum(huber / np.maximum(ares, 1e-12), 1.0) * inv2
+        converged = np.max(np.abs(w_new - w)) <= 1e-6 * np.max(w_new)
+        w = w_new
+        if converged:
+            break
+    S0 = float(w.sum())
+    uref = float(w @ u) / S0
+    wdu = w * (u - uref)
+    b_ = float(wdu @ v) / float(wdu @ (u - uref))
+    return float(w @ v) / S0, b_, uref
+
+
+@pytest.mark.parametrize("n", [5, 17, 60, 61, 400])
+def test_robust_line_is_its_textbook_form_bit_for_bit_and_rejects_outliers(n):
+    # the pairs taken once (not the full matrix) and the weights updated in place: the same numbers
+    rng = np.random.default_rng(n)
+    for trial in range(20):
+        u = np.sort(rng.uniform(0, 300, n)) if trial % 2 else np.arange(n, dtype=float) * 2.0
+        sig = rng.uniform(0.03, 0.1, n)
+        v = 40.0 + 0.02 * u + rng.normal(0, 1, n) * sig
+        bad = (rng.random(n) < 0.2) & (n > 5)             # a pylon's or a highlight's points
+        v[bad] += rng.choice([-1, 1], bad.sum()) * rng.uniform(1, 5, bad.sum())
+        if trial == 3 and n > 5:
+            v[n // 2] = np.nan                            # (a failed edge point: left out)
+        fit = robust_line(u, v, sig)
+        a, b, uref = _robust_line_textbook(u, v, sig)
+        assert (fit.intercept, fit.slope, fit.u_ref) == (a, b, uref)
+        if n >= 60:                                       # against truth, within 4 sigma of the fit's own error
+            assert abs(fit.slope - 0.02) < 4 * np.sqrt(fit.cov[1, 1])
+            assert abs(fit.at(fit.u_ref) - (40.0 + 0.02 * fit.u_ref)) < 4 * np.sqrt(fit.cov[0, 0])
+            assert not np.any(fit.inliers & bad & (np.abs(v - 40.0 - 0.02 * u) > 2.0))
 
 
 def test_erf_fit_recovers_edges():

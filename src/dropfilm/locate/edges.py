@@ -332,6 +332,17 @@ class LineFit:
         return self.intercept + self.slope * (np.asarray(u, float) - self.u_ref)
 
 
+_PAIRS: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _pairs(k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The index pairs (i < j) of k points (cached: the robust fits take the same few sizes)."""
+    got = _PAIRS.get(k)
+    if got is None:
+        got = _PAIRS[k] = np.triu_indices(k, 1)
+    return got
+
+
 def robust_line(u: np.ndarray, v: np.ndarray, sigma: np.ndarray, *, huber: float = 2.0,
                 reject: float = 4.0, iterations: int = 6) -> LineFit | None:
     """Weighted line fit v(u) with Huber weights (M-estimator) and hard rejection of gross outliers.
@@ -349,10 +360,14 @@ def robust_line(u: np.ndarray, v: np.ndarray, sigma: np.ndarray, *, huber: float
     if n < 5:
         return None
     idx = np.linspace(0, n - 1, min(n, 60)).astype(int)
-    du = u[idx][:, None] - u[idx][None, :]
-    dv = v[idx][:, None] - v[idx][None, :]
+    # (each pair once: the full matrix holds every slope twice, and a median of doubled values is the
+    # same number, bit for bit)
+    i, j = _pairs(len(idx))
+    us, vs = u[idx], v[idx]
+    du = us[i] - us[j]
+    dv = vs[i] - vs[j]
     m = np.abs(du) > 1e-9
-    slope = float(median(dv[m] / du[m])) if np.any(m) else 0.0
+    slope = float(median(dv[m] / du[m])) if m.any() else 0.0
     inter = float(median(v - slope * u))
     # robust scale of the normalised residuals
     res = (v - inter - slope * u) / sig
@@ -374,11 +389,17 @@ def robust_line(u: np.ndarray, v: np.ndarray, sigma: np.ndarray, *, huber: float
             return None
         b_ = float(wdu @ v) / S2
         a_ = (float(w @ v) - b_ * S1) / S0
-        res = (v - a_ - b_ * du) / sig
-        ares = np.abs(res)
-        hw = np.minimum(huber / np.maximum(ares, 1e-12), 1.0)
-        w_new = (ares < reject) * hw * inv2
-        converged = np.max(np.abs(w_new - w)) <= 1e-6 * np.max(w_new)
+        ares = v - a_                      # |(v - a - b du) / sig|, in place
+        ares -= b_ * du
+        ares /= sig
+        np.abs(ares, out=ares)
+        hw = np.maximum(ares, 1e-12)
+        np.divide(huber, hw, out=hw)
+        np.minimum(hw, 1.0, out=hw)
+        w_new = (ares < reject) * hw
+        w_new *= inv2
+        dw = np.subtract(w_new, w, out=w)
+        converged = np.abs(dw, out=dw).max() <= 1e-6 * w_new.max()
         w = w_new
         if converged:
             break
