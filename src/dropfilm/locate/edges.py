@@ -19,6 +19,15 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import erf
 
+try:                                    # the compiled Gauss-Newton core (setup.py; optional)
+    from dropfilm.locate import _erfgn
+except ImportError:                     # pragma: no cover - built without a C compiler
+    _erfgn = None
+
+# Fit with the compiled core where it is built (the same fits as the NumPy code, to rounding: the
+# profiles' sums run in another order and the exponential is the C library's); False: the NumPy code.
+USE_COMPILED = _erfgn is not None
+
 _SQRT2 = np.sqrt(2.0)
 _INV_SQRT2PI = 1.0 / np.sqrt(2.0 * np.pi)
 
@@ -117,6 +126,24 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
     others go on, up to ``iterations`` steps); the standard errors are evaluated at the
     final parameters of all.
     """
+    fixed_d = not isinstance(ramp, bool)
+    free_d = ramp is True
+    free_q = curve is True
+    use_q = curve is not None and curve is not False
+    if USE_COMPILED and start is None and np.ndim(profiles) == 2 and np.shape(profiles)[1] > 1:
+        # cold starts and fits in C, on the profiles as given (E, J)
+        Pe = np.ascontiguousarray(profiles, float)
+        E, J = Pe.shape
+        xs = np.ascontiguousarray(np.broadcast_to(np.asarray(x, float), (E, J)) if np.ndim(x) == 2 else
+                                  np.asarray(x, float))
+        shared = xs.ndim == 1
+        a, c, x0 = np.empty(E), np.empty(E), np.empty(E)
+        if E > 0:
+            _erfgn.start(Pe, xs, a, c, x0, J, E, int(shared))
+        d = np.asarray(ramp, float) * np.ones(E) if fixed_d else np.zeros(E)
+        qc = np.asarray(curve, float) * np.ones(E) if (use_q and not free_q) else np.zeros(E)
+        return _fit_compiled(Pe, xs, a, c, x0, np.asarray(s0, float) * np.ones(E), d, qc, iterations, s_bounds,
+                             fix_s, free_d, free_q, use_q)
     # layout (J, E): the sums over a profile's samples run over contiguous rows (fast)
     P = np.ascontiguousarray(np.asarray(profiles, float).T)
     J, E = P.shape
@@ -130,11 +157,7 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
     x0 = np.sum(g * xm, axis=0) / np.maximum(np.sum(g, axis=0), 1e-12)
     s = np.asarray(s0, float) * np.ones(E)
     lo, hi = X[0], X[-1]
-    fixed_d = not isinstance(ramp, bool)
-    free_d = ramp is True
     d = np.asarray(ramp, float) * np.ones(E) if fixed_d else np.zeros(E)
-    free_q = curve is True
-    use_q = curve is not None and curve is not False
     qc = np.asarray(curve, float) * np.ones(E) if (use_q and not free_q) else np.zeros(E)
     if start is not None:
         warm = (np.asarray(start.ok, bool) & np.isfinite(start.x0) & np.isfinite(start.contrast) & np.isfinite(start.s)
@@ -159,6 +182,9 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
     npar = len(names)
     col = {nm: i for i, nm in enumerate(names)}
     has_d = free_d or fixed_d
+    if USE_COMPILED and E > 0:          # (a warm start)
+        return _fit_compiled(np.ascontiguousarray(P.T), np.ascontiguousarray(X.T), a, c, x0, s, d, qc, iterations,
+                             s_bounds, fix_s, free_d, free_q, use_q)
     # Gauss-Newton on the profiles still moving (``act``), then the normal equations of all at the end
     # (a subset is taken only once most have converged: indexing the others out costs a pass's copy)
     act = np.arange(E)
@@ -188,12 +214,32 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
         if len(act) == 0:
             break
     A, _, r = _normal_equations(P, X, a, c, x0, s, d, qc, fix_s, free_d, free_q, has_d, use_q, col)
-    dof = max(J - npar, 1)
-    noise = np.sqrt(np.einsum("je,je->e", r, r) / dof)
+    noise = np.sqrt(np.einsum("je,je->e", r, r) / max(J - npar, 1))
     with np.errstate(invalid="ignore", divide="ignore"):
         unit = np.zeros((npar, E))
         unit[2] = 1.0
         cov_x0 = _solve_lists(A, unit)[2]
+    return _edge_fit(x0, s, c, a, d, qc, cov_x0, noise, lo, hi, s_bounds, use_q)
+
+
+def _fit_compiled(Pe, xs, a, c, x0, s, d, qc, iterations, s_bounds, fix_s, free_d, free_q, use_q) -> EdgeFit:
+    """fit_erf_edges's Gauss-Newton steps in C (:mod:`dropfilm.locate._erfgn`), one profile at a time, with the
+    NumPy code's steps, schedule and final normal equations; ``Pe`` (E, J) and ``xs`` (J,) or (E, J), contiguous."""
+    E, J = Pe.shape
+    a, c, x0, s, d, qc = (np.array(v, float) for v in (a, c, x0, s, d, qc))        # (the fitted values)
+    cov_x0, rss = np.empty(E), np.empty(E)
+    if E > 0:
+        _erfgn.fit(Pe, xs, a, c, x0, s, d, qc, cov_x0, rss, np.empty(E, np.uint8), J, E, int(xs.ndim == 1),
+                   int(fix_s), int(free_d), int(free_q), int(iterations), float(s_bounds[0]), float(s_bounds[1]))
+    npar = 3 + (not fix_s) + free_d + free_q
+    lo, hi = (xs[0], xs[-1]) if xs.ndim == 1 else (xs[:, 0], xs[:, -1])
+    return _edge_fit(x0, s, c, a, d, qc, cov_x0, np.sqrt(rss / max(J - npar, 1)), lo, hi, s_bounds, use_q)
+
+
+def _edge_fit(x0, s, c, a, d, qc, cov_x0, noise, lo, hi, s_bounds, use_q) -> EdgeFit:
+    """The fits' standard errors and acceptance, from the final parameters, (A^-1)[x0, x0] and the
+    residual rms of each profile."""
+    with np.errstate(invalid="ignore", divide="ignore"):
         # one noise level for the batch (the median residual rms): a per-profile estimate
         # from ~10 samples is itself so noisy that weighting by it would favour the lucky fits
         good = np.isfinite(noise) & (noise > 0)
