@@ -71,10 +71,10 @@ FIELDS = ("x0", "sigma_x0", "s", "contrast", "noise", "ok", "ramp", "level")
 @pytest.mark.parametrize("mode", range(len(MODES)))
 def test_compiled_fits_are_numpys_bit_for_bit_on_ten_sample_profiles(monkeypatch, mode, shared):
     rng = np.random.default_rng(10 * mode + shared)
-    prof, X, truth = _profiles(400, 10, rng, shared=shared, ramp=0.0)
+    prof, X, truth = _profiles(401, 10, rng, shared=shared, ramp=0.0)     # (odd: a pair of SIMD lanes, one alone)
     prof[7] = np.nan                                  # a profile off the image: fails in both
     prof[9, :] = 0.5                                  # no edge at all (a singular system)
-    ref, got = _both(monkeypatch, prof, X, **_kw(MODES[mode], 400, rng))
+    ref, got = _both(monkeypatch, prof, X, **_kw(MODES[mode], 401, rng))
     for f in FIELDS:
         assert np.array_equal(getattr(ref, f), getattr(got, f), equal_nan=True), f
     assert not got.ok[7] and got.ok.mean() > 0.9
