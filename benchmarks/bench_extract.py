@@ -195,8 +195,12 @@ def have_synth() -> bool:
 
 
 def bench_speed(film: Path, repeats: int = 3):
+    """Median seconds of the plain decode loop, of extract_film, and of extract_film with the edge fits
+    in NumPy (edges.USE_COMPILED off: as installed without a C compiler), interleaved run by run."""
+    from dropfilm.locate import edges
     files = sorted(film.glob("frame_*.png"))
-    dec, ext = [], []
+    dec, ext, ext_np = [], [], []
+    compiled = edges.USE_COMPILED
     with tempfile.TemporaryDirectory() as tmp:
         for _ in range(repeats):
             t0 = time.perf_counter()
@@ -206,7 +210,16 @@ def bench_speed(film: Path, repeats: int = 3):
             t0 = time.perf_counter()
             extract_film(film, Path(tmp) / "t.csv")
             ext.append(time.perf_counter() - t0)
-    return statistics.median(dec), statistics.median(ext), len(files)
+            if compiled:
+                edges.USE_COMPILED = False
+                try:
+                    t0 = time.perf_counter()
+                    extract_film(film, Path(tmp) / "t.csv")
+                    ext_np.append(time.perf_counter() - t0)
+                finally:
+                    edges.USE_COMPILED = True
+    return (statistics.median(dec), statistics.median(ext), len(files),
+            statistics.median(ext_np) if ext_np else None)
 
 
 def peak_memory(film: Path, n: int) -> float:
@@ -264,12 +277,16 @@ def main() -> None:
                                                                             "grain_percent": 3.0}})
         else:
             draw_film(film, args.frames)
-        dec, ext, n = bench_speed(film)
+        dec, ext, n, ext_np = bench_speed(film)
+        from dropfilm.locate import edges
         print(f"\n1. speed (median of 3; 1-min load average {load0:.2f} before rendering, "
               f"{os.getloadavg()[0]:.2f} after timing; {os.cpu_count()} cores)")
         print(f"   decode loop (cv2.imread)  {dec:7.2f} s  {1e3 * dec / n:6.1f} ms/frame")
-        print(f"   extract_film              {ext:7.2f} s  {1e3 * ext / n:6.1f} ms/frame")
+        how = "edge fits compiled" if edges.USE_COMPILED else "edge fits in NumPy: dropfilm.locate._erfgn not built"
+        print(f"   extract_film              {ext:7.2f} s  {1e3 * ext / n:6.1f} ms/frame  ({how})")
         print(f"   ratio extract / decode    {ext / dec:7.2f}   (target <= 1.25)")
+        if ext_np is not None:
+            print(f"   (edge fits in NumPy       {ext_np:7.2f} s  ratio {ext_np / dec:.2f}: as installed without a C compiler)")
         if args.speed_only:
             return
         m1, m2 = peak_memory(film, max(n // 4, 2)), peak_memory(film, n)

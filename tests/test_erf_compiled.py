@@ -113,3 +113,18 @@ def test_compiled_warm_start_and_empty_batches(monkeypatch):
     with pytest.raises(ValueError):                           # the C entry point checks its buffers' sizes
         edges._erfgn.fit(prof, X, *(np.zeros(3) for _ in range(8)), np.zeros(3, np.uint8), 10, 200, 1, 0, 0, 0,
                          4, 0.25, 6.0)
+
+
+def test_the_numpy_code_can_be_chosen_from_the_environment():
+    # DROPFILM_NO_COMPILED=1: the NumPy fits, as on a machine without a C compiler (to compare, or to rule
+    # the compiled core out)
+    import os
+    import subprocess
+    import sys
+    code = "from dropfilm.locate import edges; print(edges.USE_COMPILED)"
+    env = {**os.environ, "DROPFILM_NO_COMPILED": "1"}
+    assert subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                          check=True).stdout.strip() == "False"
+    env["DROPFILM_NO_COMPILED"] = "0"
+    assert subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                          check=True).stdout.strip() == str(edges._erfgn is not None)

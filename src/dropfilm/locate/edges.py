@@ -14,6 +14,7 @@ white noise attains the Cramer-Rao bound of the edge position (about
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -24,9 +25,10 @@ try:                                    # the compiled Gauss-Newton core (setup.
 except ImportError:                     # pragma: no cover - built without a C compiler
     _erfgn = None
 
-# Fit with the compiled core where it is built (the same fits as the NumPy code, to rounding: the
-# profiles' sums run in another order and the exponential is the C library's); False: the NumPy code.
-USE_COMPILED = _erfgn is not None
+# Fit with the compiled core where it is built (the NumPy code's fits: bit for bit on a cold start of
+# ten-sample profiles, elsewhere to its 1e-3 px stopping rule, as NumPy's einsum sums some batches in
+# another order); False (or DROPFILM_NO_COMPILED=1 in the environment): the NumPy code.
+USE_COMPILED = _erfgn is not None and os.environ.get("DROPFILM_NO_COMPILED", "") in ("", "0")
 
 _SQRT2 = np.sqrt(2.0)
 _INV_SQRT2PI = 1.0 / np.sqrt(2.0 * np.pi)
