@@ -178,7 +178,7 @@ def test_small_store_stays_in_luma(tmp_path):
     film = Path(__file__).resolve().parents[1] / "fixtures" / "clean-a"
     s = extract_film(film, tmp_path / "t.csv")
     assert s.store_in_colour is False and s.colour_gain >= colour_mod.MIN_GAIN
-    assert "store read in luma" in s.text()
+    assert "store read in luma" in s.text() and "radius is under" in s.text()     # (and says why)
 
 
 CLOUD_BGR = np.array([0.95, 0.94, 0.93])    # a white-grey cloud

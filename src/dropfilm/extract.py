@@ -26,6 +26,7 @@ import numpy as np
 from dropfilm.config import load_config
 from dropfilm.errors import InputError, message_line
 from dropfilm.frames import MAX_PIXELS, image_size, is_colour, iter_frames, list_frames, read_frame, to_gray
+from dropfilm.locate import colour as colour_mod
 from dropfilm.locate.track import FilmReader, draw_overlay
 from dropfilm.progress import ProgressBar
 from dropfilm.reduce import reduce
@@ -53,7 +54,12 @@ class ExtractSummary:
         how = ""
         if self.store_in_colour is not None:
             how = (f"; store read in {'colour' if self.store_in_colour else 'luma'} (edge contrast-to-noise "
-                   f"{self.luma_cnr:.0f} per pixel in luma, {self.colour_gain:.1f}x that in colour)")
+                   f"{self.luma_cnr:.0f} per pixel in luma, {self.colour_gain:.1f}x that in colour")
+            if not self.store_in_colour and self.colour_gain >= colour_mod.MIN_GAIN:
+                # (the one other reason: locate.colour.use_colour)
+                how += (f", but the store's radius is under {colour_mod.MIN_RADIUS_PX:g} px, where its highlight "
+                        "biases the colour projection")
+            how += ")"
         return (f"{self.film}: {self.n_frames} frames, {self.n_usable} usable"
                 + (f" (not usable: {why})" if why else "") + how + f" -> {self.output}")
 
