@@ -280,7 +280,7 @@ static int take_step(const Mode *m, const double *st, double *a, double *c, doub
 static int check(Py_buffer *buf, Py_ssize_t n, const char *what)
 {
     if (buf->len != n * (Py_ssize_t)sizeof(double)) {
-        PyErr_Format(PyExc_ValueError, "_erfgn.fit: %s has %zd bytes, expected %zd", what, buf->len,
+        PyErr_Format(PyExc_ValueError, "_erfgn: %s has %zd bytes, expected %zd", what, buf->len,
                      n * (Py_ssize_t)sizeof(double));
         return 0;
     }
