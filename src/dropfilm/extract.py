@@ -26,7 +26,6 @@ import numpy as np
 from dropfilm.config import load_config
 from dropfilm.errors import InputError, message_line
 from dropfilm.frames import MAX_PIXELS, image_size, is_colour, iter_frames, list_frames, read_frame, to_gray
-from dropfilm.locate import colour as colour_mod
 from dropfilm.locate.track import FilmReader, draw_overlay
 from dropfilm.progress import ProgressBar
 from dropfilm.reduce import reduce
@@ -48,6 +47,7 @@ class ExtractSummary:
     store_in_colour: bool | None = None    # None: a grey film (or no store found in a colour frame)
     colour_gain: float | None = None       # the colour projection's contrast-to-noise over luma's
     luma_cnr: float | None = None          # luma's edge contrast-to-noise per pixel
+    colour_declined: str | None = None     # why luma although colour would gain (locate.colour.colour_declined)
 
     def text(self) -> str:
         why = ", ".join(f"{k} {v}" for k, v in sorted(self.reasons.items()))
@@ -55,10 +55,8 @@ class ExtractSummary:
         if self.store_in_colour is not None:
             how = (f"; store read in {'colour' if self.store_in_colour else 'luma'} (edge contrast-to-noise "
                    f"{self.luma_cnr:.0f} per pixel in luma, {self.colour_gain:.1f}x that in colour")
-            if not self.store_in_colour and self.colour_gain >= colour_mod.MIN_GAIN:
-                # (the one other reason: locate.colour.use_colour)
-                how += (f", but the store's radius is under {colour_mod.MIN_RADIUS_PX:g} px, where its highlight "
-                        "biases the colour projection")
+            if not self.store_in_colour and self.colour_declined:
+                how += f", but {self.colour_declined}"
             how += ")"
         return (f"{self.film}: {self.n_frames} frames, {self.n_usable} usable"
                 + (f" (not usable: {why})" if why else "") + how + f" -> {self.output}")
@@ -125,7 +123,7 @@ def measure_frames(film_dir: str | Path, cfg, *, template: np.ndarray | None = N
     """Measure every frame on disk in frame order: a list of FrameMeasurement (one per file).
 
     ``info`` (a dict), if given, receives how the store was read (``store_in_colour``,
-    ``colour_gain``, ``luma_cnr``: :mod:`dropfilm.locate.colour`)."""
+    ``colour_gain``, ``luma_cnr``, ``colour_declined``: :mod:`dropfilm.locate.colour`)."""
     files = list_frames(film_dir)
     size = film_frame_size(files)
     reader = FilmReader(cfg, template=template, template_from_first_frame=template_from_first_frame)
@@ -161,7 +159,7 @@ def measure_frames(film_dir: str | Path, cfg, *, template: np.ndarray | None = N
             bar.update()
     if info is not None:
         info.update(store_in_colour=reader.store_in_colour, colour_gain=reader.colour_gain,
-                    luma_cnr=reader.luma_cnr)
+                    luma_cnr=reader.luma_cnr, colour_declined=reader.colour_declined)
     return reader.finish(out)
 
 

@@ -173,7 +173,14 @@ def use_colour(proj: Projection, radius_px: float) -> bool:
     highlight (white, added to the metal's colour) is not, and on the bundled 640 x 480 films
     (radius 8.4 px) the projection moved the mid-line by ~0.15 px and z by 1-2 mm.
     """
-    return proj.gain >= MIN_GAIN and radius_px >= MIN_RADIUS_PX
+    return proj.gain >= MIN_GAIN and colour_declined(proj, radius_px) is None
+
+
+def colour_declined(proj: Projection, radius_px: float) -> str | None:
+    """Why :func:`use_colour` keeps luma although the projection beats it (a store too small), or None."""
+    if proj.gain >= MIN_GAIN and radius_px < MIN_RADIUS_PX:
+        return f"the store's radius is under {MIN_RADIUS_PX:g} px, where its highlight biases the colour projection"
+    return None
 
 
 def store_region(pose, shape, margin: int = MARGIN_PX) -> tuple[int, int, int, int]:

@@ -142,8 +142,7 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
         a, c, x0 = np.empty(E), np.empty(E), np.empty(E)
         if E > 0:
             _erfgn.start(Pe, xs, a, c, x0, J, E, int(shared))
-        d = np.asarray(ramp, float) * np.ones(E) if fixed_d else np.zeros(E)
-        qc = np.asarray(curve, float) * np.ones(E) if (use_q and not free_q) else np.zeros(E)
+        d, qc = _far_side(ramp, curve, E, fixed_d, use_q and not free_q)
         return _fit_compiled(Pe, xs, a, c, x0, np.asarray(s0, float) * np.ones(E), d, qc, iterations, s_bounds,
                              fix_s, free_d, free_q, use_q)
     # layout (J, E): the sums over a profile's samples run over contiguous rows (fast)
@@ -159,8 +158,7 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
     x0 = np.sum(g * xm, axis=0) / np.maximum(np.sum(g, axis=0), 1e-12)
     s = np.asarray(s0, float) * np.ones(E)
     lo, hi = X[0], X[-1]
-    d = np.asarray(ramp, float) * np.ones(E) if fixed_d else np.zeros(E)
-    qc = np.asarray(curve, float) * np.ones(E) if (use_q and not free_q) else np.zeros(E)
+    d, qc = _far_side(ramp, curve, E, fixed_d, use_q and not free_q)
     if start is not None:
         warm = (np.asarray(start.ok, bool) & np.isfinite(start.x0) & np.isfinite(start.contrast) & np.isfinite(start.s)
                 & (start.x0 > lo) & (start.x0 < hi))
@@ -224,11 +222,19 @@ def fit_erf_edges(profiles: np.ndarray, x: np.ndarray, *, s0: float = 1.0, itera
     return _edge_fit(x0, s, c, a, d, qc, cov_x0, noise, lo, hi, s_bounds, use_q)
 
 
+def _far_side(ramp, curve, E: int, fixed_d: bool, fixed_q: bool):
+    """The far side's starting slope and curvature (E,) each: the known ones, else zero."""
+    d = np.asarray(ramp, float) * np.ones(E) if fixed_d else np.zeros(E)
+    qc = np.asarray(curve, float) * np.ones(E) if fixed_q else np.zeros(E)
+    return d, qc
+
+
 def _fit_compiled(Pe, xs, a, c, x0, s, d, qc, iterations, s_bounds, fix_s, free_d, free_q, use_q) -> EdgeFit:
     """fit_erf_edges's Gauss-Newton steps in C (:mod:`dropfilm.locate._erfgn`), one profile at a time, with the
     NumPy code's steps, schedule and final normal equations; ``Pe`` (E, J) and ``xs`` (J,) or (E, J), contiguous."""
     E, J = Pe.shape
-    a, c, x0, s, d, qc = (np.array(v, float) for v in (a, c, x0, s, d, qc))        # (the fitted values)
+    # (the callers' own fresh arrays, overwritten with the fitted values)
+    a, c, x0, s, d, qc = (np.ascontiguousarray(v, dtype=float) for v in (a, c, x0, s, d, qc))
     cov_x0, rss = np.empty(E), np.empty(E)
     if E > 0:
         _erfgn.fit(Pe, xs, a, c, x0, s, d, qc, cov_x0, rss, np.empty(E, np.uint8), J, E, int(xs.ndim == 1),

@@ -99,6 +99,7 @@ class FilmReader:
         self.store_in_colour: bool | None = None
         self.colour_gain: float | None = None
         self.luma_cnr: float | None = None
+        self.colour_declined: str | None = None   # why luma although colour would gain (colour.colour_declined)
         self.phase_bias: store_mod.PhaseBias | None = None   # the long edges' pixel-phase bias (finish)
         self.edge_shape: tuple | None = None                  # the film's limb shape (finish)
         self.refit_poses: dict[int, store_mod.StorePose] = {}  # the store as finish refitted it, before fusion
@@ -261,6 +262,7 @@ class FilmReader:
         if self.store_in_colour is None:
             self.store_in_colour = colour_mod.use_colour(proj, pose.radius)
             self.colour_gain, self.luma_cnr = proj.gain, proj.luma_cnr
+            self.colour_declined = colour_mod.colour_declined(proj, pose.radius)
             log.info("store read in %s (luma's edge contrast-to-noise %.0f per pixel, the colour projection's "
                      "%.2fx that; store radius %.1f px)", "colour" if self.store_in_colour else "luma",
                      proj.luma_cnr, proj.gain, pose.radius)
