@@ -50,6 +50,17 @@ class Film:
     print_px_per_mm: float | None = None
     length_tolerance_mm: float = 0.5
     roundel_diameter_m: float | None = None
+    roundel_rings_m: tuple[float, ...] | None = None   # the marking's ring diameters, outer first
+
+
+@dataclass(frozen=True)
+class Hint:
+    """A person's pixel positions on one frame (u, v), for when the automatic search needs help."""
+
+    frame: int
+    tail_px: tuple[float, float]
+    nose_px: tuple[float, float]
+    roundel_px: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -58,6 +69,7 @@ class FilmConfig:
     flight: Flight
     film: Film
     path: Path | None = None
+    hint: Hint | None = None
 
     def mu(self) -> float:
         """Relative density mu = m / (rho S l)."""
@@ -89,8 +101,10 @@ _SCHEMA: dict[str, dict[str, tuple[type, str | None, bool]]] = {
         "print_px_per_mm": (float, "pos", False),
         "length_tolerance_mm": (float, "pos", False),
         "roundel_diameter_m": (float, "pos", False),
+        "roundel_rings_m": (list, "pos", False),
     },
 }
+_OPTIONAL_SECTIONS = ("hint",)
 
 
 def _check_value(where: str, key: str, value: Any, kind: type, rule: str | None) -> Any:
@@ -105,6 +119,12 @@ def _check_value(where: str, key: str, value: Any, kind: type, rule: str | None)
     elif kind is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{where} {key}: expected an integer, got {type(value).__name__} {value!r}")
+    elif kind is list:
+        if not isinstance(value, list) or not value:
+            raise ConfigError(f"{where} {key}: expected a list of numbers, got {value!r}")
+        value = tuple(_check_value(where, key, x, float, rule) for x in value)
+        if any(b >= a for a, b in zip(value, value[1:])):
+            raise ConfigError(f"{where} {key}: the diameters must be given outer first, each smaller, got {list(value)}")
     elif kind is str:
         if not isinstance(value, str):
             raise ConfigError(f"{where} {key}: expected a string, got {type(value).__name__} {value!r}")
@@ -114,8 +134,8 @@ def _check_value(where: str, key: str, value: Any, kind: type, rule: str | None)
 def parse_config(data: dict[str, Any], name: str = "film.toml") -> FilmConfig:
     """Validate a parsed film.toml mapping and build a :class:`FilmConfig`."""
     for section in data:
-        if section not in _SCHEMA:
-            raise ConfigError(f"{name}: unknown section [{section}] (expected store, flight, film)")
+        if section not in _SCHEMA and section not in _OPTIONAL_SECTIONS:
+            raise ConfigError(f"{name}: unknown section [{section}] (expected store, flight, film, hint)")
     sections: dict[str, dict[str, Any]] = {}
     for section, schema in _SCHEMA.items():
         table = data.get(section)
@@ -142,7 +162,33 @@ def parse_config(data: dict[str, Any], name: str = "film.toml") -> FilmConfig:
     store = Store(**sections["store"])
     if store.cg_from_tail_m >= store.length_m:
         raise ConfigError(f"{name}: [store] cg_from_tail_m: must be less than length_m ({store.length_m})")
-    return FilmConfig(store=store, flight=Flight(**sections["flight"]), film=Film(**film))
+    hint = parse_hint(data["hint"], f"{name}: [hint]") if "hint" in data else None
+    return FilmConfig(store=store, flight=Flight(**sections["flight"]), film=Film(**film), hint=hint)
+
+
+def _point(where: str, key: str, value: Any) -> tuple[float, float]:
+    if not (isinstance(value, (list, tuple)) and len(value) == 2):
+        raise ConfigError(f"{where} {key}: expected [u, v] in pixels, got {value!r}")
+    return tuple(_check_value(where, key, x, float, None) for x in value)
+
+
+def parse_hint(table: Any, where: str = "[hint]") -> Hint:
+    """A ``[hint]`` table (frame, tail_px, nose_px, optional roundel_px) as a :class:`Hint`."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where} must be a table")
+    known = ("frame", "tail_px", "nose_px", "roundel_px")
+    for key in table:
+        if key not in known:
+            raise ConfigError(f"{where} {key}: unknown key (known: {', '.join(known)})")
+    for key in ("frame", "tail_px", "nose_px"):
+        if key not in table:
+            raise ConfigError(f"{where} {key}: missing required key")
+    frame = _check_value(where, "frame", table["frame"], int, None)
+    tail, nose = _point(where, "tail_px", table["tail_px"]), _point(where, "nose_px", table["nose_px"])
+    if math.hypot(nose[0] - tail[0], nose[1] - tail[1]) < 8.0:
+        raise ConfigError(f"{where}: tail_px and nose_px are under 8 px apart")
+    roundel = _point(where, "roundel_px", table["roundel_px"]) if "roundel_px" in table else None
+    return Hint(frame=frame, tail_px=tail, nose_px=nose, roundel_px=roundel)
 
 
 def load_config(path: str | Path) -> FilmConfig:
@@ -159,7 +205,7 @@ def load_config(path: str | Path) -> FilmConfig:
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: not valid TOML ({str(exc).splitlines()[0]})") from None
     cfg = parse_config(data, str(path))
-    return FilmConfig(store=cfg.store, flight=cfg.flight, film=cfg.film, path=path)
+    return FilmConfig(store=cfg.store, flight=cfg.flight, film=cfg.film, path=path, hint=cfg.hint)
 
 
 def config_to_toml(cfg: FilmConfig) -> str:
@@ -173,7 +219,16 @@ def config_to_toml(cfg: FilmConfig) -> str:
                 continue
             if isinstance(v, str):
                 lines.append(f'{f.name} = "{v}"')
+            elif isinstance(v, tuple):
+                lines.append(f"{f.name} = [{', '.join(repr(float(x)) for x in v)}]")
             else:
                 lines.append(f"{f.name} = {v!r}")
+        lines.append("")
+    if cfg.hint is not None:
+        h = cfg.hint
+        lines += ["[hint]", f"frame = {h.frame}", f"tail_px = [{h.tail_px[0]!r}, {h.tail_px[1]!r}]",
+                  f"nose_px = [{h.nose_px[0]!r}, {h.nose_px[1]!r}]"]
+        if h.roundel_px is not None:
+            lines.append(f"roundel_px = [{h.roundel_px[0]!r}, {h.roundel_px[1]!r}]")
         lines.append("")
     return "\n".join(lines)

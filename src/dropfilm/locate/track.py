@@ -25,6 +25,7 @@ from dropfilm.locate import colour as colour_mod
 from dropfilm.locate import roundel as roundel_mod
 from dropfilm.locate import store as store_mod
 from dropfilm.locate import uncertainty
+from dropfilm.locate.candidates import Candidate
 from dropfilm.smooth import local_line
 from dropfilm.trajectory import FrameMeasurement
 from dropfilm.workers import fork_map
@@ -62,6 +63,7 @@ class FrameResult:
     roundel: roundel_mod.RoundelFit | None
     edge: axis_mod.EdgeLine | None
     store: store_mod.StoreFit | None
+    candidates: tuple[Candidate, ...] = ()    # what the searches considered (locate.candidates)
 
 
 class FilmReader:
