@@ -48,6 +48,7 @@ class RoundelFit:
     outer_diameter: float = float("nan")     # the outer ring's alone (``diameter`` may combine the rings)
     sigma_outer: float = float("nan")
     ring_chi2: float = float("nan")          # combine_rings: the rings' disagreement, chi-square per dof
+    weights: tuple = ()                      # per ring, its colour projection's weights or None (luma)
 
 
 @dataclass(frozen=True)
@@ -177,6 +178,8 @@ def ring_fractions_from_profile(gray: np.ndarray, u: float, v: float, radius: fl
                                 max_rings: int = 4) -> tuple[tuple[float, ...], float]:
     """The ring edges seen in the azimuthally averaged radial profile about (u, v).
 
+    ``gray``: a grey frame, or a float colour frame (H, W, 3), where an edge is the size of the colour step.
+
     Returns (fractions of the outer edge radius, outer edge radius px). Only edges
     at least 5 px from the centre and a fifth as strong as the strongest are kept.
     """
@@ -185,7 +188,13 @@ def ring_fractions_from_profile(gray: np.ndarray, u: float, v: float, radius: fl
     mx = (u + rr[None, :] * np.cos(ang)[:, None]).astype(np.float32)
     my = (v + rr[None, :] * np.sin(ang)[:, None]).astype(np.float32)
     prof = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).mean(axis=0)
-    d = np.abs(np.gradient(cv2.GaussianBlur(prof[None, :].astype(np.float64), (0, 0), 2.0)[0]))
+    if prof.ndim == 1:
+        d = np.abs(np.gradient(cv2.GaussianBlur(prof[None, :].astype(np.float64), (0, 0), 2.0)[0]))
+    else:
+        # colour: the size of the colour step (Euclidean over the channels), so that a boundary between two
+        # colours of one luma (a saffron ring on a grey fuselage) counts as the edge it is
+        sm = cv2.GaussianBlur(prof[None, :, :].astype(np.float64), (0, 0), 2.0)[0]
+        d = np.sqrt(np.sum(np.gradient(sm, axis=0) ** 2, axis=1))
     peaks = [i for i in range(1, len(d) - 1) if d[i] >= d[i - 1] and d[i] > d[i + 1] and rr[i] >= 5.0]
     if not peaks:
         return (1.0,), radius
@@ -227,9 +236,75 @@ def _circle_points(img: np.ndarray, u: float, v: float, radius: float, half: int
             np.concatenate([o[3] for o in out]), np.concatenate([o[4] for o in out]))
 
 
+LUMA_BGR = np.array([0.114, 0.587, 0.299], np.float32)   # Rec. 601, as frames.to_gray
+RING_COLOUR_GAIN = 1.5   # a ring boundary is fitted in its colour projection where that beats luma's contrast over
+                         # the noise by this factor (a boundary of two colours of one luma); else in luma, which a
+                         # neutral or strongly shaded marking (dark blue on light grey: ~1.0) keeps
+
+
+def float_colour(colour: np.ndarray, box: tuple[int, int, int, int] | None = None) -> np.ndarray:
+    """A colour frame's (or its box (u0, v0, u1, v1)'s) BGR channels as float32 in [0, 1]."""
+    from dropfilm.frames import full_scale
+    part = colour if box is None else colour[box[1]:box[3], box[0]:box[2]]
+    return np.multiply(part[..., :3], np.float32(1.0 / full_scale(colour.dtype)), dtype=np.float32)
+
+
+def _circle_colour(colour: np.ndarray, u: float, v: float, r: float, n: int = 96) -> np.ndarray:
+    """The median colour (3,) on the circle of radius r about (u, v) (bilinear samples)."""
+    ang = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    mx = (u + r * np.cos(ang)).astype(np.float32)[None, :]
+    my = (v + r * np.sin(ang)).astype(np.float32)[None, :]
+    return np.median(cv2.remap(colour, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)[0], axis=0)
+
+
+def _colour_box(colour: np.ndarray, u: float, v: float, reach: float):
+    """The float colour of the box reaching ``reach`` px about (u, v), and the box's corner (u0, v0)."""
+    H, W = colour.shape[:2]
+    m = int(np.ceil(reach)) + 2
+    u0, v0 = min(max(int(u) - m, 0), W - 1), min(max(int(v) - m, 0), H - 1)
+    box = (u0, v0, min(int(u) + m + 2, W), min(int(v) + m + 2, H))
+    return float_colour(colour, box), u0, v0
+
+
+def ring_weights(colour: np.ndarray, u: float, v: float, radii, blur: float = 1.0) -> tuple:
+    """Per ring boundary, the colour direction (BGR weights, unit length) across it where its colour step beats
+    luma's contrast over the noise by RING_COLOUR_GAIN, else None (the boundary is fitted in luma).
+
+    ``colour``: the colour frame (any dtype). With equal noise in the channels, luma's noise is |LUMA| times
+    a channel's and a unit projection's is a channel's, so the gain is |step| |LUMA| / |luma step|."""
+    d = max(2.0, 2.5 * blur)
+    box, u0, v0 = _colour_box(colour, u, v, max(radii) + d + 2)
+    out = []
+    for r in radii:
+        step = (_circle_colour(box, u - u0, v - v0, max(r - d, 1.0))
+                - _circle_colour(box, u - u0, v - v0, r + d))
+        size = float(np.linalg.norm(step))
+        luma = abs(float(LUMA_BGR @ step))
+        gain = size * float(np.linalg.norm(LUMA_BGR)) / max(luma, 1e-6)
+        out.append((step / size).astype(np.float32) if size > 1e-6 and gain > RING_COLOUR_GAIN else None)
+    return tuple(out)
+
+
+def _ring_sources(img, colour, weights, cu, cv_, radii, half):
+    """Per ring, (image, u0, v0): luma, or the ring's colour projection over a box about the rings."""
+    if colour is None or weights is None or all(w is None for w in weights):
+        return [(img, 0, 0)] * len(radii)
+    H, W = img.shape
+    m = int(np.ceil(max(radii) + half + 8))
+    u0, v0 = max(int(cu) - m, 0), max(int(cv_) - m, 0)
+    u1, v1 = min(int(cu) + m + 2, W), min(int(cv_) + m + 2, H)
+    roi = float_colour(colour, (u0, v0, u1, v1))
+    out = []
+    for k in range(len(radii)):
+        w = weights[k] if k < len(weights) else None
+        out.append((img, 0, 0) if w is None else (roi @ w, u0, v0))
+    return out
+
+
 def refine_roundel(img: np.ndarray, u: float, v: float, radius: float, fractions: tuple[float, ...], *,
                    half: int = 5, step: int | None = None, origin: tuple[float, float] = (0.0, 0.0),
-                   iterations: int = 3, combine_rings: bool = False):
+                   iterations: int = 3, combine_rings: bool = False, colour: np.ndarray | None = None,
+                   weights: tuple | None = None):
     """Subpixel centre and ring radii by a robust concentric-circle fit.
 
     ``img``: float grey region; ``u, v`` the centre guess in region pixels;
@@ -238,6 +313,8 @@ def refine_roundel(img: np.ndarray, u: float, v: float, radius: float, fractions
     ``combine_rings``: ``fractions`` are the ring ratios measured in an earlier frame, and
     the outer diameter is estimated from every ring (r_k / f_k, weighted by precision):
     the zoom ratio then rests on the sharpest ring, not only on the outer one.
+    ``colour`` (the frame in colour, any dtype) and ``weights`` (:func:`ring_weights`): the rings whose
+    weight is not None are fitted in that colour projection of the frame, the others in ``img``.
     Returns a :class:`RoundelFit` or a :class:`RoundelFailure` (``no-roundel``).
     """
     cu, cv_ = float(u), float(v)
@@ -247,9 +324,15 @@ def refine_roundel(img: np.ndarray, u: float, v: float, radius: float, fractions
     x = np.arange(2 * half + 1, dtype=float)
     for it in range(iterations):
         parts = []
+        sources = _ring_sources(img, colour, weights, cu, cv_, radii, half)
         for kr, rk in enumerate(radii):
             if rk >= 4.0:
-                parts.append((kr,) + _circle_points(img, cu, cv_, rk, half, step))
+                src, u0, v0 = sources[kr]
+                prof_k, fix_k, start_k, au_k, sg_k = _circle_points(src, cu - u0, cv_ - v0, rk, half, step)
+                if u0 or v0:     # back to frame coordinates: along u the fixed coordinate is a row
+                    fix_k = fix_k + np.where(au_k, v0, u0)
+                    start_k = start_k + np.where(au_k, u0, v0)
+                parts.append((kr, prof_k, fix_k, start_k, au_k, sg_k))
         if not parts or sum(len(p[1]) for p in parts) < 20:
             return RoundelFailure("no-roundel")
         prof = np.concatenate([p[1] for p in parts])
@@ -296,7 +379,7 @@ def refine_roundel(img: np.ndarray, u: float, v: float, radius: float, fractions
             n_good = int(np.count_nonzero(good))
             if n_good >= 2:
                 ring_chi2 = float(np.sum(w * (est[good] - diameter / 2.0) ** 2)) / (n_good - 1)
-    return RoundelFit(u=cu + origin[0], v=cv_ + origin[1], diameter=diameter,
+    return RoundelFit(u=cu + origin[0], v=cv_ + origin[1], diameter=diameter, weights=tuple(weights or ()),
                       sigma=sigma, sigma_diameter=sigma_d, quality=quality, outer_diameter=outer,
                       sigma_outer=sigma_outer, ring_chi2=ring_chi2,
                       radii=tuple(radii), n_points=int(np.count_nonzero(inl)),
@@ -367,9 +450,11 @@ def cut_template(gray: np.ndarray, fit: RoundelFit, *, margin: float = 1.0) -> n
 
 
 def locate_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), radius_range=(10.0, 200.0),
-                   template: np.ndarray | None = None):
+                   template: np.ndarray | None = None, colour: np.ndarray | None = None):
     """Whole-frame search, then refinement with the ring edges seen about the found centre.
 
+    ``colour``: the frame in colour (any dtype), where the ring boundaries are found by their colour step
+    as well as their luma step, and each is fitted in luma or its colour projection (:func:`ring_weights`).
     Returns (RoundelFit, fractions) or (RoundelFailure, None).
     """
     found = search_roundel(gray, model=model, radius_range=radius_range, template=template)
@@ -379,8 +464,17 @@ def locate_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), ra
     first = refine_roundel(gray, u, v, r, model.ring_fractions)
     if first:
         u, v, r = first.u, first.v, first.diameter / 2.0
+    weights = None
     fractions, outer = ring_fractions_from_profile(gray, u, v, r)
-    fit = refine_roundel(gray, u, v, outer, fractions)
+    if colour is not None:
+        # the rings in colour too: where colour sees a ring luma does not (an outer ring of the fuselage's
+        # luma), its boundaries are the marking's; each boundary is then fitted in luma or in colour
+        box, u0, v0 = _colour_box(colour, u, v, 1.7 * r + 4)
+        fr_c, outer_c = ring_fractions_from_profile(box, u - u0, v - v0, r)
+        if len(fr_c) > len(fractions) or outer_c > outer * 1.05:
+            fractions, outer = fr_c, outer_c
+        weights = ring_weights(colour, u, v, [f * outer for f in fractions], first.blur if first else 1.0)
+    fit = refine_roundel(gray, u, v, outer, fractions, colour=colour, weights=weights)
     if not fit and first:
         return first, model.ring_fractions
     return fit, (fractions if fit else None)

@@ -23,6 +23,7 @@ from dropfilm.locate import axis as axis_mod
 from dropfilm.locate import background as background_mod
 from dropfilm.locate import colour as colour_mod
 from dropfilm.locate import roundel as roundel_mod
+from dropfilm.locate import search as search_mod
 from dropfilm.locate import store as store_mod
 from dropfilm.locate import uncertainty
 from dropfilm.locate.candidates import Candidate
@@ -45,6 +46,9 @@ RING_AGREEMENT_CHI2 = 25.0         # the rings' diameters (radius / ratio) agree
                                    # this chi-square per dof (5 sigma), or the film's diameter is the outer ring's
 FUSE_HALF_FRAMES = 12        # the film's length at a frame is predicted from the frames within +- this many
 MIN_STORE_PX = 8.0           # a store expected shorter than this (from the roundel's true size) is a unit slip
+MIN_SEARCH_VALUE = 0.1       # a searched store is accepted at this fit quality times proportion agreement, at least
+VERIFY_LENGTHS = (1.0, 1.12, 1.25, 0.88)   # a searched pose's length is tried at these factors (_verify)
+GOOD_FIT_QUALITY = 0.3       # ... until a fit of this quality holds
 # The film-level refit (finish) runs after the last frame, when the decoders have left their core idle: its
 # per-frame steps go half to a forked child there (dropfilm.workers.fork_map; the same results). Only where
 # the reader decodes ahead (frames.DECODE_AHEAD): a batch worker, one of several films, has no core to spare.
@@ -88,6 +92,7 @@ class FilmReader:
         self.template = template
         self.cut_template = bool(template_from_first_frame)
         self.fractions: tuple[float, ...] | None = None
+        self.ring_weights: tuple | None = None    # per ring, its colour projection's weights or None (luma)
         self.roundel: roundel_mod.RoundelFit | None = None
         self.edge: axis_mod.EdgeLine | None = None
         self.history: list[tuple[int, store_mod.StorePose, tuple[float, float]]] = []
@@ -112,6 +117,8 @@ class FilmReader:
         self.sky_motion = background_mod.SkyMotion()
         self._proj = None           # the colour projection the last store fit was read in (None: luma)
         self._size_warned = False   # the roundel's true size gave an impossible store size (warned once)
+        self.prior_disagreement: str | None = None   # a size prior the store found disagreed with (said once)
+        self.candidates: list = []  # the last store search's candidates (locate.candidates.Candidate)
 
     def lose_track(self) -> None:
         """Forget the last frame's roundel and fuselage edge: the next frame's are searched afresh. The
@@ -122,8 +129,9 @@ class FilmReader:
         self.edge = None
 
     # ------------------------------------------------------------------ roundel
-    def _roundel(self, gray: np.ndarray):
+    def _roundel(self, gray: np.ndarray, colour: np.ndarray | None = None):
         r = self.roundel
+        rings = dict(colour=colour, weights=self.ring_weights) if colour is not None else {}
         if r is not None and self.roundel_patch is not None:
             # the view's jitter from phase correlation of the roundel's neighbourhood, then the fit
             (u0, v0, u1, v1), prev = self.roundel_patch
@@ -136,27 +144,31 @@ class FilmReader:
             if resp >= PHASE_MIN_RESPONSE:
                 half = int(np.clip(np.ceil(3 * r.blur), 5, 10))     # the fit window spans +-3 blur
                 fit = roundel_mod.refine_roundel(gray, r.u + du, r.v + dv, r.diameter / 2.0, self.fractions,
-                                                 half=half, combine_rings=True)
+                                                 half=half, combine_rings=True, **rings)
                 if fit and abs(fit.diameter / r.diameter - 1) < 0.1 and np.hypot(fit.u - r.u - du, fit.v - r.v - dv) < 2:
                     return fit
         if r is not None:
-            fit = self._roundel_nearby(gray, r)
+            fit = self._roundel_nearby(gray, r, rings)
             if fit:
                 return fit
-        fit, fractions = roundel_mod.locate_roundel(gray, template=self.template)
+        fit, fractions = roundel_mod.locate_roundel(gray, template=self.template, colour=colour)
         if fit:
-            # refit with a window matched to the blur, then keep the measured ring ratios
+            # refit with a window matched to the blur, then keep the measured ring ratios and how each ring
+            # is seen (luma or its colour projection)
             half = int(np.clip(np.ceil(3 * fit.blur), 5, 10))
-            fit2 = roundel_mod.refine_roundel(gray, fit.u, fit.v, fit.diameter / 2.0, fractions, half=half)
+            found = dict(colour=colour, weights=fit.weights) if colour is not None else {}
+            fit2 = roundel_mod.refine_roundel(gray, fit.u, fit.v, fit.diameter / 2.0, fractions, half=half,
+                                              **found)
             fit = fit2 if fit2 else fit
             self.fractions = tuple(r / fit.radii[0] for r in fit.radii)
+            self.ring_weights = fit.weights or None
             if self.cut_template:
                 cut = roundel_mod.cut_template(gray, fit)
                 if cut is not None:
                     self.template, self.cut_template = cut, False
         return fit
 
-    def _roundel_nearby(self, gray: np.ndarray, r):
+    def _roundel_nearby(self, gray: np.ndarray, r, rings: dict):
         """Recovery near the last roundel before the whole frame: the roundel is painted on the parent
         aircraft, which the chase camera keeps in view, so a frame where the tracked refit fails (a
         scratch or a dust speck across the rings, a jolt of the camera) still has it within a few
@@ -175,7 +187,7 @@ class FilmReader:
             return found
         half = int(np.clip(np.ceil(3 * r.blur), 5, 10))
         fit = roundel_mod.refine_roundel(gray, found.u + u0, found.v + v0, found.diameter / 2.0, self.fractions,
-                                         half=half, combine_rings=True)
+                                         half=half, combine_rings=True, **rings)
         if fit and abs(fit.diameter / r.diameter - 1) < 0.1:
             return fit
         return roundel_mod.RoundelFailure("no-roundel")
@@ -221,11 +233,7 @@ class FilmReader:
                             "roundel's %.1f px; check its units: the store is searched at every size instead",
                             D_m, s.length_m, L, roundel_diam)
                 self._size_warned = True
-        sizes, L = [], width / 12.0
-        while L < width / 1.5:
-            sizes.append((L, 0.5 * d_over_l * L))
-            L *= 1.12
-        return sizes
+        return self._all_sizes(width)
 
     def _predict_store(self, frame: int, roundel_uv: np.ndarray) -> store_mod.StorePose | None:
         """Extrapolate the store relative to the roundel (which removes the view's jitter):
@@ -291,26 +299,99 @@ class FilmReader:
                 return fit
             log.debug("frame %d: store prediction failed (%s); searching the whole frame", frame,
                       fit.reason if not fit else "moved")
+        return self._search_store(gray, frame, roundel_uv, roundel_diam, exclude_above, colour, blur)
+
+    def _d_over_l(self) -> float:
+        s = self.cfg.store
+        return float(np.sqrt(4.0 * s.reference_area_m2 / np.pi) / s.length_m)
+
+    def _search_store(self, gray, frame, roundel_uv, roundel_diam, exclude_above, colour, blur):
+        """The whole frame searched for the store by its shape (:mod:`.search`): the candidates verified by
+        the precise fit in luma, the best kept (fit quality times its agreement with the store's proportions)
+        and refitted in the image the film's store is read in. A size prior (the roundel's true size, the
+        film's earlier frames) narrows the search first; where nothing there holds, every size is searched
+        and the prior's disagreement recorded (:attr:`prior_disagreement`)."""
+        W = gray.shape[1]
+        prior = self._expected_store_size(roundel_diam, W)
+        stages = [(prior, True), (self._all_sizes(W), False)] if len(prior) == 1 else [(prior, False)]
+        circle = (roundel_uv[0], roundel_uv[1], roundel_diam / 2.0) if roundel_diam else None
+        d_over_l = self._d_over_l()
+        for sizes, is_prior in stages:
+            poses = search_mod.find_candidates(gray, colour, sizes=sizes, flying_left=self.flying_left,
+                                               exclude_above=exclude_above, exclude_circle=circle)
+            best, best_value, cands = None, 0.0, []
+            for score, pose in poses:
+                fit = self._verify(gray, pose, is_prior)
+                if not fit:
+                    cands.append(search_mod.candidate_of(score, pose, reason=f"fit-failed:{fit.reason}"))
+                    continue
+                value = fit.quality * search_mod.ratio_agreement(fit.pose, d_over_l)
+                cands.append(search_mod.candidate_of(value, fit.pose, reason="weaker"))
+                if value > best_value:
+                    best, best_value = fit, value
+            if best is not None and best_value >= MIN_SEARCH_VALUE:
+                with self._store_image(gray, colour, best.pose, blur) as img:
+                    fit = store_mod.locate_store(img, best.pose, flying_left=self.flying_left)
+                fit = fit if fit else best
+                self.candidates = [replace(c, accepted=True, reason="") if c.score == best_value else c
+                                   for c in cands]
+                if not is_prior and len(stages) == 2:
+                    self._note_prior(prior, fit.pose.length)
+                return fit
+            self.candidates = cands
+        return store_mod.StoreFailure("no-store")
+
+    def _all_sizes(self, width: int):
+        """Every apparent size a store can have in a frame this wide: a geometric series, 1/12 to 2/3 of it."""
+        d_over_l = self._d_over_l()
+        sizes, L = [], width / 12.0
+        while L < width / 1.5:
+            sizes.append((L, 0.5 * d_over_l * L))
+            L *= 1.12
+        return sizes
+
+    def _verify(self, gray, pose, is_prior: bool):
+        """The precise fit from a searched pose. A searched length is known to a step of the size series
+        (the shape's score barely tells a template a tenth short from the store's), and the fit's ends are
+        found within 8 % of where the pose puts them: so the fit starts from the pose and, if that fails,
+        from it 12 % and 25 % longer and 12 % shorter about the same centre, the best fit kept."""
         best = None
-        for L, b in self._expected_store_size(roundel_diam, gray.shape[1]):
-            found = store_mod.search_store(gray, length_px=L, radius_px=b, flying_left=self.flying_left,
-                                           exclude_above=exclude_above)
-            if not found:
-                continue
-            with self._store_image(gray, colour, found, blur) as img:
-                fit = store_mod.locate_store(img, found, flying_left=self.flying_left)
-            if fit and (best is None or fit.quality > best.quality):
+        for k in ((1.0,) if is_prior else VERIFY_LENGTHS):
+            e = pose.e
+            start = replace(pose, tail_u=float(pose.tail_u - 0.5 * (k - 1) * pose.length * e[0]),
+                            tail_v=float(pose.tail_v - 0.5 * (k - 1) * pose.length * e[1]),
+                            length=pose.length * k, radius=pose.radius * k, tail_a=pose.tail_a * k,
+                            nose_a=pose.nose_a * k)
+            fit = store_mod.locate_store(gray, start, flying_left=self.flying_left)
+            if fit and (best is None or not best or fit.quality > best.quality):
                 best = fit
-        if best is None:
-            return store_mod.StoreFailure("no-store")
+            elif best is None:
+                best = fit
+            if best and best.quality >= GOOD_FIT_QUALITY:
+                break
         return best
+
+    def _note_prior(self, prior, found_length: float) -> None:
+        """Record (once) that the size prior disagreed with the store found."""
+        if self.prior_disagreement is not None:
+            return
+        L = prior[0][0]
+        D_m = self.cfg.film.roundel_diameter_m
+        if self.store_size is None and D_m:
+            self.prior_disagreement = (f"roundel_diameter_m = {D_m:g} implies a {L:.0f} px store; the store found "
+                                       f"is {found_length:.0f} px long: is the roundel's outer ring read?")
+        else:
+            self.prior_disagreement = (f"the store was expected {L:.0f} px long from the earlier frames; "
+                                       f"the store found is {found_length:.0f} px long")
+        log.warning("%s", self.prior_disagreement)
 
     # ------------------------------------------------------------------ one frame
     def measure(self, frame: int, gray: np.ndarray, file: str = "", colour: np.ndarray | None = None) -> FrameResult:
         """Measure one grey float frame (H, W) in [0, 1]; ``colour``: the decoded colour frame (BGR, any
         dtype) of a colour film, in which the store is read where that beats luma (:mod:`.colour`)."""
         prev = self.roundel
-        rfit = self._roundel(gray)
+        self.candidates = []
+        rfit = self._roundel(gray, colour)
         if rfit and np.isfinite(rfit.ring_chi2):
             # the ring ratios are the first frame's: on the first tracked frame they must give one diameter
             # (a first frame whose inner rings were fitted off their edges gave ratios that made every later
@@ -338,7 +419,8 @@ class FilmReader:
         base = dict(frame=frame, file=file, roundel_u_px=rfit.u, roundel_v_px=rfit.v,
                     roundel_diam_px=rfit.diameter, aircraft_axis_deg=psi, sigma_roundel_px=rfit.sigma)
         if not sfit:
-            return FrameResult(FrameMeasurement(reason=sfit.reason, **base), rfit, efit, None)
+            return FrameResult(FrameMeasurement(reason=sfit.reason, **base), rfit, efit, None,
+                               self._frame_candidates(rfit))
         p = sfit.pose
         if self.store_size is None:
             self.store_size = (p.length, p.radius)
@@ -355,7 +437,13 @@ class FilmReader:
         self.store_fits[frame] = sfit
         proj = self._proj if self.store_in_colour else None
         self.background.add(frame, gray, colour, proj, sfit, self.sky_motion.update(frame, gray, p))
-        return FrameResult(m, rfit, efit, sfit)
+        return FrameResult(m, rfit, efit, sfit, self._frame_candidates(rfit))
+
+    def _frame_candidates(self, rfit) -> tuple[Candidate, ...]:
+        """This frame's candidates: the roundel measured and the store search's (if the store was searched)."""
+        r = (Candidate(kind="roundel", u=rfit.u, v=rfit.v, size_px=rfit.diameter, score=rfit.quality,
+                       accepted=True),) if rfit else ()
+        return r + tuple(self.candidates)
 
     # ------------------------------------------------------------------ the film's frames together
     def cap_ratios(self) -> tuple[float, float] | None:

@@ -1,0 +1,97 @@
+"""The reader on film it was not tuned on: fixtures/foreign-1 (another renderer: a light metal tank
+with a dorsal fin and a dark band, a saffron/white/green roundel on a grey fuselage, cumulus), and
+the faults found on such film: an outer ring of the fuselage's luma, a wrong size prior."""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from dropfilm.config import load_config
+from dropfilm.frames import list_frames, to_gray
+from dropfilm.locate import roundel as roundel_mod
+from dropfilm.locate.track import FilmReader
+
+FIX = Path(__file__).resolve().parents[1] / "fixtures"
+FOREIGN = FIX / "foreign-1"
+
+
+def _truth(film: Path) -> dict[int, dict[str, float]]:
+    with open(film / "truth.csv", newline="") as f:
+        return {int(r["frame"]): {k: float(v) for k, v in r.items()} for r in csv.DictReader(f)}
+
+
+def _read(film: Path, cfg=None):
+    """Every frame of a film through one FilmReader and its film-level refit, as extract does."""
+    cfg = cfg or load_config(film / "film.toml")
+    reader = FilmReader(cfg)
+    out = []
+    for fr in list_frames(film):
+        image = cv2.imread(str(fr.path), cv2.IMREAD_UNCHANGED)
+        out.append(reader.measure(fr.frame, to_gray(image), fr.path.name,
+                                  image if image.ndim == 3 else None).measurement)
+    return reader, reader.finish(out)
+
+
+def _errors(film: Path, rows):
+    truth = _truth(film)
+    usable = [m for m in rows if not m.reason]
+    tail = np.array([np.hypot(m.tail_u_px - truth[m.frame]["tail_u_px"], m.tail_v_px - truth[m.frame]["tail_v_px"])
+                     for m in usable])
+    axis = np.array([m.axis_deg - truth[m.frame]["axis_deg"] for m in usable])
+    return usable, tail, axis
+
+
+@pytest.fixture(scope="module")
+def foreign():
+    return _read(FOREIGN)
+
+
+def test_foreign_film_every_frame_usable_axis_within_target(foreign):
+    _, rows = foreign
+    usable, tail, axis = _errors(FOREIGN, rows)
+    assert len(usable) == len(rows) == 12, [m.reason for m in rows]
+    assert np.max(tail) < 1.0                      # no false detection
+    assert np.sqrt(np.mean(axis ** 2)) < 0.04      # issue target: 0.04 deg RMS
+
+
+@pytest.mark.xfail(reason="tail 0.27 px RMS on foreign-1 (target 0.2): the pointed tail cap is read "
+                          "0.1-0.4 px aft, length 0.85 px long", strict=True)
+def test_foreign_film_tail_within_target(foreign):
+    _, rows = foreign
+    _, tail, _ = _errors(FOREIGN, rows)
+    assert np.sqrt(np.mean(tail ** 2)) < 0.2
+
+
+def test_outer_ring_of_the_fuselage_luma_is_read_in_colour():
+    """The saffron outer ring has a tenth of the white ring's luma step against the grey fuselage: read in
+    luma alone the diameter was the white ring's (64 px). The truth's outer diameter: the roundel is 0.6 m
+    and the store 3.0 m in one plane, so 0.2 of the store's apparent length."""
+    image = cv2.imread(str(FOREIGN / "frame_0001.jpg"))
+    fit, fractions = roundel_mod.locate_roundel(to_gray(image), colour=image)
+    truth = _truth(FOREIGN)[1]
+    assert fit.diameter == pytest.approx(0.2 * truth["length_px"], abs=0.3)
+    assert len(fractions) == 3
+    assert np.hypot(fit.u - truth["roundel_u_px"], fit.v - truth["roundel_v_px"]) < 0.1
+
+
+def test_wrong_size_prior_is_not_exclusive(tmp_path):
+    """roundel_diameter_m = 0.9 where the roundel is 0.6 m: the store expected two thirds of its size. The
+    narrow search finds nothing there, the whole frame is searched, and the disagreement is said."""
+    film = tmp_path / "film"
+    shutil.copytree(FIX / "clean-a", film)
+    cfg = load_config(film / "film.toml")
+    cfg = dataclasses.replace(cfg, film=dataclasses.replace(cfg.film, roundel_diameter_m=0.9))
+    reader, rows = _read(film, cfg)
+    usable, tail, _ = _errors(film, rows)
+    assert len(usable) == len(rows)
+    assert np.sqrt(np.mean(tail ** 2)) < 0.1
+    assert reader.prior_disagreement is not None
+    assert "roundel_diameter_m = 0.9" in reader.prior_disagreement
+    assert "is the roundel's outer ring read?" in reader.prior_disagreement
