@@ -95,3 +95,21 @@ def test_wrong_size_prior_is_not_exclusive(tmp_path):
     assert reader.prior_disagreement is not None
     assert "roundel_diameter_m = 0.9" in reader.prior_disagreement
     assert "is the roundel's outer ring read?" in reader.prior_disagreement
+
+
+def test_hint_measures_the_store_it_points_at():
+    """A person's hint on the first frame (tail and nose clicked to a few px, the roundel's centre): the
+    store is fitted from it, not searched for, and every frame is measured as without it."""
+    from dropfilm.config import Hint
+    truth = _truth(FOREIGN)[1]
+    cfg = load_config(FOREIGN / "film.toml")
+    rng = np.random.default_rng(7)
+    click = lambda u, v: (u + float(rng.normal(0, 2.0)), v + float(rng.normal(0, 2.0)))  # noqa: E731
+    phi = np.radians(truth["axis_deg"])
+    nose = (truth["tail_u_px"] + truth["length_px"] * np.cos(phi), truth["tail_v_px"] + truth["length_px"] * np.sin(phi))
+    hint = Hint(frame=1, tail_px=click(truth["tail_u_px"], truth["tail_v_px"]), nose_px=click(*nose),
+                roundel_px=click(truth["roundel_u_px"], truth["roundel_v_px"]))
+    reader, rows = _read(FOREIGN, dataclasses.replace(cfg, hint=hint))
+    usable, tail, axis = _errors(FOREIGN, rows)
+    assert len(usable) == 12
+    assert np.max(tail) < 1.0 and np.sqrt(np.mean(axis ** 2)) < 0.04

@@ -49,6 +49,8 @@ MIN_STORE_PX = 8.0           # a store expected shorter than this (from the roun
 MIN_SEARCH_VALUE = 0.1       # a searched store is accepted at this fit quality times proportion agreement, at least
 VERIFY_LENGTHS = (1.0, 1.12, 1.25, 0.88)   # a searched pose's length is tried at these factors (_verify)
 GOOD_FIT_QUALITY = 0.3       # ... until a fit of this quality holds
+HINT_GATE_PX, HINT_GATE_LENGTHS = 10.0, 0.03   # a hinted store's fitted tail within this of the hint's
+HINT_ROUNDEL_PX = 150        # the roundel searched first within this many px of the hint's roundel_px
 # The film-level refit (finish) runs after the last frame, when the decoders have left their core idle: its
 # per-frame steps go half to a forked child there (dropfilm.workers.fork_map; the same results). Only where
 # the reader decodes ahead (frames.DECODE_AHEAD): a batch worker, one of several films, has no core to spare.
@@ -119,6 +121,7 @@ class FilmReader:
         self._size_warned = False   # the roundel's true size gave an impossible store size (warned once)
         self.prior_disagreement: str | None = None   # a size prior the store found disagreed with (said once)
         self.candidates: list = []  # the last store search's candidates (locate.candidates.Candidate)
+        self._hint_frame = False    # this frame is the hint's, and the hint gives the roundel
 
     def lose_track(self) -> None:
         """Forget the last frame's roundel and fuselage edge: the next frame's are searched afresh. The
@@ -151,7 +154,9 @@ class FilmReader:
             fit = self._roundel_nearby(gray, r, rings)
             if fit:
                 return fit
-        fit, fractions = roundel_mod.locate_roundel(gray, template=self.template, colour=colour)
+        fit, fractions = self._hinted_roundel(gray, colour) if self._hint_frame else (None, None)
+        if not fit:
+            fit, fractions = roundel_mod.locate_roundel(gray, template=self.template, colour=colour)
         if fit:
             # refit with a window matched to the blur, then keep the measured ring ratios and how each ring
             # is seen (luma or its colour projection)
@@ -167,6 +172,22 @@ class FilmReader:
                 if cut is not None:
                     self.template, self.cut_template = cut, False
         return fit
+
+    def _hinted_roundel(self, gray, colour):
+        """The roundel searched first about a person's hint (within HINT_ROUNDEL_PX, at any size)."""
+        u, v = self.cfg.hint.roundel_px
+        H, W = gray.shape
+        m = HINT_ROUNDEL_PX
+        u0, v0 = max(int(u) - m, 0), max(int(v) - m, 0)
+        u1, v1 = min(int(u) + m + 1, W), min(int(v) + m + 1, H)
+        if u1 - u0 < 24 or v1 - v0 < 24:
+            return None, None
+        fit, fractions = roundel_mod.locate_roundel(
+            gray[v0:v1, u0:u1], template=self.template, radius_range=(4.0, 0.45 * min(u1 - u0, v1 - v0)),
+            colour=None if colour is None else colour[v0:v1, u0:u1])
+        if not fit:
+            return None, None
+        return replace(fit, u=fit.u + u0, v=fit.v + v0), fractions
 
     def _roundel_nearby(self, gray: np.ndarray, r, rings: dict):
         """Recovery near the last roundel before the whole frame: the roundel is painted on the parent
@@ -280,9 +301,37 @@ class FilmReader:
                 return nullcontext(gray)
         return colour_mod.projected_in_place(gray, colour, proj, colour_mod.store_region(pose, gray.shape))
 
+    def _hinted_store(self, gray, colour, blur):
+        """The store where a person's hint puts it (film.toml [hint], ``extract --hint``): the precise fit
+        from the pose the tail and nose points give, kept if its tail lies within HINT_GATE_LENGTHS of the
+        store's length (or HINT_GATE_PX) of the hint's, else None (the search runs as without it)."""
+        h = self.cfg.hint
+        tail, nose = np.array(h.tail_px, float), np.array(h.nose_px, float)
+        d = nose - tail
+        L = float(np.hypot(*d))
+        pose = store_mod.StorePose(tail_u=float(tail[0]), tail_v=float(tail[1]),
+                                   phi_deg=float(np.degrees(np.arctan2(d[1], d[0]))), length=L,
+                                   radius=0.5 * self._d_over_l() * L, tail_a=search_mod.CAP_FRACTION * L,
+                                   nose_a=search_mod.CAP_FRACTION * L)
+        fit = self._verify(gray, pose, is_prior=False)
+        if fit and np.hypot(fit.pose.tail_u - tail[0], fit.pose.tail_v - tail[1]) <= max(HINT_GATE_PX,
+                                                                                       HINT_GATE_LENGTHS * L):
+            with self._store_image(gray, colour, fit.pose, blur) as img:
+                refit = store_mod.locate_store(img, fit.pose, flying_left=self.flying_left)
+            fit = refit if refit else fit
+            self.candidates = [search_mod.candidate_of(fit.quality, fit.pose, accepted=True)]
+            return fit
+        log.warning("the hint's store (tail %s, nose %s) is not held by the fit there (%s); searching the frame",
+                    h.tail_px, h.nose_px, fit.reason if not fit else "it moved away")
+        return None
+
     def _store(self, gray, frame, roundel_uv, roundel_diam, exclude_above, colour=None):
         pred = self._predict_store(frame, roundel_uv)
         blur = self.store_fits[max(self.store_fits)].blur if self.store_fits else 1.0
+        if self.cfg.hint is not None and frame == self.cfg.hint.frame:
+            fit = self._hinted_store(gray, colour, blur)
+            if fit:
+                return fit
         if pred is not None:
             with self._store_image(gray, colour, pred, blur) as img:
                 fit = store_mod.measure_store(img, pred, flying_left=self.flying_left)
@@ -391,6 +440,8 @@ class FilmReader:
         dtype) of a colour film, in which the store is read where that beats luma (:mod:`.colour`)."""
         prev = self.roundel
         self.candidates = []
+        self._hint_frame = (self.cfg.hint is not None and self.cfg.hint.roundel_px is not None
+                            and frame == self.cfg.hint.frame)
         rfit = self._roundel(gray, colour)
         if rfit and np.isfinite(rfit.ring_chi2):
             # the ring ratios are the first frame's: on the first tracked frame they must give one diameter
