@@ -113,3 +113,15 @@ def test_hint_measures_the_store_it_points_at():
     usable, tail, axis = _errors(FOREIGN, rows)
     assert len(usable) == 12
     assert np.max(tail) < 1.0 and np.sqrt(np.mean(axis ** 2)) < 0.04
+
+
+@pytest.mark.parametrize("rings, agrees", [((0.6, 0.4, 0.2), True), ((0.6, 0.3), False)])
+def test_reader_says_when_the_rings_disagree_with_film_toml(rings, agrees):
+    cfg = load_config(FOREIGN / "film.toml")
+    cfg = dataclasses.replace(cfg, film=dataclasses.replace(cfg.film, roundel_rings_m=rings))
+    reader = FilmReader(cfg)
+    image = cv2.imread(str(FOREIGN / "frame_0001.jpg"))
+    reader.measure(1, to_gray(image), "frame_0001.jpg", image)
+    assert (reader.rings_disagreement == "") is agrees
+    if not agrees:
+        assert "roundel_rings_m = [0.6, 0.3]" in reader.rings_disagreement

@@ -50,6 +50,7 @@ MIN_SEARCH_VALUE = 0.1       # a searched store is accepted at this fit quality 
 VERIFY_LENGTHS = (1.0, 1.12, 1.25, 0.88)   # a searched pose's length is tried at these factors (_verify)
 GOOD_FIT_QUALITY = 0.3       # ... until a fit of this quality holds
 HINT_GATE_PX, HINT_GATE_LENGTHS = 10.0, 0.03   # a hinted store's fitted tail within this of the hint's
+RING_RATIO_TOLERANCE = 0.03  # a measured ring ratio agrees with film.toml's roundel_rings_m within this
 HINT_ROUNDEL_PX = 150        # the roundel searched first within this many px of the hint's roundel_px
 # The film-level refit (finish) runs after the last frame, when the decoders have left their core idle: its
 # per-frame steps go half to a forked child there (dropfilm.workers.fork_map; the same results). Only where
@@ -122,6 +123,7 @@ class FilmReader:
         self.prior_disagreement: str | None = None   # a size prior the store found disagreed with (said once)
         self.candidates: list = []  # the last store search's candidates (locate.candidates.Candidate)
         self._hint_frame = False    # this frame is the hint's, and the hint gives the roundel
+        self.rings_disagreement: str | None = None   # film.toml's rings against the film's ("" agreeing)
 
     def lose_track(self) -> None:
         """Forget the last frame's roundel and fuselage edge: the next frame's are searched afresh. The
@@ -167,11 +169,29 @@ class FilmReader:
             fit = fit2 if fit2 else fit
             self.fractions = tuple(r / fit.radii[0] for r in fit.radii)
             self.ring_weights = fit.weights or None
+            self._check_rings(fit)
             if self.cut_template:
                 cut = roundel_mod.cut_template(gray, fit)
                 if cut is not None:
                     self.template, self.cut_template = cut, False
         return fit
+
+    def _check_rings(self, fit) -> None:
+        """Say once when the rings measured disagree with film.toml's roundel_rings_m (their number, or a ratio
+        to the outer one by more than RING_RATIO_TOLERANCE): the film's own rings are measured and used."""
+        rings = self.cfg.film.roundel_rings_m
+        if rings is None or self.rings_disagreement is not None:
+            return
+        want = np.array(rings) / rings[0]
+        got = np.array(self.fractions)
+        if len(want) != len(got) or np.max(np.abs(want - got)) > RING_RATIO_TOLERANCE:
+            self.rings_disagreement = (
+                f"roundel_rings_m = {list(rings)} gives ring ratios {np.round(want, 3).tolist()}; the film shows "
+                f"{len(got)} ring edges at ratios {np.round(got, 3).tolist()} (outer {fit.diameter:.1f} px): "
+                "the film's rings are used")
+            log.warning("%s", self.rings_disagreement)
+        else:
+            self.rings_disagreement = ""
 
     def _hinted_roundel(self, gray, colour):
         """The roundel searched first about a person's hint (within HINT_ROUNDEL_PX, at any size)."""
