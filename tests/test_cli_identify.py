@@ -1,4 +1,4 @@
-"""`dropfilm identify`: the contract's JSON, the per-frame CSV, and bad input (exit 2, one line, no JSON)."""
+"""`dropfilm identify`: the JSON of docs/formats.md, the per-frame CSV, and bad input (exit 2, one line, no JSON)."""
 
 from __future__ import annotations
 

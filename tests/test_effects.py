@@ -39,7 +39,7 @@ def test_catalog_has_the_contract_ids_with_units_bounds_and_text(cat):
                 "ejection": ("w0_m_s", "q0_deg_s"), "frame-rate": ("frame_rate_hz", "drift_hz_per_s"),
                 "aircraft-motion": ("az_m_s2", "pitch_rate_deg_s")}
     for eid, names in contract.items():
-        assert cat[eid].param_names[:len(names)] == names       # the contract's, first
+        assert cat[eid].param_names[:len(names)] == names       # the documented ones (docs/formats.md), first
     # the pivot of the aircraft's pitch is a nuisance parameter: fitted, not a key
     assert cat["aircraft-motion"].param_names[2:] == ("pivot_x_m", "pivot_z_m")
     assert cat["aircraft-motion"].key_params == ("az_m_s2", "pitch_rate_deg_s")

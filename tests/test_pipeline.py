@@ -92,7 +92,7 @@ def test_run_two_films_pooled(pooled_run):
 
 
 def test_run_one_film_layout(tmp_path_factory, tmp_path, capsys):
-    """One film: trajectory.csv directly in OUT (contract.md); the seed's equation-error method."""
+    """One film: trajectory.csv directly in OUT (docs/formats.md); the seed's equation-error method."""
     film = film_copy(tmp_path_factory, tmp_path / "drop_c", "clean-c", 5)
     out = tmp_path / "out"
     (out / "plots").mkdir(parents=True)                  # an earlier run's diagnosis, now stale

@@ -44,7 +44,7 @@ def write_run_inputs(out: Path, drops) -> list[str]:
 
 
 def hostile_diagnosis() -> dict:
-    """A diagnosis.json record (contract.md layout) whose texts try to inject markup."""
+    """A diagnosis.json record (the layout of docs/formats.md) whose texts try to inject markup."""
     return {"baseline": {"rms": {"x_m": 0.01, "z_m": 0.02, "theta_deg": 0.3}, "aicc": 120.0},
             "mismatches": [{"channel": "z_m", "frames": [5, 20], "text": "grows like t^2 " + HOSTILE}],
             "candidates": [{"id": "drag", "name": "axial force", "explanation": "drag left out " + HOSTILE,

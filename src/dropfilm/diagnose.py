@@ -590,7 +590,7 @@ class CandidateTest:
 
 @dataclass(frozen=True)
 class Diagnosis:
-    """The result of :func:`diagnose`; ``to_json()`` writes diagnosis.json (contract.md).
+    """The result of :func:`diagnose`; ``to_json()`` writes diagnosis.json (docs/formats.md).
 
     ``baseline_fit`` and ``final_fit`` are the Identification records of the
     model without effects and with the selected effects (a confounded effect

@@ -1,6 +1,6 @@
-"""The catalog of candidate physics the seed's model leaves out (contract effect ids).
+"""The catalog of candidate physics the seed's model leaves out (effect ids: docs/formats.md).
 
-Each effect is a small object: its contract ``id``, a plain-language
+Each effect is a small object: its ``id`` (docs/formats.md), a plain-language
 ``explanation``, its parameters (names with units, a starting guess and
 plausible bounds) and how it enters the model, through four hooks that default
 to "no change":
@@ -274,7 +274,7 @@ EFFECT_IDS = ("drag", "interference", "ejection", "frame-rate", "aircraft-motion
 
 
 def catalog(cfg: FilmConfig, *, reference_cm: Sequence[float] | None = None) -> dict[str, Effect]:
-    """The candidate effects for a film, by contract id (insertion order = :data:`EFFECT_IDS`).
+    """The candidate effects for a film, by effect id (docs/formats.md; insertion order = :data:`EFFECT_IDS`).
 
     Parameters
     ----------

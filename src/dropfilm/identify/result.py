@@ -304,7 +304,7 @@ class Identification:
         return out
 
     def to_dict(self) -> dict:
-        """identification.json (contract keys first, then the extras)."""
+        """identification.json (docs/formats.md: the core keys first, then the extras)."""
         names = self.param_names
         s = self.std
         corr = self.correlation
