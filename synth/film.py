@@ -5,6 +5,10 @@ Writes ``out_dir/film.toml``, ``out_dir/frame_0001.png ...`` (or .jpg/.tif), and
 ``out_dir/truth.json`` (scenario, seed, concealed effects in the contract's parameter
 names, true coefficients, conventions). All randomness comes from
 ``numpy.random.default_rng(seed)``: the same scenario and seed give the same bytes.
+
+With ``randomize`` (always on for the ``random`` scenario) the film's look is drawn from the
+seed (:mod:`synth.appearance`) and written to truth.json under ``appearance``; the trajectory
+is the scenario's, the look changes the picture only.
 """
 
 from __future__ import annotations
@@ -25,6 +29,7 @@ from dropfilm.config import FilmConfig, config_to_toml
 from dropfilm.errors import InputError
 from dropfilm.trajectory import atomic_write_text
 
+from synth import appearance as looks
 from synth import physics, render
 
 try:                      # tifffile writes TIFF ten times faster than cv2; cv2 is the fallback
@@ -102,8 +107,17 @@ def _store_colour(scene: dict) -> np.ndarray:
     return (metal * lum / mean_shade / float(metal @ [0.2126, 0.7152, 0.0722])).astype(np.float32)
 
 
-def render_frames(sc: Scenario, cfg: FilmConfig, seed: int, geo, cam):
-    """Yield (index, linear float32 image) for every frame, degraded per the scenario."""
+def render_frames(sc: Scenario, cfg: FilmConfig, seed: int, geo, cam, look: dict | None = None,
+                  t_true: np.ndarray | None = None, masks: dict | None = None):
+    """Yield (index, linear float32 image) for every frame, degraded per the scenario.
+
+    With ``look`` (a :func:`synth.appearance.draw_appearance` dict) the frames are drawn in that
+    look (:func:`render_look_frames`; ``t_true``, the frames' true times, moves the terrain);
+    without, in the scenario's own look, as always.
+    """
+    if look is not None:
+        yield from render_look_frames(sc, cfg, seed, geo, cam, look, t_true, masks)
+        return
     d = sc.data
     rng = np.random.default_rng([seed, 2])
     W, H = cam.width, cam.height
@@ -122,6 +136,81 @@ def render_frames(sc: Scenario, cfg: FilmConfig, seed: int, geo, cam):
         if not d["film"]["color"]:
             img = to_gray(img)
         yield i, degrade_frame(img, d["degrade"], rng, i, scratches, cache)
+
+
+def render_look_frames(sc: Scenario, cfg: FilmConfig, seed: int, geo, cam, look: dict,
+                       t_true: np.ndarray | None = None, masks: dict | None = None):
+    """Yield (index, linear float32 image) for every frame, drawn in ``look`` and degraded per the scenario.
+
+    The textures (sky, terrain, camouflage, weathering) come from the look's texture generator
+    (:func:`synth.appearance.look_generators`), one child each for the background, the aircraft
+    and the store, so that a change of one part of a look leaves the others' textures alone;
+    the degradation's randomness is ``default_rng([seed, 2])``, as without a look. ``masks``
+    (a dict) receives the store's coverage masks of the frame last yielded
+    (:func:`synth.render.draw_store_look`).
+    """
+    d = sc.data
+    rng = np.random.default_rng([seed, 2])
+    _, texture = looks.look_generators(seed)
+    rng_bg, rng_ac, rng_store = texture.spawn(3)
+    W, H = cam.width, cam.height
+    n = geo.theta.size
+    if t_true is None:
+        t_true = np.arange(n) / cfg.film.frame_rate_hz
+    bgd = look["background"]
+    background = render.Background(cam, bgd, t_true, cfg.flight.airspeed_m_s, rng_bg)
+    layer = np.dstack(render.render_aircraft_look(cam, look, rng_ac))
+    if bgd["kind"] == "terrain":
+        ground = np.mean(looks.TERRAIN_PALETTES[bgd["palette"]], axis=0)
+    else:
+        ground = np.asarray(bgd.get("ground_rgb", (0.12, 0.11, 0.09)))
+    store = render.StoreLook(look["store"], cfg.store.length_m, float(cam.k[0]), cam.sgn,
+                             bgd["sky_top_rgb"], ground, rng_store)
+    scratches = scratch_tracks(int(d["degrade"]["scratches"]), W, rng)
+    cache: dict = {}
+    gain = np.float32(look["exposure"] * (1.0 - look["veil"]))
+    veil = (np.float32(look["veil"] * look["exposure"]) * np.asarray(bgd["sky_horizon_rgb"], np.float32))
+    for i in range(n):
+        img = background.frame(i)
+        M = render.aircraft_warp(cam, i, geo.roundel_XZ[i], float(geo.phi[i]))
+        render.composite_aircraft(img, layer, M)
+        render.draw_store_look(img, cam, i, geo.cg_XZ[i], float(geo.theta[i]), float(geo.yaw_deg[i]), store,
+                               cfg.store.length_m, cfg.store.cg_from_tail_m, masks)
+        # exposure and veiling glare (lens flare, haze between the camera and the aircraft)
+        img *= gain
+        img += veil
+        if not d["film"]["color"]:
+            img = to_gray(img)
+        yield i, degrade_frame(img, d["degrade"], rng, i, scratches, cache)
+
+
+def resolve_look(scenario: str | Scenario, seed: int, overrides: dict | None = None, *, randomize: bool = False,
+                 appearance: dict | None = None) -> tuple[Scenario, dict | None]:
+    """The scenario to render and its look (None: the scenario's own look).
+
+    A look is drawn when ``randomize`` is given, when the scenario (or an override) sets
+    ``randomize = true``, or is taken as given in ``appearance``. Its film-level choices
+    (:func:`synth.appearance.scenario_overrides`) are merged over the scenario, and the
+    caller's ``overrides`` over those (an explicit override wins; the look then lists the
+    keys under ``"overridden"``).
+    """
+    if isinstance(scenario, Scenario):
+        sc = scenario.with_overrides(overrides) if overrides else scenario
+    else:
+        sc = load_scenario(scenario, overrides)
+    if not (randomize or appearance is not None or sc.data["randomize"]):
+        return sc, None
+    look = dict(appearance) if appearance is not None else looks.appearance_for_seed(seed)
+    base = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+    set_by_look = looks.scenario_overrides(look)
+    sc = base.with_overrides(set_by_look)
+    if overrides:
+        sc = sc.with_overrides(overrides)
+        clash = sorted(f"{sec}.{key}" for sec, tab in set_by_look.items() for key in tab
+                       if isinstance(overrides.get(sec), dict) and key in overrides[sec])
+        if clash:
+            look["overridden"] = clash
+    return sc, look
 
 
 def _encode(img: np.ndarray, fmt: str, bit_depth: int, jpeg_quality: int, png_compression: int = 1) -> bytes:
@@ -166,7 +255,7 @@ def read_truth(out_dir: str | Path) -> dict:
 
 
 def render_film(scenario: str | Scenario, out_dir, seed: int = 0, *, overrides: dict | None = None,
-                frames: bool = True) -> FilmTruth:
+                frames: bool = True, randomize: bool = False, appearance: dict | None = None) -> FilmTruth:
     """Render a scenario to ``out_dir`` (film.toml, frames, truth.csv, truth.json).
 
     Parameters
@@ -176,15 +265,15 @@ def render_film(scenario: str | Scenario, out_dir, seed: int = 0, *, overrides: 
     seed : seeds every random thing (noise, clouds, jitter, dust).
     overrides : nested mapping merged over the scenario (see :func:`load_scenario`).
     frames : False writes film.toml and the truth only (fast; for tests of the truth).
+    randomize : draw the film's look from the seed (:mod:`synth.appearance`; always on for the
+        ``random`` scenario), written to truth.json under ``appearance``.
+    appearance : render in this look (a dict as truth.json's ``appearance``) instead of the seed's.
 
     Returns
     -------
     FilmTruth
     """
-    if isinstance(scenario, Scenario):
-        sc = scenario.with_overrides(overrides) if overrides else scenario
-    else:
-        sc = load_scenario(scenario, overrides)
+    sc, look = resolve_look(scenario, seed, overrides, randomize=randomize, appearance=appearance)
     cfg = physics.film_config(sc)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -206,7 +295,7 @@ def render_film(scenario: str | Scenario, out_dir, seed: int = 0, *, overrides: 
         # each frame is encoded on its own, so the bytes do not depend on the timing
         with ThreadPoolExecutor(max_workers=2) as pool:
             pending: list = []
-            for i, img in render_frames(sc, cfg, seed, geo, cam):
+            for i, img in render_frames(sc, cfg, seed, geo, cam, look, table["t_true_s"]):
                 if table["dropped"][i]:
                     continue
                 pending.append(pool.submit(write, i, img))
@@ -234,7 +323,27 @@ def render_film(scenario: str | Scenario, out_dir, seed: int = 0, *, overrides: 
                   "inertial; axis_deg = theta - aircraft pitch; pixel columns as a perfect reader reports "
                   "them (dropfilm.reduce conventions); t_s nominal (film.toml), t_true_s the true exposure time."),
     }
+    if look is not None:
+        doc["appearance"] = look
     atomic_write_text(out / "truth.json", json.dumps(doc, indent=1, sort_keys=False) + "\n")
     log.info("rendered %s (seed %d): %d frames to %s", sc.name, seed, len(written), out)
     return FilmTruth(scenario=sc.name, seed=int(seed), table=table, effects=effects, coefficients=coeffs,
                      config=cfg, out_dir=out, files=tuple(written))
+
+
+def render_frame(scenario: str | Scenario, frame: int = 1, seed: int = 0, *, overrides: dict | None = None,
+                 randomize: bool = False, appearance: dict | None = None, masks: dict | None = None):
+    """One frame as render_film draws it, before encoding: (linear float32 image, truth table, look).
+
+    For checks of the drawing against the truth: nothing is written. ``frame`` is the frame
+    number (1 = release); the frames before it are drawn too (the degradation's random stream
+    runs through them). With a look, ``masks`` (a dict) receives the store's coverage masks
+    of that frame: "body" (the body of revolution alone) and "fins", full-frame float32.
+    """
+    sc, look = resolve_look(scenario, seed, overrides, randomize=randomize, appearance=appearance)
+    cfg = physics.film_config(sc)
+    table, geo, cam, _ = truth_table(sc, cfg, seed)
+    for i, img in render_frames(sc, cfg, seed, geo, cam, look, table["t_true_s"], masks):
+        if i == frame - 1:
+            return img, table, look
+    raise InputError(f"frame {frame}: the film has {geo.theta.size} frames")

@@ -26,6 +26,7 @@ DEFAULTS: dict[str, Any] = {
     "description": "",
     "kind": "clean",                 # the README picture group this scenario illustrates
     "frames": 40,                    # number of frames (release frame included)
+    "randomize": False,              # draw the film's look from the seed (synth.appearance); the physics stay
     "store": {                       # written to film.toml [store]
         "length_m": 3.0, "mass_kg": 199.5, "cg_from_tail_m": 1.815,
         "pitch_inertia_kg_m2": 55.6, "reference_area_m2": 0.0707,

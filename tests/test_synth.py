@@ -296,7 +296,8 @@ def test_committed_fixtures_regenerate(tmp_path):
         synth.render_film(name, tmp_path / name, seed=1, overrides=over, frames=False)
         for f in ("truth.csv", "truth.json", "film.toml"):
             assert (tmp_path / name / f).read_bytes() == (root / name / f).read_bytes(), (name, f)
-    total = sum(p.stat().st_size for p in root.rglob("*") if p.is_file())
+    # the rendered fixtures stay small (foreign-1, a film from another source as it was given, is apart)
+    total = sum(p.stat().st_size for p in root.rglob("*") if p.is_file() and "foreign-1" not in p.parts)
     assert total < 10e6
 
 

@@ -1,6 +1,6 @@
 """``dropfilm batch``: extract every film folder under a root, in parallel, resumably.
 
-A *film folder* is a folder holding a ``film.toml`` (contract.md); the search does
+A *film folder* is a folder holding a ``film.toml`` (docs/formats.md); the search does
 not descend into film folders, hidden folders or the output folder. Film
 ``ROOT/a/b`` is extracted to ``OUT/a/b/trajectory.csv`` (a film at ROOT itself to
 ``OUT/<ROOT's name>/``), and ``OUT/batch.csv`` lists every film with its status:
@@ -207,6 +207,8 @@ def extract_one(job: FilmJob, out_root: str) -> FilmResult:
         # trajectory.csv that a manifest vouches for, and none from inputs that changed.
         (out_dir / MANIFEST).unlink(missing_ok=True)
         csv_path.unlink(missing_ok=True)
+        for drawn in ("inspect.png", "inspect.txt"):     # an earlier unfit extraction's (dropfilm.inspect)
+            (out_dir / drawn).unlink(missing_ok=True)
         for stale in out_dir.glob(f".{TRAJECTORY}.*.part"):   # left by a killed atomic write
             stale.unlink(missing_ok=True)
     except OSError as exc:     # the film's output folder cannot be made or cleared (a file in the way)

@@ -32,12 +32,50 @@ def _cmd_extract(args) -> int:
     if args.overlays:
         check_output_dir(Path(args.overlays), "--overlays")
     first = args.template == "first-frame"
+    hint = _hint(args)
     summary = extract_film(Path(args.film), Path(args.output),
                            overlays=Path(args.overlays) if args.overlays else None,
                            template=Path(args.template) if args.template and not first else None,
                            progress=not args.quiet, template_from_first_frame=first,
-                           store_colour=args.store_colour)
+                           store_colour=args.store_colour, hint=hint)
     print(summary.text())
+    unfit = summary.unfit_text()
+    if unfit:               # (under 90 % usable: why, on stderr, shown even with --quiet)
+        sys.stdout.flush()
+        print(unfit, file=sys.stderr)
+    return 0
+
+
+def _hint(args):
+    """--hint's words as a Hint on the film's frames (None without --hint)."""
+    if not args.hint:
+        return None
+    from dropfilm.extract import hint_for_film
+    film = Path(args.film)
+    if not film.is_dir():
+        raise InputError(f"{film}: no such film folder" if not film.exists() else
+                         f"{film}: not a folder (a film is a folder with film.toml and frame images)")
+    return hint_for_film(film, args.hint)
+
+
+_HINT_WORDS = ("help the reader find the store: its tail and nose in pixels on one frame, as an image viewer "
+               "shows them (u from the left edge, v down from the top): tail=U,V nose=U,V, optionally "
+               "roundel=U,V (the roundel's centre) and frame=N (default: the film's first frame on disk). "
+               "Replaces film.toml's [hint] table")
+_HINT_HELP = _HINT_WORDS + "; give it after FILM. dropfilm inspect draws it on its frame"
+
+
+# ---------------------------------------------------------------- inspect
+def _cmd_inspect(args) -> int:
+    from dropfilm.inspect import inspect_command
+    frame = None
+    if args.frame is not None:
+        try:
+            frame = int(args.frame)
+        except ValueError:
+            raise InputError(f"--frame {args.frame!r}: expected a frame number (an integer)") from None
+    print(inspect_command(Path(args.film), Path(args.output), frame=frame, hint_items=args.hint,
+                          progress=not args.quiet))
     return 0
 
 
@@ -127,7 +165,8 @@ def _cmd_synth(args) -> int:
             if not isinstance(node, dict):
                 raise InputError(f"synth --set {key}: {part} is not a table of the scenario")
         node[last] = parsed
-    truth = synth.render_film(args.scenario, Path(args.output), seed=args.seed, overrides=overrides or None)
+    truth = synth.render_film(args.scenario, Path(args.output), seed=args.seed, overrides=overrides or None,
+                              randomize=args.randomize)
     print(f"rendered {truth.n_frames} frames of scenario {args.scenario!r} (seed {args.seed}) to {args.output}")
     return 0
 
@@ -152,8 +191,28 @@ def build_parser() -> argparse.ArgumentParser:
                    help="auto (default): on colour film, read the store in the colour projection that best "
                         "separates it from the sky, if that beats luma's contrast-to-noise by 1.5x; luma: always "
                         "in luma (grey)")
+    p.add_argument("--hint", nargs="+", metavar="KEY=U,V", help=_HINT_HELP)
     _add_common(p)
     p.set_defaults(func=_cmd_extract)
+
+    p = sub.add_parser("inspect", help="draw what the reader found in one frame (the fits, every candidate)",
+                       description="Measure FILM's frames in order up to frame N (the reader tracks from frame to "
+                                   "frame, as extract measures them) and write DIR/inspect.png: that frame with the "
+                                   "roundel's fitted rings, the aircraft's reference edge, the store's fitted "
+                                   "silhouette, axis and ends, and every candidate the searches considered "
+                                   "(accepted green, rejected red, the best rejected of each kind orange; labelled "
+                                   "with their scores), with zoomed insets of the roundel and the store's ends and a "
+                                   "legend. The candidate list and the frame's measurement (usable or why not, tail, "
+                                   "axis, length, sigmas) are printed and written to DIR/inspect.txt.")
+    p.add_argument("film", metavar="FILM", help="film folder (film.toml + frame images)")
+    p.add_argument("--frame", metavar="N", help="the frame to inspect, by its number (default: the film's first "
+                                                "frame on disk); the frames before it are measured first")
+    p.add_argument("-o", "--output", required=True, metavar="DIR",
+                   help="folder to write inspect.png and inspect.txt into (made if missing)")
+    p.add_argument("--hint", nargs="+", metavar="KEY=U,V",
+                   help=_HINT_WORDS + ", as extract's --hint does; drawn on its frame. Give it after FILM")
+    _add_common(p)
+    p.set_defaults(func=_cmd_inspect)
 
     p = sub.add_parser("identify", help="identify C_L and C_M (Eqs. 9, 11) from one or more trajectory.csv",
                        description="Fit the seed's polynomial models of C_L and C_M to one or several drops "
@@ -229,6 +288,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, metavar="N", help="number of frames (default the scenario's)")
     p.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE",
                    help="override one scenario key, e.g. --set degrade.noise_percent=0 (repeatable)")
+    p.add_argument("--randomize", action="store_true",
+                   help="draw the film's look (store paint and shape, roundel, aircraft, sky or terrain, "
+                        "degradation, format) from the seed, written to truth.json's appearance; always on "
+                        "for the random scenario")
     _add_common(p)
     p.set_defaults(func=_cmd_synth)
     return parser

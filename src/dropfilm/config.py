@@ -1,4 +1,4 @@
-"""film.toml: the store, the flight condition and the film (contract.md).
+"""film.toml: the store, the flight condition and the film (docs/formats.md).
 
 Every key is checked: a missing key, a wrong type, a non-positive physical
 quantity or an unknown key (probably a typo) raises :class:`ConfigError` with
@@ -13,7 +13,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from dropfilm.errors import ConfigError
+from dropfilm.errors import ConfigError, InputError
 
 
 @dataclass(frozen=True)
@@ -189,6 +189,47 @@ def parse_hint(table: Any, where: str = "[hint]") -> Hint:
         raise ConfigError(f"{where}: tail_px and nose_px are under 8 px apart")
     roundel = _point(where, "roundel_px", table["roundel_px"]) if "roundel_px" in table else None
     return Hint(frame=frame, tail_px=tail, nose_px=nose, roundel_px=roundel)
+
+
+# the command line's hint words (``--hint tail=U,V ...``) and the [hint] keys they stand for
+HINT_OPTION_KEYS = {"tail": "tail_px", "nose": "nose_px", "roundel": "roundel_px", "frame": "frame"}
+
+
+def hint_from_option(items, default_frame: int, where: str = "--hint") -> Hint:
+    """The command line's hint, the words ``tail=U,V nose=U,V [roundel=U,V] [frame=N]`` (pixels: u from
+    the left edge, v down from the top), as a :class:`Hint`; ``frame`` defaults to ``default_frame``.
+    The [hint] table's rules apply (:func:`parse_hint`). :class:`InputError` (one line) on a word that
+    is not one of these, a key given twice, a value that is not two numbers (or a frame number)."""
+    if isinstance(items, str):
+        items = items.split()
+    table: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        key = key.strip().lower()
+        if not sep or key not in HINT_OPTION_KEYS:
+            raise InputError(f"{where} {item!r}: expected KEY=VALUE with KEY one of tail, nose, roundel, frame "
+                             f"(e.g. {where} tail=412,305 nose=598,322)")
+        name = HINT_OPTION_KEYS[key]
+        if name in table:
+            raise InputError(f"{where}: {key} given twice")
+        if key == "frame":
+            try:
+                table[name] = int(value)
+            except ValueError:
+                raise InputError(f"{where} {item!r}: expected a frame number (an integer)") from None
+            continue
+        try:
+            pt = [float(x) for x in value.split(",")]
+        except ValueError:
+            pt = []
+        if len(pt) != 2 or not all(math.isfinite(x) for x in pt):
+            raise InputError(f"{where} {item!r}: expected {key}=U,V, two pixel coordinates (e.g. {key}=412.5,305)")
+        table[name] = pt
+    for key in ("tail", "nose"):
+        if HINT_OPTION_KEYS[key] not in table:
+            raise InputError(f"{where}: {key}=U,V is missing (the store's {key} in pixels; both ends are needed)")
+    table.setdefault("frame", int(default_frame))
+    return parse_hint(table, where)
 
 
 def load_config(path: str | Path) -> FilmConfig:

@@ -169,14 +169,28 @@ def reusable_extraction(out: Path, fo: FilmOutput, inputs: dict) -> dict | None:
     overlays = out / fo.overlays
     if not isinstance(names, list) or not all(isinstance(n, str) and (overlays / n).is_file() for n in names):
         return None
+    # an unfit film's failure drawing and text (:func:`_inspect_paths`), listed in its record; an unfit
+    # film's record without the list is of a dropfilm that drew none: extracted again, to draw it
+    from dropfilm.extract import fit_for_identification
+    drawn = rec.get("inspect", [] if fit_for_identification(rec["frames"], rec["frames_used"]) else None)
+    if not isinstance(drawn, list) or not all(isinstance(n, str) and (out / n).is_file() for n in drawn):
+        return None
     return rec
 
 
-def _extract_one(film: str, csv: str, overlays: str, progress: bool = False) -> tuple[int, int, str]:
-    """Extract one film of a run (in this process or a worker's): (frames, usable, summary line)."""
+def _inspect_paths(fo: FilmOutput) -> list[str]:
+    """Where an unfit film's failure drawing and text go, relative to OUT (beside its trajectory.csv:
+    :func:`dropfilm.inspect.unfit_report`)."""
+    from dropfilm.inspect import INSPECT_IMAGE, INSPECT_TEXT
+    return [f"{fo.dir}/{n}" if fo.dir else n for n in (INSPECT_IMAGE, INSPECT_TEXT)]
+
+
+def _extract_one(film: str, csv: str, overlays: str, progress: bool = False) -> tuple[int, int, str, str]:
+    """Extract one film of a run (in this process or a worker's): (frames, usable, summary line, the
+    failure summary: "" for a film fit for identification)."""
     from dropfilm.extract import extract_film
     s = extract_film(Path(film), Path(csv), overlays=Path(overlays), progress=progress)
-    return int(s.n_frames), int(s.n_usable), s.text()
+    return int(s.n_frames), int(s.n_usable), s.text(), s.unfit_text()
 
 
 def extract_workers(workers: int | None, n_films: int) -> int:
@@ -221,8 +235,14 @@ def extract_stage(films: Sequence[Path], out: Path, *, progress: bool, reuse: bo
             log.info("%s: unchanged since its extraction into %s: reused (%d frames, %d usable)", name, out,
                      rec["frames"], rec["frames_used"])
             outputs[i] = FilmOutput(name, fo.source, fo.dir, int(rec["frames"]), int(rec["frames_used"]))
+            if rec.get("inspect") is not None:      # (an unfit film: said again, as when it was extracted)
+                log.warning("%s: the trajectory reused from %s is unfit for identification (%d of %d frames "
+                            "usable): why in %s", name, out, rec["frames_used"], rec["frames"],
+                            " and ".join(str(out / n) for n in rec["inspect"]) or "the report")
             continue
         _record_path(out, fo).unlink(missing_ok=True)
+        for name in _inspect_paths(fo):                      # an earlier extraction's failure drawing
+            (out / name).unlink(missing_ok=True)
         overlays = out / fo.overlays
         if overlays.is_dir():
             for old in overlays.glob("overlay_*"):            # an earlier extraction's (PNG in older versions)
@@ -230,13 +250,17 @@ def extract_stage(films: Sequence[Path], out: Path, *, progress: bool, reuse: bo
                     old.unlink()
         todo.append((i, fo, inputs))
 
-    def done(i: int, fo: FilmOutput, inputs: dict, result: tuple[int, int, str]) -> None:
-        frames, usable, text = result
+    def done(i: int, fo: FilmOutput, inputs: dict, result: tuple[int, int, str, str]) -> None:
+        frames, usable, text, unfit = result
         log.info("%s: %s", fo.name, text)
+        if unfit:
+            log.warning("%s", unfit)
         overlays = out / fo.overlays
         record = {"dropfilm": __version__, "source": fo.source, "inputs": inputs, "frames": frames,
                   "frames_used": usable, "trajectory_sha256": sha256_file(out / fo.trajectory),
                   "overlays": sorted(p.name for p in overlays.glob(OVERLAY_GLOB))}
+        if unfit:                   # (a fit film's record is as before: no list)
+            record["inspect"] = [n for n in _inspect_paths(fo) if (out / n).is_file()]
         atomic_write_text(_record_path(out, fo), json.dumps(record, indent=1) + "\n")
         outputs[i] = FilmOutput(fo.name, fo.source, fo.dir, frames, usable)
 
@@ -339,7 +363,20 @@ def run_command(films: Sequence[Path], out: Path, progress: bool = True, diagnos
                 raise InputError(f"{out / name}: is a file, where the film's output folder goes")
     remove_stale_records(out)
     outputs = extract_stage(films, out, progress=progress, reuse=reuse, workers=workers)
-    drops, ident = identify_stage(out, outputs, method=method)
+    try:
+        drops, ident = identify_stage(out, outputs, method=method)
+    except InputError as exc:
+        unfit = unfit_films(outputs)
+        if not unfit:
+            raise
+        # too few usable frames to identify: the report still shows what was extracted and why the
+        # film(s) failed (the failure summary and drawing), and the error line says where it is
+        _write_run_json(out, outputs, {"diagnosis": False})
+        from dropfilm.report import write_report
+        write_report(out)
+        raise InputError(f"{exc}; unfit for identification: " + ", ".join(
+            f"{f.name} ({f.frames_used} of {f.frames} frames usable)" for f in unfit)
+            + f"; why, and the first frame not usable drawn, in {out / 'report.html'}") from None
     diag = None
     if diagnose and have_module("diagnose"):
         diag = diagnose_stage(out, drops, baseline=ident, workers=workers)
@@ -350,6 +387,12 @@ def run_command(films: Sequence[Path], out: Path, progress: bool = True, diagnos
     write_report(out)
     return summary_text(out, outputs, ident.to_dict(),
                         json.loads(diag.to_json()) if diag is not None else None)
+
+
+def unfit_films(films: Sequence[FilmOutput]) -> list[FilmOutput]:
+    """The films with fewer usable frames than :data:`dropfilm.extract.USABLE_PERCENT` per cent."""
+    from dropfilm.extract import fit_for_identification
+    return [f for f in films if not fit_for_identification(f.frames, f.frames_used)]
 
 
 # ------------------------------------------------------------------ the summary
@@ -365,9 +408,14 @@ def _fmt(v, digits: int = 4) -> str:
 def summary_text(out: Path, films: Sequence[FilmOutput], ident: dict, diag: dict | None) -> str:
     """One screen: frames used per film, the coefficients with standard errors, the
     re-simulation deviation, what the diagnosis found and where the files are."""
+    from dropfilm.extract import USABLE_PERCENT
     lines = [f"dropfilm run: {len(films)} film(s) -> {out}"]
+    unfit = {f.name for f in unfit_films(films)}
     for f in films:
-        lines.append(f"  {f.name}: {f.frames_used} of {f.frames} frames usable")
+        lines.append(f"  {f.name}: {f.frames_used} of {f.frames} frames usable"
+                     + ("; the trajectory is UNFIT for identification (under "
+                        f"{USABLE_PERCENT} % usable): why, in the report"
+                        if f.name in unfit else ""))
     lines.append(f"identification ({ident.get('method', '?')}, {ident.get('frames_used', '?')} frames pooled);"
                  " alpha in deg, alpha-dot in rad/s:")
     coeffs, se = ident.get("coefficients", {}), ident.get("std_errors", {})

@@ -34,6 +34,29 @@ same tolerance relative to a print on which the store is 100 mm long (the seed's
 prints), i.e. +-0.5 % of the length by default. The gate catches yaw out of the
 film plane, which shortens the store but not the roundel; the yaw estimate is
 arccos(l-hat_i / (k_i l-hat_0)).
+
+The origin (Eq. 3: relative to the store at release). Eq. 2's s_0 x-hat_0, s_0 z-hat_0 are the
+release frame's. When the release frame is not measured (its roundel or store not found, and
+no frame before it measured either), they are extrapolated to t = 0 from the first
+ORIGIN_FRAMES usable frames (:func:`release_origin`): one weighted quadratic in t per axis
+through s_i x-hat_i and s_i z-hat_i, the c.g. relative to the roundel in metres. Near release
+the store's motion relative to the aircraft is that of a nearly constant force, gravity less
+lift along z and drag along x, so a quadratic (a constant acceleration) is the model, with its
+linear term free: the velocity at release relative to the aircraft is not assumed zero (an
+ejector's push; the aircraft's pitch rate turns its axes, which moves the store along x in
+proportion to t). A line in x, which would do without drag, is 7.5 mm off at t = 0 from
+frames 7-14 of the rendered drag scenario (C_D = 0.3), the quadratic 0.04 mm. The neglected
+change of the force (the lift building up with alpha) leaves a bias that the fit's error does
+not include: reducing the rendered scenarios' exact pixel truth with frames 1-6 left out puts
+z_m 1.4-1.6 mm too far down in the clean and drag drops, 3.0 mm in the interference scenario
+(its forces decay within 0.3 m), 0.1 mm with an ejector, and x_m within 0.1 mm in those (0.6 mm
+with the aircraft pitching); with frames 1-3 left out 0.4-0.6 mm in z (1.1 mm interference). The
+statistical error is ~7x one frame's sigma from frames 7-14 (~3x from 4-11): more frames
+would lower it and raise the bias. With fewer than ORIGIN_MIN_FRAMES usable frames the fit's
+residuals could not show a frame it does not describe, and the first usable frame stays the
+origin. The summary line of ``dropfilm extract`` says when the origin was not measured
+(:class:`~dropfilm.trajectory.ReleaseOrigin`, ``Trajectory.origin``). A film whose release
+frame (or one before it) is measured is reduced exactly as before, that frame the origin.
 """
 
 from __future__ import annotations
@@ -44,7 +67,7 @@ import numpy as np
 
 from dropfilm.config import FilmConfig
 from dropfilm.smooth import fit_polynomial, local_line
-from dropfilm.trajectory import FrameMeasurement, Trajectory
+from dropfilm.trajectory import FrameMeasurement, ReleaseOrigin, Trajectory
 
 ASSUMED_PRINT_STORE_LENGTH_MM = 100.0
 ZOOM_GATE = 4.0                  # a frame's roundel diameter within this many standard errors of the film's
@@ -56,6 +79,9 @@ REFERENCE_FLOOR = 5e-4           # ... or this fraction of the length (a 1.8 deg
 SLOW_MAX_DEGREE = 2              # the film's zoom and length: a polynomial in the frame number, degree 0..this
 SLOW_MIN_FRAMES = 8              # ... through at least this many frames with a standard error
 SLOW_FALLBACK = 2.0              # ... unless its residuals exceed this many times the frames' noise: then a local line
+ORIGIN_FRAMES = 8                # an unmeasured release frame's origin: extrapolated from the first this many usable frames
+ORIGIN_DEGREE = 2                # ... a polynomial in t of this degree (constant acceleration) per axis
+ORIGIN_MIN_FRAMES = 6            # ... with at least this many (twice the quadratic's terms: 3 degrees of freedom to judge it)
 
 
 def frame_times(frames, cfg: FilmConfig) -> np.ndarray:
@@ -141,6 +167,52 @@ def film_polynomial(frame, y, sigma, use, max_degree: int = SLOW_MAX_DEGREE, gat
     return pred if inside.all() else np.where(inside, pred, local())
 
 
+def _origin_fit(t, y, sigma, degree: int) -> tuple[float, float]:
+    """The value at t = 0 of a weighted (1 / sigma^2) least-squares polynomial of ``degree`` in t
+    through (t, y), and its standard error: the fit's covariance, scaled by chi^2 per degree of
+    freedom where the residuals exceed the sigmas (the frames' errors are correlated over a few
+    frames, and a frame the sigmas do not describe shows there). Without sigmas (all NaN or 0)
+    the fit is unweighted and the error comes from the residuals alone."""
+    known = np.isfinite(sigma) & (sigma > 0)
+    have_sigma = bool(known.any())
+    sig = np.where(known, sigma, np.median(sigma[known]) if have_sigma else 1.0)
+    tau = t / np.max(np.abs(t))                    # (well conditioned: t to [0, 1]; the value at t = 0 is the same)
+    A = np.vander(tau, degree + 1, increasing=True) / sig[:, None]
+    b = y / sig
+    coef = np.linalg.lstsq(A, b, rcond=None)[0]
+    cov = np.linalg.inv(A.T @ A)
+    dof = len(t) - (degree + 1)
+    chi2 = float(np.sum((b - A @ coef) ** 2))
+    if not have_sigma:
+        factor = chi2 / dof if dof > 0 else np.nan     # (no sigmas and no residuals: no error to give)
+    else:
+        factor = max(1.0, chi2 / dof) if dof > 0 else 1.0
+    return float(coef[0]), float(np.sqrt(cov[0, 0] * factor))
+
+
+def release_origin(frame, t, x_rel, z_rel, sigma_x, sigma_z, usable, release_frame: int,
+                   n_frames: int = ORIGIN_FRAMES, degree: int = ORIGIN_DEGREE) -> ReleaseOrigin:
+    """The c.g.'s position at release (t = 0) when no frame at or before it was measured: the value
+    at t = 0 of a weighted polynomial of ``degree`` in t (:func:`_origin_fit`) through the first
+    ``n_frames`` usable frames' positions ``x_rel``, ``z_rel`` (s x-hat, s z-hat: the c.g. relative to
+    the roundel, aircraft axes, metres), each axis on its own, weighted by the frames' sigmas (see
+    the module doc for the model). With fewer than ORIGIN_MIN_FRAMES usable frames no extrapolation
+    can be judged: ``method`` "first-frame", the first usable frame's position (NaN with none)."""
+    ok = np.flatnonzero(np.asarray(usable, bool) & np.isfinite(x_rel) & np.isfinite(z_rel) & (t > 0))
+    if len(ok) < ORIGIN_MIN_FRAMES:
+        if len(ok) == 0:
+            return ReleaseOrigin(release_frame=int(release_frame), method="first-frame", frames=())
+        i = int(ok[0])
+        return ReleaseOrigin(release_frame=int(release_frame), method="first-frame", frames=(int(frame[i]),),
+                             x0_m=float(x_rel[i]), z0_m=float(z_rel[i]))
+    use = ok[:n_frames]
+    x0, sx0 = _origin_fit(t[use], x_rel[use], sigma_x[use], degree)
+    z0, sz0 = _origin_fit(t[use], z_rel[use], sigma_z[use], degree)
+    return ReleaseOrigin(release_frame=int(release_frame), method="extrapolated",
+                         frames=tuple(int(f) for f in frame[use]), degree=degree,
+                         x0_m=x0, z0_m=z0, sigma_x0_m=sx0, sigma_z0_m=sz0)
+
+
 def _col(ms, name):
     return np.array([getattr(m, name) for m in ms], float)
 
@@ -198,7 +270,13 @@ def reduce(measurements: Sequence[FrameMeasurement], cfg: FilmConfig, name: str 
             usable &= ~bad_zoom
             reason = np.where(bad_zoom & (reason == ""), "no-roundel-size", reason)
         corrected = lhat / zoom
-        # the gate and the yaw against the first frame's length, as the seed (the gate's half-width too)
+        # the gate and the yaw against the first frame's length, as the seed (the gate's half-width too).
+        # When the release frame is not measured that is the first measured frame's (i0, which the zoom
+        # correction cannot fail: its own ratio is 1), not a length extrapolated to release: the store
+        # leaves without yaw and its apparent length goes as cos(yaw), flat near zero yaw (0.5 % is
+        # 5.7 deg), so a few frames after release it is still the release length within a small part of
+        # the gate, while an extrapolation would carry the lengths' cap errors (0.05-0.1 px) amplified
+        # ~7x (frames 7-14), 0.5 px of the default gate's 0.84 px at 56 px/m
         lref = lhat[i0]
         tol = length_tolerance_px(cfg, lref)
         with np.errstate(invalid="ignore"):
@@ -246,6 +324,15 @@ def reduce(measurements: Sequence[FrameMeasurement], cfg: FilmConfig, name: str 
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = {k: np.where(resolved, cov[:, i, j] / (sd[:, i] * sd[:, j]), np.nan)
                 for k, (i, j) in (("corr_x_z", (0, 1)), ("corr_x_theta", (0, 2)), ("corr_z_theta", (1, 2)))}
+    origin = None
+    if measured.any() and t[i0] > 0:
+        # no frame at or before release measured: Eq. 2's origin s_0 x-hat_0, s_0 z-hat_0 extrapolated to
+        # t = 0 from the first usable frames (release_origin), weighted by their sigmas, for every frame;
+        # with too few frames to extrapolate the first usable frame stays the origin, as above
+        origin = release_origin(frame, t, scale * xh, scale * zh, sx, sz, usable, cfg.film.release_frame)
+        if origin.method == "extrapolated":
+            x = cfg.flight.airspeed_m_s * t + scale * xh - origin.x0_m          # Eq. 2a
+            z = scale * zh - origin.z0_m                                       # Eq. 2b
     return Trajectory(
         frame=frame, t_s=t, usable=usable, reason=reason,
         roundel_u_px=c["roundel_u_px"], roundel_v_px=c["roundel_v_px"],
@@ -259,7 +346,7 @@ def reduce(measurements: Sequence[FrameMeasurement], cfg: FilmConfig, name: str 
         scale_m_per_px=scale, sigma_x_m=sx, sigma_z_m=sz, sigma_theta_deg=c["sigma_axis_deg"],
         sigma_tail_along_px=c["sigma_tail_along_px"], sigma_tail_across_px=c["sigma_tail_across_px"],
         corr_tail_axis=c["corr_tail_axis"], sigma_aircraft_axis_deg=c["sigma_aircraft_axis_deg"],
-        name=name, **corr)
+        name=name, origin=origin, **corr)
 
 
 def cg_covariance(xh, zh, th, dhat, c: dict, sgn: float) -> np.ndarray:

@@ -49,6 +49,8 @@ class FilmRecords:
     trajectory: Trajectory
     cfg: FilmConfig | None
     overlays: tuple = ()
+    unfit_text: str = ""              # under USABLE_PERCENT usable: extract's failure summary (inspect.txt)
+    unfit_image: Path | None = None   # ... and its drawing of the first frame not usable (inspect.png)
 
 
 @dataclass(frozen=True)
@@ -116,6 +118,22 @@ def _film_entries(out: Path) -> list[dict]:
     return entries
 
 
+def _unfit_records(folder: Path, traj: Trajectory) -> tuple[str, Path | None]:
+    """An unfit film's failure summary and drawing beside its trajectory.csv (``inspect.txt``,
+    ``inspect.png``: :func:`dropfilm.inspect.unfit_report`), or ("", None). Only for a film under
+    USABLE_PERCENT usable: files of those names beside a film fit for identification are not its."""
+    from dropfilm.extract import fit_for_identification
+    from dropfilm.inspect import INSPECT_IMAGE, INSPECT_TEXT
+    if fit_for_identification(len(traj), int(np.count_nonzero(traj.usable))):
+        return "", None
+    txt, png = folder / INSPECT_TEXT, folder / INSPECT_IMAGE
+    try:
+        text = txt.read_text(encoding="utf-8") if txt.is_file() else ""
+    except (OSError, UnicodeDecodeError):
+        text = ""
+    return text, png if png.is_file() else None
+
+
 def read_run(out: Path) -> RunRecords:
     """Read a run's OUT folder; :class:`InputError` when it holds no run."""
     out = Path(out)
@@ -132,7 +150,8 @@ def read_run(out: Path) -> RunRecords:
         ov_dir = out / e.get("overlays", "overlays")
         overlays = tuple(sorted(p for p in ov_dir.iterdir() if p.suffix.lower() in OVERLAY_SUFFIXES)) \
             if ov_dir.is_dir() else ()
-        films.append(FilmRecords(e["name"], e.get("source", ""), traj, cfg, overlays))
+        films.append(FilmRecords(e["name"], e.get("source", ""), traj, cfg, overlays,
+                                 *_unfit_records((out / e["trajectory"]).parent, traj)))
     return RunRecords(out=out, films=tuple(films), identification=_read_json(out / "identification.json"),
                       per_frame=_read_table(out / "per_frame.csv"), resim=_read_table(out / "resim.csv"),
                       diagnosis=_read_json(out / "diagnosis.json"),
@@ -244,7 +263,34 @@ def _film_section(f: FilmRecords) -> str:
                 ("flight direction", fm.flight_direction),
                 ("length gate", _gate_text(fm))]
         parts.append(_table(("quantity", "value"), [(_e(a), _e(b)) for a, b in rows], "kv"))
-    return "\n".join(parts)
+    parts.append(_unfit_section(f))
+    return "\n".join(p for p in parts if p)
+
+
+def _unfit_section(f: FilmRecords) -> str:
+    """A film under USABLE_PERCENT usable: the verdict, extract's failure summary and the frame's
+    inspection text, and the drawing of its first frame not usable (embedded)."""
+    from dropfilm.extract import USABLE_PERCENT, fit_for_identification
+    t = f.trajectory
+    n_used = int(np.count_nonzero(t.usable))
+    if fit_for_identification(len(t), n_used):
+        return ""
+    # (styled in place: the page's style sheet stays that of a report without an unfit film)
+    parts = ['<div class="unfit" style="border-left:4px solid #b00;padding-left:.8em">'
+             f"<p><b>This trajectory is unfit for identification</b>: {n_used} of {len(t)} frames usable, "
+             f"under the {USABLE_PERCENT} % needed.</p>"]
+    if f.unfit_text:
+        parts.append(f'<pre style="font-size:.8em;white-space:pre-wrap">{_e(f.unfit_text.rstrip())}</pre>')
+    if f.unfit_image is not None:
+        try:
+            data = base64.b64encode(Path(f.unfit_image).read_bytes()).decode("ascii")
+        except OSError:
+            data = ""
+        if data:
+            cap = f"{f.name}: the first frame not usable, with what the reader found in it."
+            parts.append(f'<figure id="fig-inspect-{_e(_slug(f.name))}"><img alt="{_e(cap)}" '
+                         f'src="data:image/png;base64,{data}"><figcaption>{_e(cap)}</figcaption></figure>')
+    return "\n".join(parts) + "</div>"
 
 
 def _identification_section(ident: dict | None) -> str:

@@ -1,9 +1,20 @@
-"""Per-frame records and trajectory.csv (contract.md), written and read in one place.
+"""Per-frame records and trajectory.csv (docs/formats.md), written and read in one place.
 
 A :class:`FrameMeasurement` is what the frame reader found in one frame (the
 seed's hat quantities, in pixels). :func:`dropfilm.reduce.reduce` turns a film's
 measurements into a :class:`Trajectory`: one row per frame on disk with the
 reduced c.g. position (Eqs. 1-4), whether the frame is usable and why not.
+
+x_m and z_m are relative to the store's c.g. at release (t = 0; x_m plus U t, Eq. 2). When
+the release frame is measured that is its position; when it is not (the first frames'
+roundel or store not found) it is extrapolated to t = 0 from the first usable frames
+(:func:`dropfilm.reduce.release_origin`), and :attr:`Trajectory.origin` says so, with the
+frames fitted and the origin's standard errors. The CSV has no place for a note that is not
+per frame (its first row is the header that other tools read), so the file does not carry
+it: ``dropfilm extract``'s summary line says it. sigma_x_m and sigma_z_m are each frame's own
+errors, not the origin's, which is one offset shared by every frame (as the release frame's
+own measurement error is when it is measured; the identification fits each drop's release
+position, x0_m and z0_m, which takes it up).
 """
 
 from __future__ import annotations
@@ -71,10 +82,47 @@ class FrameMeasurement:
 
 
 @dataclass(frozen=True)
+class ReleaseOrigin:
+    """Where the origin of x_m, z_m came from when the release frame was not measured.
+
+    ``method`` is ``"extrapolated"``: the c.g.'s position at t = 0 (aircraft axes, metres,
+    relative to the roundel: s x-hat, s z-hat of Eq. 2) from a weighted polynomial of degree
+    ``degree`` in t through the usable ``frames``, with its standard errors (the fit's, scaled
+    by its residuals where they exceed the frames' sigmas; the polynomial's neglected higher
+    terms are not in them: :func:`dropfilm.reduce.release_origin`); or ``"first-frame"``: too
+    few usable frames to extrapolate, the origin is the first usable frame's position (as the
+    reduction did before it extrapolated) and x_m, z_m start at U t, 0 there.
+    """
+
+    release_frame: int
+    method: str                     # "extrapolated" or "first-frame"
+    frames: tuple[int, ...]         # the frames fitted (the first usable frame alone for "first-frame")
+    degree: int | None = None
+    x0_m: float = NAN
+    z0_m: float = NAN
+    sigma_x0_m: float = NAN
+    sigma_z0_m: float = NAN
+
+    def text(self) -> str:
+        """One clause for a summary line."""
+        if not self.frames:
+            return f"release frame {self.release_frame} not measured, nor any usable frame after it"
+        span = f"{self.frames[0]}-{self.frames[-1]}" if len(self.frames) > 1 else f"{self.frames[0]}"
+        if self.method == "extrapolated":
+            return (f"release frame {self.release_frame} not measured: origin extrapolated from frames {span} "
+                    f"(x0 +-{1e3 * self.sigma_x0_m:.1f} mm, z0 +-{1e3 * self.sigma_z0_m:.1f} mm)")
+        return (f"release frame {self.release_frame} not measured: origin at frame {span} "
+                f"(too few usable frames to extrapolate)")
+
+
+@dataclass(frozen=True)
 class Trajectory:
     """One film's reduced trajectory: every field an array with one entry per frame.
 
-    x_m, z_m: c.g. in the inertial frame of Eq. 2 (x includes U t); theta_deg: Eq. 2b.
+    x_m, z_m: c.g. in the inertial frame of Eq. 2 (x includes U t), relative to its position at
+    release; theta_deg: Eq. 2b. ``origin``: None when the release frame (or one before it) was
+    measured and is the origin, else how the origin was found (:class:`ReleaseOrigin`; not
+    written to trajectory.csv, None when read from it).
     """
 
     frame: np.ndarray
@@ -111,6 +159,7 @@ class Trajectory:
     corr_x_theta: np.ndarray
     corr_z_theta: np.ndarray
     name: str = ""
+    origin: ReleaseOrigin | None = None
 
     def __len__(self) -> int:
         return len(self.frame)
@@ -120,8 +169,8 @@ class Trajectory:
         return self.select(self.usable)
 
     def select(self, mask) -> "Trajectory":
-        kw = {f.name: getattr(self, f.name)[mask] for f in fields(self) if f.name != "name"}
-        return Trajectory(name=self.name, **kw)
+        kw = {f.name: getattr(self, f.name)[mask] for f in fields(self) if f.name not in ("name", "origin")}
+        return Trajectory(name=self.name, origin=self.origin, **kw)
 
 
 def _fmt(v) -> str:
@@ -210,7 +259,7 @@ def trajectory_to_csv_text(traj: Trajectory) -> str:
 
 
 def write_trajectory_csv(path: str | Path, traj: Trajectory) -> None:
-    """Write trajectory.csv (contract columns first, then the extras), atomically."""
+    """Write trajectory.csv (the required columns first, then the extras: docs/formats.md), atomically."""
     atomic_write_text(path, trajectory_to_csv_text(traj))
 
 
