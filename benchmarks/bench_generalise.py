@@ -221,6 +221,32 @@ def measure_film(seed: int, *, scenario: str, width: int, height: int, frames: i
     return fig
 
 
+def film_task(seed: int, **kw) -> dict:
+    """measure_film, with a film that raises (in the renderer or the reader) recorded as a failed film
+    of no usable frame and the error's text, so that one film does not end a long run."""
+    try:
+        return measure_film(seed, **kw)
+    except Exception as exc:  # noqa: BLE001
+        nan = float("nan")
+        return {"seed": int(seed), "scenario": kw.get("scenario"), "error": f"{type(exc).__name__}: {exc}",
+                "class": {"degradation": "unknown", "terrain": False, "factor": 1.0, "appearance": {}},
+                "frames": 0, "truth_usable": 0, "measured_usable": 0, "usable_both": 0, "usable_fraction": 0.0,
+                "extra_usable": 0, "false_detections": 0, "false_frames": [], "max_tail_px": nan,
+                "rms": {k: nan for k in RMS_KEYS}, "sum_sq": {k: 0.0 for k in RMS_KEYS}, "n_error": 0,
+                "decode_s": 0.0, "extract_s": 0.0, "speed_ratio": nan,
+                "checks": {"usable_fraction": False, "false_detections": False, **{k: False for k in RMS_KEYS}},
+                "passed": False}
+
+
+def campaign_task(seeds: tuple, **kw) -> dict:
+    """run_campaign, with a campaign whose films raise recorded as not identified (as film_task)."""
+    try:
+        return run_campaign(seeds, **kw)
+    except Exception as exc:  # noqa: BLE001
+        return {"seeds": list(seeds), "thetas_deg": list(RELEASE_THETAS_DEG), "films": [], "ok": False,
+                "error": f"{type(exc).__name__}: {exc}"}
+
+
 def pool_films(figs: list[dict]) -> dict:
     """The films pooled: usable frames over all truth-usable frames, the false detections' total,
     each RMS over every usable frame of every film, the speed ratio as total over total, and how
@@ -357,6 +383,8 @@ def _progress_line(r: dict) -> str:
         o, e = r["output_error"], r["equation_error"]
         return (f"C_L err {o['cl_rms']:.4f} (bound {o['cl_white']:.4f}, EE {e['cl_rms']:.4f})  "
                 f"C_M err {o['cm_rms']:.5f} (bound {o['cm_white']:.5f}, EE {e['cm_rms']:.5f})")
+    if "error" in r:
+        return f"FAIL: {r['error']}"
     return (f"{_class_label(r)} usable {r['usable_both']}/{r['truth_usable']} false {r['false_detections']} "
             f"tail {r['rms']['tail_px']:.3f} px  {'pass' if r['passed'] else 'FAIL'}")
 
@@ -379,7 +407,7 @@ def print_films(figs: list[dict], pool: dict, workers: int) -> None:
               f"{100 * f['usable_fraction']:4.0f}% {f['false_detections']:5d} {f['extra_usable']:5d} "
               f"{r['roundel_px']:10.4f} {r['tail_px']:8.4f} {r['axis_deg']:9.5f} {r['length_px']:9.4f} "
               f"{f['max_tail_px']:8.3f} {f['speed_ratio']:5.2f}x  "
-              f"{'pass' if f['passed'] else 'FAIL: ' + ', '.join(failed)}")
+              f"{'pass' if f['passed'] else 'FAIL: ' + f.get('error', ', '.join(failed))}")
     r = pool["rms"]
     print(f"  {'pooled':>6s} {len(figs):3d} films     {100 * pool['usable_fraction']:9.2f}% "
           f"{pool['false_detections']:5d} {pool['extra_usable']:5d} {r['roundel_px']:10.4f} {r['tail_px']:8.4f} "
@@ -538,7 +566,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     passed = True
     if not args.campaigns_only:
-        figs = run_parallel(measure_film, seeds, args.workers, "film", **kw, repeats=args.repeats)
+        figs = run_parallel(film_task, seeds, args.workers, "film", **kw, repeats=args.repeats)
         pool = pool_films(figs)
         print_films(figs, pool, args.workers)
         pool["passed"] = bool(pool["passed_films"] == len(figs) and pool["speed_ratio"] <= TARGETS["speed_ratio"])
@@ -546,7 +574,7 @@ def main(argv=None) -> int:
         doc.update(films=figs, pooled=pool)
     if args.campaigns or args.campaigns_only:
         print(f"\ncampaigns: seeds {'; '.join('+'.join(map(str, c)) for c in camps)}", flush=True)
-        runs = run_parallel(run_campaign, camps, args.workers, "campaign", **kw)
+        runs = run_parallel(campaign_task, camps, args.workers, "campaign", **kw)
         cpool = pool_campaigns(runs)
         print_campaigns(runs, cpool)
         passed &= cpool["passed"]

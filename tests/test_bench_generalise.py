@@ -2,8 +2,8 @@
 
 One clean-b film (seed 3, 640 x 480, 12 frames), rendered, timed, extracted and scored by the
 benchmark's per-film function: its figures are computed, in range, and as accurate as the reader
-is on synth's own look (a tail RMS of ~0.04 px at 800 x 600; the test asks < 0.5 px, so that a
-reader or a comparison gone wrong fails it). The comparison is checked on a trajectory with a
+is on synth's own look (a tail RMS of 0.12 px on this film, ~0.04 px at 800 x 600 and 40 frames;
+the test asks < 0.5 px, so that a reader or a comparison gone wrong fails it). The comparison is checked on a trajectory with a
 planted 2 px tail error, and the JSON the command line writes for the same film on its keys.
 A three-drop campaign (seeds 3-5, 20 frames) checks the identification figures are computed, and
 a random film's truth (no frames) that its class is read from truth.json's appearance.
@@ -47,7 +47,7 @@ def test_film_figures(film):
     assert fig["class"] == {"degradation": "mild", "terrain": False, "factor": 1.0, "appearance": {}}
     r = fig["rms"]
     assert all(math.isfinite(r[k]) and r[k] >= 0 for k in bg.RMS_KEYS), r
-    # the reader on synth's own look: well inside these (measured ~0.005 px, 0.04 px, 0.008 deg, 0.05 px)
+    # the reader on synth's own look: well inside these (measured 0.010 px, 0.12 px, 0.016 deg, 0.12 px)
     assert r["tail_px"] < 0.5 and r["roundel_px"] < 0.3 and r["axis_deg"] < 0.1 and r["length_px"] < 1.0, r
     assert fig["max_tail_px"] < bg.FALSE_TAIL_PX
     assert fig["decode_s"] > 0 and fig["extract_s"] > 0
@@ -71,6 +71,13 @@ def test_compare_sees_a_planted_error(film):
     lost = dataclasses.replace(traj, usable=traj.usable.copy())
     lost.usable[0] = False
     assert bg.compare(lost, truth)["usable_fraction"] == pytest.approx(11 / 12)
+
+
+def test_a_film_that_raises_is_a_failed_film():
+    fig = bg.film_task(SEED, scenario="no-such-scenario", width=640, height=480, frames=12, repeats=1)
+    assert not fig["passed"] and "no-such-scenario" in fig["error"]
+    pool = bg.pool_films([fig])
+    assert pool["passed_films"] == 0 and pool["films"] == 1
 
 
 def test_film_class():
