@@ -498,15 +498,14 @@ class Background:
         self.rot = (np.float32(np.cos(a)), np.float32(np.sin(a)))
         self._maps: dict = {}
 
-    def _terrain_maps(self, i: int):
-        """Per camera angle: the ground coordinates (texels, before the frame's slide) of frame i's
-        pixels, each mip level's weight and row band, and the constant part (haze and sky)."""
-        cam, W, H = self.cam, self.W, self.H
-        psi = float(np.radians(cam.psi_deg[i]))
-        ang = float(np.arctan(np.tan(psi)))          # the horizon's image angle, in (-90, 90] deg
-        key = round(ang, 9)
-        if key in self._maps:
-            return self._maps[key]
+    def _horizon_angle(self, i: int) -> float:
+        """The horizon's image angle in frame i (rad, in (-90, 90] deg): that of the formation's X axis."""
+        return float(np.arctan(np.tan(np.radians(self.cam.psi_deg[i]))))
+
+    def _terrain_maps(self, ang: float):
+        """For a horizon angle: the ground coordinates (texels, before a frame's slide) of the pixels,
+        each mip level's weight and row band, and the constant part (haze and sky)."""
+        W, H = self.W, self.H
         ca, sa = np.float32(np.cos(ang)), np.float32(np.sin(ang))
         du = np.arange(W, dtype=np.float32)[None, :] - np.float32((W - 1) / 2)
         dv = np.arange(H, dtype=np.float32)[:, None] - np.float32((H - 1) / 2)
@@ -546,12 +545,16 @@ class Background:
                 bx = np.mod(tx[r0:r1] / np.float32(2 ** L), np.float32(n)).astype(np.float32)
                 by = np.mod(ty[r0:r1] / np.float32(2 ** L), np.float32(n)).astype(np.float32)
                 parts.append((L, r0, r1, cv2.merge([w[r0:r1].astype(np.float32)] * 3), bx, by))
-        out = (parts, np.ascontiguousarray(const, np.float32))
-        self._maps[key] = out
-        return out
+        return parts, np.ascontiguousarray(const, np.float32)
 
     def _terrain_frame(self, i: int) -> np.ndarray:
-        parts, const = self._terrain_maps(i)
+        """Frame i's ground: drawn at a cached horizon angle, then turned by the frame's difference
+        from it (the shake of the camera's roll, a fraction of a degree: the whole picture turns so).
+        The cache is one angle, redrawn when a roll rate takes the difference past half a degree."""
+        ang = self._horizon_angle(i)
+        if not self._maps or abs(ang - self._maps["angle"]) > np.radians(0.5):
+            self._maps = {"angle": ang, "maps": self._terrain_maps(ang)}
+        parts, const = self._maps["maps"]
         img = const.copy()
         c, s_ = self.rot
         off = float(self.slide[i])
@@ -562,6 +565,11 @@ class Background:
             part = cv2.remap(self.levels[L], bx + ox, by + oy, cv2.INTER_LINEAR,
                              borderMode=cv2.BORDER_WRAP)
             img[r0:r1] += cv2.multiply(part, w3)
+        turn = ang - self._maps["angle"]
+        if abs(turn) > 1e-9:
+            # an image angle turns +u toward +v (clockwise on the screen): cv2's angle is the opposite sense
+            M = cv2.getRotationMatrix2D(((self.W - 1) / 2.0, (self.H - 1) / 2.0), -np.degrees(turn), 1.0)
+            img = cv2.warpAffine(img, M, (self.W, self.H), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
         return img
 
 
