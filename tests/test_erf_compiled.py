@@ -1,7 +1,9 @@
 """The compiled core of the edge fits (dropfilm.locate._erfgn, built by setup.py) fits what the NumPy code
 fits: the same starts, steps, stopping rule and standard errors, one profile at a time in C.
 
-For a cold start on ten-sample profiles (the store's long edges) the two agree bit for bit. Elsewhere
+For a cold start on ten-sample profiles (the store's long edges) the two agree to the last bits of NumPy's
+own vector maths, which change between NumPy releases (bit for bit with the release the kernel was written
+against, within 1e-6 with NumPy 2.4.6). Elsewhere
 NumPy's einsum sums a profile's samples in another order (for other lengths, and for the subsets of
 profiles still moving, which a warm start reaches at once), and a profile whose last step falls either
 side of the 1e-3 px stopping rule ends up to about 1e-3 px elsewhere (its edge's standard error is some
@@ -72,14 +74,19 @@ FIELDS = ("x0", "sigma_x0", "s", "contrast", "noise", "ok", "ramp", "level")
 @needs_compiled
 @pytest.mark.parametrize("shared", [True, False])
 @pytest.mark.parametrize("mode", range(len(MODES)))
-def test_compiled_fits_are_numpys_bit_for_bit_on_ten_sample_profiles(monkeypatch, mode, shared):
+def test_compiled_fits_are_numpys_on_ten_sample_profiles(monkeypatch, mode, shared):
+    """The same starts, steps and stopping: the same accepted profiles, and every field within the last
+    bits' difference of NumPy's own vector maths (its exp and its summation order change between releases:
+    1e-15 px in most modes, 4e-7 px where the blur is free, against the fit's 1e-3 px stopping rule)."""
     rng = np.random.default_rng(10 * mode + shared)
     prof, X, truth = _profiles(401, 10, rng, shared=shared, ramp=0.0)     # (odd: a pair of SIMD lanes, one alone)
     prof[7] = np.nan                                  # a profile off the image: fails in both
     prof[9, :] = 0.5                                  # no edge at all (a singular system)
     ref, got = _both(monkeypatch, prof, X, **_kw(MODES[mode], 401, rng))
+    assert np.array_equal(ref.ok, got.ok)
     for f in FIELDS:
-        assert np.array_equal(getattr(ref, f), getattr(got, f), equal_nan=True), f
+        a, b = np.asarray(getattr(ref, f), float), np.asarray(getattr(got, f), float)
+        assert np.allclose(a, b, rtol=1e-6, atol=1e-6, equal_nan=True), f
     assert not got.ok[7] and got.ok.mean() > 0.9
     if mode in (0, 3):                                # (the 4- and 3-parameter steps, flat far side)
         cr = 1.88 * np.sqrt(1.1) / (0.5 / 0.02)       # the edge's Cramer-Rao bound, px
