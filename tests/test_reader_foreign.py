@@ -125,3 +125,20 @@ def test_reader_says_when_the_rings_disagree_with_film_toml(rings, agrees):
     assert (reader.rings_disagreement == "") is agrees
     if not agrees:
         assert "roundel_rings_m = [0.6, 0.3]" in reader.rings_disagreement
+
+
+def test_store_lighter_than_the_sky_above_and_darker_below_is_found(tmp_path):
+    """A store lit from above (``random`` seed 113: light grey, its upper limb lighter than the dark blue sky
+    and its lower limb darker; bands; cruciform fins; flying left): its limbs' edges are of opposite signs,
+    which the fit had taken for two different bodies (no-store on every frame). The tail's bias of a few px
+    (the ogive tail among the fins) is the cap fit's, not the finding's: only the finding is asserted."""
+    import synth
+    import json
+    synth.render_film("random", tmp_path / "film", seed=113, overrides={"frames": 3})
+    look = json.loads((tmp_path / "film" / "truth.json").read_text())["appearance"]
+    assert look["store"]["paint"]["tone"] == "both"
+    reader, rows = _read(tmp_path / "film")
+    usable, tail, axis = _errors(tmp_path / "film", rows)
+    assert len(usable) == 3
+    assert reader.opposite_limbs
+    assert np.max(tail) < 4.0 and np.sqrt(np.mean(axis ** 2)) < 0.02

@@ -187,7 +187,8 @@ def ring_fractions_from_profile(gray: np.ndarray, u: float, v: float, radius: fl
     ang = np.linspace(0, 2 * np.pi, 128, endpoint=False, dtype=np.float32)
     mx = (u + rr[None, :] * np.cos(ang)[:, None]).astype(np.float32)
     my = (v + rr[None, :] * np.sin(ang)[:, None]).astype(np.float32)
-    prof = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).mean(axis=0)
+    samples = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    prof = samples.mean(axis=0)
     if prof.ndim == 1:
         d = np.abs(np.gradient(cv2.GaussianBlur(prof[None, :].astype(np.float64), (0, 0), 2.0)[0]))
     else:
@@ -199,14 +200,40 @@ def ring_fractions_from_profile(gray: np.ndarray, u: float, v: float, radius: fl
     if not peaks:
         return (1.0,), radius
     strongest = max(d[i] for i in peaks)
+    z = _ring_consistency(samples)
     keep: list[int] = []
-    for i in sorted((i for i in peaks if d[i] >= strongest / 5.0), key=lambda i: -d[i]):
+    # a boundary a fifth as strong as the strongest, or one of any contrast that every sector of the circle
+    # sees alike (a low-visibility ring, an outer ring of nearly the fuselage's shade)
+    for i in sorted((i for i in peaks if d[i] >= strongest / 5.0 or z[i] >= RING_MIN_Z), key=lambda i: -d[i]):
         # one edge per ring boundary: a noisy profile has twin peaks on a blurred edge
         if all(abs(rr[i] - rr[j]) >= max(5.0, 0.12 * radius) for j in keep) and len(keep) < max_rings:
             keep.append(i)
     radii = sorted((float(rr[i]) for i in keep), reverse=True)
     outer = radii[0]
     return tuple(r / outer for r in radii), outer
+
+
+RING_SECTORS = 16     # a ring boundary's consistency is judged over this many sectors of the circle
+RING_MIN_Z = 12.0     # ... its sectors' mean step over the mean's standard error, at least (a panel line or a
+                      # stencil crossing the circle is one sector's step, the fuselage's shading none's)
+
+
+def _ring_consistency(samples: np.ndarray) -> np.ndarray:
+    """Per radius, how consistently the sectors of the circle see a step there: the sectors' radial
+    derivatives (projected, for colour, on their mean's direction) averaged, over their standard error."""
+    n_ang = samples.shape[0] - samples.shape[0] % RING_SECTORS
+    sec = samples[:n_ang].reshape(RING_SECTORS, n_ang // RING_SECTORS, *samples.shape[1:]).mean(axis=1)
+    sec = sec.astype(np.float64)
+    if sec.ndim == 2:
+        sec = sec[..., None]
+    sm = np.stack([cv2.GaussianBlur(np.ascontiguousarray(sec[..., c]), (0, 0), sigmaX=2.0, sigmaY=1e-3)
+                   for c in range(sec.shape[2])], axis=-1)
+    d = np.gradient(sm, axis=1)                                   # (sectors, radii, channels)
+    mean = d.mean(axis=0)
+    unit = mean / np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-12)
+    proj = np.einsum("src,rc->sr", d, unit)
+    se = proj.std(axis=0, ddof=1) / np.sqrt(RING_SECTORS)
+    return proj.mean(axis=0) / np.maximum(se, 1e-12)
 
 
 def _circle_points(img: np.ndarray, u: float, v: float, radius: float, half: int, step: int):

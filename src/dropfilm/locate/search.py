@@ -37,7 +37,7 @@ from dropfilm.locate.candidates import Candidate
 from dropfilm.locate.store import StorePose
 
 FAN_DEG = 35.0          # the axis within this angle of the flight direction
-FAN_STEP_DEG = 3.0       # the global stage's angle step (the candidates are then refined 1 deg apart)
+FAN_STEP_DEG = 4.0       # the global stage's angle step (the candidates are then refined 1 deg apart)
 REDUCED_RADIUS_PX = 3.0   # each size is searched on the power-of-two reduction where the store's radius is 3-6 px
 MAX_CANDIDATES = 6      # candidates verified by the precise fit, best first
 CAP_FRACTION = 0.25     # each cap's length as a fraction of the store's in the template (ellipsoid or ogive)

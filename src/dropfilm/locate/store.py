@@ -96,6 +96,7 @@ class StoreFit:
     edge_rho: np.ndarray | None = None       # the long edges' residual autocorrelation (lags in columns)
     edge_tau: float = 1.0                    # the variance inflation applied for it (integrated time)
     edge_profiles: EdgeProfiles | None = None  # the long edges' profiles, for the film's refit (refit_edges)
+    opposite_limbs: bool = False             # the limbs contrast with opposite signs (measure_store)
 
 
 @dataclass(frozen=True)
@@ -326,7 +327,8 @@ def cylinder_width(widths: np.ndarray, tol: float, expected: float, min_count: i
 
 
 def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half: int = 5, step: int | None = None,
-                  fixed_caps: bool = False, blur: float = 1.0, coarse_ends: bool = False):
+                  fixed_caps: bool = False, blur: float = 1.0, coarse_ends: bool = False,
+                  opposite_limbs: bool | None = False):
     """Refine a store pose (predicted or found) in a grey frame region: StoreFit or StoreFailure.
 
     ``fixed_caps``: the pose's cap semi-axes are known (a rigid body seen in earlier frames);
@@ -335,6 +337,8 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
     only roughly known (a search result): find each end along the axis first. ``step``: every step-th column
     (default: about 400 columns along the store, which is where the axis error stops
     mattering against the 0.02 deg target and the cost stays below the frame's decode).
+    ``opposite_limbs``: the store's limbs contrast with opposite signs (lighter than the sky along one,
+    darker along the other: lit so); None: decide from the frame (a searched store), kept in the fit.
     """
     H, W = gray.shape
     if abs(pose.e[0]) < 0.7:
@@ -360,10 +364,11 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
                 and np.all(np.isfinite(new[0][2].curve)) and np.all(np.isfinite(new[1][2].curve))):
             (u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b) = new
             shape = (float(f_t.ramp[0]), float(f_t.curve[0]), float(f_b.ramp[0]), float(f_b.curve[0]))
-    ax = _axis_from_edges((u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b), pose, flying_left, step)
+    ax = _axis_from_edges((u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b), pose, flying_left, step,
+                          opposite=opposite_limbs)
     if isinstance(ax, StoreFailure):
         return ax
-    lt, lb, cyl, m, var_m, uref, e, axis_pose, edge_rho, edge_tau, _, _ = ax
+    lt, lb, cyl, m, var_m, uref, e, axis_pose, edge_rho, edge_tau, _, _, used_opposite = ax
     phi, radius = axis_pose.phi_deg, axis_pose.radius
     blur = float(median(np.concatenate([f_t.s[cyl], f_b.s[cyl]])))
     half_cap = max(half, int(np.ceil(3 * blur)))
@@ -396,10 +401,12 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
                     n_edge_points=n_pts, axis_pose=axis_pose, tail_lines=tail_lines, nose_lines=nose_lines,
                     var_across=float(var_across), cov_across_phi=cov_across_phi,
                     sigma_tail_along=float(sig_st), sigma_nose_along=float(sig_sn),
-                    edge_rho=edge_rho, edge_tau=float(edge_tau), edge_profiles=replace(profiles, shape=shape))
+                    edge_rho=edge_rho, edge_tau=float(edge_tau), edge_profiles=replace(profiles, shape=shape),
+                    opposite_limbs=bool(used_opposite))
 
 
-def _axis_from_edges(top, bottom, pose: StorePose, flying_left: bool, step: int, span=None):
+def _axis_from_edges(top, bottom, pose: StorePose, flying_left: bool, step: int, span=None,
+                     opposite: bool | None = False):
     """The axis from the two long edges' points: the cylinder's columns, a robust line per edge,
     their mid-line. Returns (lt, lb, cyl, slope, var_slope, uref, e, axis_pose, edge_rho, edge_tau,
     cyl_bottom, lb_full) or a StoreFailure; ``axis_pose``'s origin is the foot of ``pose``'s tail point.
@@ -413,7 +420,21 @@ def _axis_from_edges(top, bottom, pose: StorePose, flying_left: bool, step: int,
     ``cyl_bottom``, ``lb_full``: the bottom line's columns and the line over them, which enters the
     axis's slope; ``lb`` is the bottom edge's line over ``cyl``, which with ``lt`` places the axis."""
     (u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b) = top, bottom
-    both = ok_t & ok_b & (np.sign(f_t.contrast) == np.sign(f_b.contrast))
+    # each limb's edge of its limb's sign along the store: a store darker (or lighter) than its background
+    # all round has both of one sign; one lit from above can be lighter than the sky along its upper limb
+    # and darker along its lower one, each limb's sign its own
+    pair = ok_t & ok_b
+    if np.count_nonzero(pair) < 20:
+        return StoreFailure("no-store")
+    both = pair & (np.sign(f_t.contrast) == np.sign(f_b.contrast))
+    used_opposite = False
+    if opposite or (opposite is None and np.count_nonzero(both) < 0.5 * np.count_nonzero(pair)):
+        # the limbs of opposite signs (``opposite``: the film's store is known to be so; None: a searched
+        # store whose columns mostly are): each limb's sign its own
+        s_t, s_b = np.sign(median(f_t.contrast[pair])), np.sign(median(f_b.contrast[pair]))
+        if s_t != s_b:
+            both = pair & (np.sign(f_t.contrast) == s_t) & (np.sign(f_b.contrast) == s_b)
+            used_opposite = True
     if np.count_nonzero(both) < 20:
         return StoreFailure("no-store")
     # an edge of a small fraction of the silhouette's contrast is not the silhouette's: where the
@@ -485,7 +506,7 @@ def _axis_from_edges(top, bottom, pose: StorePose, flying_left: bool, step: int,
     t_foot = a0 + np.dot(t_old - a0, e) * e
     axis_pose = replace(pose, tail_u=float(t_foot[0]), tail_v=float(t_foot[1]), phi_deg=float(phi),
                         radius=float(radius))
-    return lt, lb, cyl, m, var_m, uref, e, axis_pose, edge_rho, edge_tau, cyl_b, lb_full
+    return lt, lb, cyl, m, var_m, uref, e, axis_pose, edge_rho, edge_tau, cyl_b, lb_full, used_opposite
 
 
 def _across_phi_cov(du: float, var_m: float, m: float, e: np.ndarray) -> float:
@@ -599,7 +620,8 @@ def _refit_axis(fit: StoreFit, rows, f, ok, caps=None):
     t, b = slice(0, n), slice(n, 2 * n)
     flying_left = float(np.cos(np.radians(fit.pose.phi_deg))) < 0
     return _axis_from_edges((pr.cols, rows[t], _take(f, t), ok[t]), (pr.cols, rows[b], _take(f, b), ok[b]),
-                            fit.axis_pose, flying_left, pr.step, span=cylinder_span(fit, caps))
+                            fit.axis_pose, flying_left, pr.step, span=cylinder_span(fit, caps),
+                            opposite=fit.opposite_limbs)
 
 
 def phase_parts(fit: StoreFit, got, caps: tuple[float, float] | None = None) -> dict:
@@ -711,7 +733,7 @@ def refit_edges(fit: StoreFit, shape: tuple | None, bias: PhaseBias | None = Non
         if isinstance(ax, StoreFailure):
             return fit
         n_pts = int(np.count_nonzero(ax[0].inliers) + np.count_nonzero(ax[11].inliers))
-    lt, lb, cyl, m, var_m, uref, e, axis_pose, edge_rho, edge_tau, _, _ = ax
+    lt, lb, cyl, m, var_m, uref, e, axis_pose, edge_rho, edge_tau, _, _, _ = ax
     old = fit.axis_pose
     s_tail = float(np.dot(np.array([fit.pose.tail_u, fit.pose.tail_v]) - old.point(0.0), old.e))
     tail_pt = axis_pose.point(s_tail)
@@ -1265,12 +1287,14 @@ def search_store(gray: np.ndarray, *, length_px: float, radius_px: float, flying
                      radius=float(radius_px), tail_a=1.5 * radius_px, nose_a=1.5 * radius_px)
 
 
-def locate_store(gray: np.ndarray, guess: StorePose, *, flying_left: bool, rounds: int = 3):
+def locate_store(gray: np.ndarray, guess: StorePose, *, flying_left: bool, rounds: int = 3,
+                 opposite_limbs: bool | None = False):
     """Refine from a rough pose (search result) until it settles: StoreFit or StoreFailure."""
     pose = guess
     fit: StoreFit | StoreFailure = StoreFailure("no-store")
     for k in range(rounds):
         fit = measure_store(gray, pose, flying_left=flying_left, half=8 if k == 0 else 5,
+                            opposite_limbs=opposite_limbs,
                             blur=fit.blur if fit else 1.0, coarse_ends=k == 0)
         if not fit:
             return fit

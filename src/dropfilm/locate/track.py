@@ -49,6 +49,10 @@ MIN_STORE_PX = 8.0           # a store expected shorter than this (from the roun
 MIN_SEARCH_VALUE = 0.1       # a searched store is accepted at this fit quality times proportion agreement, at least
 VERIFY_LENGTHS = (1.0, 1.12, 1.25, 0.88)   # a searched pose's length is tried at these factors (_verify)
 GOOD_FIT_QUALITY = 0.3       # ... until a fit of this quality holds
+CONFIDENT_VALUE = 0.3        # a search at the prior's size is trusted at this value ...
+PRIOR_LENGTH_TOLERANCE = 0.1  # ... with its fitted length within this fraction of the prior's
+PRIOR_PREFERENCE = 1.5       # a store of another size is taken over the prior's only if it holds this much better
+FULL_SEARCHES, FULL_SEARCH_EVERY = 2, 10   # frames searched at every size: the first two, then every 10th
 HINT_GATE_PX, HINT_GATE_LENGTHS = 10.0, 0.03   # a hinted store's fitted tail within this of the hint's
 RING_RATIO_TOLERANCE = 0.03  # a measured ring ratio agrees with film.toml's roundel_rings_m within this
 HINT_ROUNDEL_PX = 150        # the roundel searched first within this many px of the hint's roundel_px
@@ -123,6 +127,8 @@ class FilmReader:
         self.prior_disagreement: str | None = None   # a size prior the store found disagreed with (said once)
         self.candidates: list = []  # the last store search's candidates (locate.candidates.Candidate)
         self._hint_frame = False    # this frame is the hint's, and the hint gives the roundel
+        self._full_searches = 0     # frames searched at every size so far
+        self.opposite_limbs = False  # the store's limbs contrast with opposite signs (decided on its first fit)
         self.rings_disagreement: str | None = None   # film.toml's rings against the film's ("" agreeing)
 
     def lose_track(self) -> None:
@@ -337,7 +343,8 @@ class FilmReader:
         if fit and np.hypot(fit.pose.tail_u - tail[0], fit.pose.tail_v - tail[1]) <= max(HINT_GATE_PX,
                                                                                        HINT_GATE_LENGTHS * L):
             with self._store_image(gray, colour, fit.pose, blur) as img:
-                refit = store_mod.locate_store(img, fit.pose, flying_left=self.flying_left)
+                refit = store_mod.locate_store(img, fit.pose, flying_left=self.flying_left,
+                                               opposite_limbs=fit.opposite_limbs)
             fit = refit if refit else fit
             self.candidates = [search_mod.candidate_of(fit.quality, fit.pose, accepted=True)]
             return fit
@@ -354,10 +361,12 @@ class FilmReader:
                 return fit
         if pred is not None:
             with self._store_image(gray, colour, pred, blur) as img:
-                fit = store_mod.measure_store(img, pred, flying_left=self.flying_left)
+                fit = store_mod.measure_store(img, pred, flying_left=self.flying_left,
+                                              opposite_limbs=self.opposite_limbs)
                 if fit and (np.hypot(fit.pose.tail_u - pred.tail_u, fit.pose.tail_v - pred.tail_v) > 1.0
                             or abs(fit.pose.phi_deg - pred.phi_deg) > 0.3):
-                    fit2 = store_mod.measure_store(img, fit.pose, flying_left=self.flying_left)
+                    fit2 = store_mod.measure_store(img, fit.pose, flying_left=self.flying_left,
+                                                   opposite_limbs=self.opposite_limbs)
                     fit = fit2 if fit2 else fit
             # (the prediction extrapolates the last three frames: on a shaking camera with grainy frames
             # it is a few px off, which a fit that kept the store's length has simply corrected)
@@ -377,38 +386,66 @@ class FilmReader:
     def _search_store(self, gray, frame, roundel_uv, roundel_diam, exclude_above, colour, blur):
         """The whole frame searched for the store by its shape (:mod:`.search`): the candidates verified by
         the precise fit in luma, the best kept (fit quality times its agreement with the store's proportions)
-        and refitted in the image the film's store is read in. A size prior (the roundel's true size, the
-        film's earlier frames) narrows the search first; where nothing there holds, every size is searched
-        and the prior's disagreement recorded (:attr:`prior_disagreement`)."""
+        and refitted in the image the film's store is read in.
+
+        A size prior (the roundel's true size, or the film's store measured in earlier frames) narrows the
+        search first. Its best is taken at once where it is confident: a fit of CONFIDENT_VALUE that keeps
+        the prior's length within PRIOR_LENGTH_TOLERANCE. Otherwise, while the film's store has not been
+        measured, every size is searched too (on at most FULL_SEARCHES frames, then every FULL_SEARCH_EVERY-th:
+        a whole-frame search at every size costs seconds), the better of the two kept, and a prior that
+        disagreed with it recorded (:attr:`prior_disagreement`)."""
         W = gray.shape[1]
         prior = self._expected_store_size(roundel_diam, W)
-        stages = [(prior, True), (self._all_sizes(W), False)] if len(prior) == 1 else [(prior, False)]
+        has_prior = len(prior) == 1
         circle = (roundel_uv[0], roundel_uv[1], roundel_diam / 2.0) if roundel_diam else None
-        d_over_l = self._d_over_l()
+        found = []       # (value, fit, candidates, from the prior's sizes)
+        stages = [(prior, True)] if has_prior else []
+        if not has_prior or self.store_size is None:
+            stages.append((self._all_sizes(W), False))
         for sizes, is_prior in stages:
-            poses = search_mod.find_candidates(gray, colour, sizes=sizes, flying_left=self.flying_left,
-                                               exclude_above=exclude_above, exclude_circle=circle)
-            best, best_value, cands = None, 0.0, []
-            for score, pose in poses:
-                fit = self._verify(gray, pose, is_prior)
-                if not fit:
-                    cands.append(search_mod.candidate_of(score, pose, reason=f"fit-failed:{fit.reason}"))
-                    continue
-                value = fit.quality * search_mod.ratio_agreement(fit.pose, d_over_l)
-                cands.append(search_mod.candidate_of(value, fit.pose, reason="weaker"))
-                if value > best_value:
-                    best, best_value = fit, value
-            if best is not None and best_value >= MIN_SEARCH_VALUE:
-                with self._store_image(gray, colour, best.pose, blur) as img:
-                    fit = store_mod.locate_store(img, best.pose, flying_left=self.flying_left)
-                fit = fit if fit else best
-                self.candidates = [replace(c, accepted=True, reason="") if c.score == best_value else c
-                                   for c in cands]
-                if not is_prior and len(stages) == 2:
-                    self._note_prior(prior, fit.pose.length)
-                return fit
-            self.candidates = cands
-        return store_mod.StoreFailure("no-store")
+            if not is_prior:
+                if found and found[0][0] >= CONFIDENT_VALUE and abs(found[0][1].pose.length / prior[0][0] - 1) \
+                        < PRIOR_LENGTH_TOLERANCE:
+                    break
+                if self._full_searches >= FULL_SEARCHES and frame % FULL_SEARCH_EVERY:
+                    break
+                self._full_searches += 1
+            best, best_value, cands = self._verify_candidates(gray, colour, sizes, exclude_above, circle, is_prior)
+            found.append((best_value, best, cands, is_prior))
+        every = [c for f in found for c in f[2]]
+        found = [f for f in found if f[1] is not None and f[0] >= MIN_SEARCH_VALUE]
+        if not found:
+            self.candidates = every
+            return store_mod.StoreFailure("no-store")
+        # the prior's best unless a store of another size holds clearly better (a wrong prior's best is a
+        # part of the store, or another body, and holds worse than the store at its own size)
+        best_value, best, cands, is_prior = max(found, key=lambda f: f[0] * (PRIOR_PREFERENCE if f[3] else 1.0))
+        with self._store_image(gray, colour, best.pose, blur) as img:
+            fit = store_mod.locate_store(img, best.pose, flying_left=self.flying_left,
+                                         opposite_limbs=best.opposite_limbs)
+        fit = fit if fit else best
+        self.candidates = [replace(c, accepted=True, reason="") if c.score == best_value else c for c in cands]
+        if has_prior and (not is_prior or abs(fit.pose.length / prior[0][0] - 1) >= PRIOR_LENGTH_TOLERANCE):
+            self._note_prior(prior, fit.pose.length)
+        return fit
+
+    def _verify_candidates(self, gray, colour, sizes, exclude_above, circle, is_prior):
+        """The search's candidates at ``sizes``, each verified by the precise fit: the best fit, its value
+        (fit quality times the proportions' agreement) and every candidate as a Candidate record."""
+        poses = search_mod.find_candidates(gray, colour, sizes=sizes, flying_left=self.flying_left,
+                                           exclude_above=exclude_above, exclude_circle=circle)
+        d_over_l = self._d_over_l()
+        best, best_value, cands = None, 0.0, []
+        for score, pose in poses:
+            fit = self._verify(gray, pose, is_prior)
+            if not fit:
+                cands.append(search_mod.candidate_of(score, pose, reason=f"fit-failed:{fit.reason}"))
+                continue
+            value = fit.quality * search_mod.ratio_agreement(fit.pose, d_over_l)
+            cands.append(search_mod.candidate_of(value, fit.pose, reason="weaker"))
+            if value > best_value:
+                best, best_value = fit, value
+        return best, best_value, cands
 
     def _all_sizes(self, width: int):
         """Every apparent size a store can have in a frame this wide: a geometric series, 1/12 to 2/3 of it."""
@@ -431,7 +468,7 @@ class FilmReader:
                             tail_v=float(pose.tail_v - 0.5 * (k - 1) * pose.length * e[1]),
                             length=pose.length * k, radius=pose.radius * k, tail_a=pose.tail_a * k,
                             nose_a=pose.nose_a * k)
-            fit = store_mod.locate_store(gray, start, flying_left=self.flying_left)
+            fit = store_mod.locate_store(gray, start, flying_left=self.flying_left, opposite_limbs=None)
             if fit and (best is None or not best or fit.quality > best.quality):
                 best = fit
             elif best is None:
@@ -496,6 +533,7 @@ class FilmReader:
         if self.store_size is None:
             self.store_size = (p.length, p.radius)
             self.roundel_ref = rfit.diameter
+            self.opposite_limbs = sfit.opposite_limbs   # the film's store is lit so (its first fit says)
         self.history = (self.history + [(frame, p, (rfit.u, rfit.v))])[-3:]
         sgn = -1.0 if self.flying_left else 1.0
         theta = sgn * _wrap_deg(p.phi_deg - psi)
