@@ -142,3 +142,17 @@ def test_store_lighter_than_the_sky_above_and_darker_below_is_found(tmp_path):
     assert len(usable) == 3
     assert reader.opposite_limbs
     assert np.max(tail) < 4.0 and np.sqrt(np.mean(axis ** 2)) < 0.02
+
+
+@pytest.mark.parametrize("seed", [104, 120])
+def test_roundel_of_other_rings_than_the_model_is_found_among_stencils(tmp_path, seed):
+    """``random`` seeds 104 (four dark rings on a dark fuselage, terrain) and 120 (an outer ring of the
+    fuselage's shade, stencils): the ring model's best match was a letter 130 and 820 px away. The search's
+    places, by the model and by one circle, are verified by their concentric boundaries."""
+    import synth
+    synth.render_film("random", tmp_path / "film", seed=seed, overrides={"frames": 1})
+    truth = _truth(tmp_path / "film")[1]
+    path = next(p for p in (tmp_path / "film").iterdir() if p.name.startswith("frame_"))
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    fit, _ = roundel_mod.locate_roundel(to_gray(image), colour=image if image.ndim == 3 else None)
+    assert np.hypot(fit.u - truth["roundel_u_px"], fit.v - truth["roundel_v_px"]) < 0.1

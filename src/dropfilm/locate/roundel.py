@@ -119,9 +119,14 @@ def weighted_match(edges: np.ndarray, tmpl: np.ndarray):
     return mx, loc, res
 
 
+SEARCH_PLACES = 8     # places a whole-frame roundel search returns for verification (keep_others)
+ONE_CIRCLE = RoundelModel(ring_fractions=(1.0,))
+
+
 def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), radius_range=(8.0, 200.0),
-                   template: np.ndarray | None = None, step: float = 1.1):
-    """Find the roundel in a whole frame: returns (u, v, radius_px, score) or RoundelFailure.
+                   template: np.ndarray | None = None, step: float = 1.1, keep_others: bool = False):
+    """Find the roundel in a whole frame: returns (u, v, radius_px, score) or RoundelFailure; with
+    ``keep_others`` a list of up to SEARCH_PLACES such tuples, best first, one per place.
 
     ``template``: a user's grey roundel image (cropped to the outer ring; its
     outer radius is taken as half its width).
@@ -159,7 +164,20 @@ def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), ra
             return None
         cu = (loc[0] + (tmpl.shape[1] - 1) / 2.0) * f + (f - 1) / 2.0
         cv = (loc[1] + (tmpl.shape[0] - 1) / 2.0) * f + (f - 1) / 2.0
-        return mx, cu, cv, r
+        if not keep_others:
+            return mx, cu, cv, r
+        # the scale's next best places too (a stencil's letter or a rivet can outscore a faint roundel)
+        strength = cv2.matchTemplate(edges, tmpl / tmpl.sum(), cv2.TM_CCORR)
+        score = res * np.sqrt(np.maximum(strength, 0.0))
+        others = []
+        for _ in range(SEARCH_PLACES - 1):
+            cv2.circle(score, loc, max(int(rs), 2), 0.0, -1)
+            _, m2, _, loc = cv2.minMaxLoc(score)
+            if m2 <= 0 or not res[loc[1], loc[0]] > 0.2:
+                break
+            others.append((m2, (loc[0] + (tmpl.shape[1] - 1) / 2.0) * f + (f - 1) / 2.0,
+                           (loc[1] + (tmpl.shape[0] - 1) / 2.0) * f + (f - 1) / 2.0, r))
+        return mx, cu, cv, r, others
 
     levels = sorted({f for _, f in scales})
     pyramid = dict(zip(levels, search_map(edges_at, levels)))
@@ -171,6 +189,15 @@ def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), ra
             best = cand
     if best[0] <= 0.0:
         return RoundelFailure("no-roundel")
+    if keep_others:
+        places = [c[:4] for c in found.values() if c is not None]
+        places += [o for c in found.values() if c is not None for o in c[4]]
+        places.sort(key=lambda c: -c[0])
+        kept: list[tuple] = []
+        for c in places:      # one per place: the best scale of each
+            if all(np.hypot(c[1] - k[1], c[2] - k[2]) > 0.5 * min(c[3], k[3]) for k in kept):
+                kept.append(c)
+        return [(c[1], c[2], c[3], c[0]) for c in kept[:SEARCH_PLACES]]
     return best[1], best[2], best[3], best[0]
 
 
@@ -234,6 +261,39 @@ def _ring_consistency(samples: np.ndarray) -> np.ndarray:
     proj = np.einsum("src,rc->sr", d, unit)
     se = proj.std(axis=0, ddof=1) / np.sqrt(RING_SECTORS)
     return proj.mean(axis=0) / np.maximum(se, 1e-12)
+
+
+RING_EVIDENCE_Z = 6.0   # a ring boundary, for the roundel's verification: its step this many times the noise
+                        # in the median sector of the circle (either sign: a fuselage shaded across the roundel
+                        # turns an outer ring of its mean shade lighter on one side, darker on the other)
+
+
+def ring_evidence(img: np.ndarray, u: float, v: float, radius: float) -> tuple[float, int]:
+    """How much a place looks like a roundel: the concentric boundaries about (u, v) out to 1.7 ``radius``
+    that most sectors of the circle see at the same radius (a letter, a rivet, a cloud or a panel corner
+    has one or none), as (the sum of their strengths, capped at 40 each, over the best four; their number).
+    ``img``: grey, or float colour (H, W, 3)."""
+    rr = np.arange(0.0, 1.7 * radius, 0.5, dtype=np.float32)
+    ang = np.linspace(0, 2 * np.pi, 128, endpoint=False, dtype=np.float32)
+    mx = (u + rr[None, :] * np.cos(ang)[:, None]).astype(np.float32)
+    my = (v + rr[None, :] * np.sin(ang)[:, None]).astype(np.float32)
+    samples = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
+    if samples.ndim == 2:
+        samples = samples[..., None]
+    sec = samples.reshape(RING_SECTORS, -1, len(rr), samples.shape[2]).mean(axis=1)
+    sm = np.stack([cv2.GaussianBlur(np.ascontiguousarray(sec[..., c]), (0, 0), sigmaX=1.0, sigmaY=1e-3)
+                   for c in range(sec.shape[2])], axis=-1)
+    d = np.linalg.norm(np.gradient(sm, axis=1), axis=2)                  # (sectors, radii)
+    noise = 1.4826 * np.median(np.abs(d - np.median(d, axis=1, keepdims=True)), axis=1) + 1e-9
+    zz = np.median(d / noise[:, None], axis=0)
+    peaks = [i for i in range(1, len(zz) - 1) if zz[i] >= zz[i - 1] and zz[i] > zz[i + 1]
+             and rr[i] >= 3.0 and zz[i] >= RING_EVIDENCE_Z]
+    kept: list[int] = []
+    for i in sorted(peaks, key=lambda i: -zz[i]):
+        if all(abs(rr[i] - rr[j]) >= max(3.0, 0.12 * radius) for j in kept):
+            kept.append(i)
+    strength = sorted((min(float(zz[i]), 40.0) for i in kept), reverse=True)[:4]
+    return float(sum(strength)), len(kept)
 
 
 def _circle_points(img: np.ndarray, u: float, v: float, radius: float, half: int, step: int):
@@ -476,6 +536,22 @@ def cut_template(gray: np.ndarray, fit: RoundelFit, *, margin: float = 1.0) -> n
     return patch
 
 
+def _most_like_a_roundel(gray, colour, places):
+    """Of the search's places (best match first), the one with the most ring evidence (:func:`ring_evidence`:
+    at least two concentric boundaries); the best match where none has two."""
+    best, best_ev = places[0], -1.0
+    for place in places:
+        u, v, r, _ = place
+        if colour is not None:
+            box, u0, v0 = _colour_box(colour, u, v, 1.7 * r + 4)
+            ev, n = ring_evidence(box, u - u0, v - v0, r)
+        else:
+            ev, n = ring_evidence(gray, u, v, r)
+        if n >= 2 and ev > best_ev:
+            best, best_ev = place, ev
+    return best
+
+
 def locate_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), radius_range=(10.0, 200.0),
                    template: np.ndarray | None = None, colour: np.ndarray | None = None):
     """Whole-frame search, then refinement with the ring edges seen about the found centre.
@@ -484,10 +560,15 @@ def locate_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), ra
     as well as their luma step, and each is fitted in luma or its colour projection (:func:`ring_weights`).
     Returns (RoundelFit, fractions) or (RoundelFailure, None).
     """
-    found = search_roundel(gray, model=model, radius_range=radius_range, template=template)
-    if not found:
-        return found, None
-    u, v, r, _ = found
+    places = search_roundel(gray, model=model, radius_range=radius_range, template=template, keep_others=True)
+    if not places:
+        return places, None
+    if template is None:
+        # a marking of other rings than the model's (two rings, four, an inner disc only where the outer ring
+        # matches the fuselage) is not the model's best match: its circles are found by one circle's template
+        more = search_roundel(gray, model=ONE_CIRCLE, radius_range=radius_range, keep_others=True)
+        places = places + (more if more else [])
+    u, v, r, _ = _most_like_a_roundel(gray, colour, places)
     first = refine_roundel(gray, u, v, r, model.ring_fractions)
     if first:
         u, v, r = first.u, first.v, first.diameter / 2.0
