@@ -130,8 +130,8 @@ def test_reader_says_when_the_rings_disagree_with_film_toml(rings, agrees):
 def test_store_lighter_than_the_sky_above_and_darker_below_is_found(tmp_path):
     """A store lit from above (``random`` seed 113: light grey, its upper limb lighter than the dark blue sky
     and its lower limb darker; bands; cruciform fins; flying left): its limbs' edges are of opposite signs,
-    which the fit had taken for two different bodies (no-store on every frame). The tail's bias of a few px
-    (the ogive tail among the fins) is the cap fit's, not the finding's: only the finding is asserted."""
+    which the fit had taken for two different bodies (no-store on every frame). Its tail is an ogive among
+    cruciform fins, which the ellipse's rounded vertex overshot by 2.9 px; read as an ogive, 0.3 px."""
     import synth
     import json
     synth.render_film("random", tmp_path / "film", seed=113, overrides={"frames": 3})
@@ -141,7 +141,7 @@ def test_store_lighter_than_the_sky_above_and_darker_below_is_found(tmp_path):
     usable, tail, axis = _errors(tmp_path / "film", rows)
     assert len(usable) == 3
     assert reader.opposite_limbs
-    assert np.max(tail) < 4.0 and np.sqrt(np.mean(axis ** 2)) < 0.02
+    assert np.max(tail) < 1.0 and np.sqrt(np.mean(tail ** 2)) < 0.6 and np.sqrt(np.mean(axis ** 2)) < 0.02
 
 
 @pytest.mark.parametrize("seed", [120])

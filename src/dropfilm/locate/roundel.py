@@ -210,7 +210,7 @@ def ring_fractions_from_profile(gray: np.ndarray, u: float, v: float, radius: fl
     Returns (fractions of the outer edge radius, outer edge radius px). Only edges
     at least 5 px from the centre and a fifth as strong as the strongest are kept.
     """
-    rr = np.arange(0.0, 1.7 * radius, 0.25, dtype=np.float32)   # the search may have matched an inner ring
+    rr = np.arange(0.0, PROFILE_REACH * radius, 0.25, dtype=np.float32)   # the search may have matched an inner ring
     ang = np.linspace(0, 2 * np.pi, 128, endpoint=False, dtype=np.float32)
     mx = (u + rr[None, :] * np.cos(ang)[:, None]).astype(np.float32)
     my = (v + rr[None, :] * np.sin(ang)[:, None]).astype(np.float32)
@@ -240,6 +240,8 @@ def ring_fractions_from_profile(gray: np.ndarray, u: float, v: float, radius: fl
     return tuple(r / outer for r in radii), outer
 
 
+PROFILE_REACH = 2.2   # the rings are looked for out to this many times the radius the search matched (one circle's
+                      # template matches an inner ring as readily as the outer: 0.6 m outside 0.46 m is 1.3x)
 RING_SECTORS = 16     # a ring boundary's consistency is judged over this many sectors of the circle
 RING_MIN_Z = 12.0     # ... its sectors' mean step over the mean's standard error, at least (a panel line or a
                       # stencil crossing the circle is one sector's step, the fuselage's shading none's)
@@ -577,7 +579,7 @@ def locate_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), ra
     if colour is not None:
         # the rings in colour too: where colour sees a ring luma does not (an outer ring of the fuselage's
         # luma), its boundaries are the marking's; each boundary is then fitted in luma or in colour
-        box, u0, v0 = _colour_box(colour, u, v, 1.7 * r + 4)
+        box, u0, v0 = _colour_box(colour, u, v, PROFILE_REACH * r + 4)
         fr_c, outer_c = ring_fractions_from_profile(box, u - u0, v - v0, r)
         if len(fr_c) > len(fractions) or outer_c > outer * 1.05:
             fractions, outer = fr_c, outer_c

@@ -788,6 +788,27 @@ def caps_core(fit: StoreFit, tail_ratio: float, nose_ratio: float):
     return tail, nose, info, L
 
 
+def refit_cap_kind(fit: StoreFit, end: str, kind: str) -> StoreFit:
+    """The frame's fit with one cap (``end``: "tail_lines" or "nose_lines") read as ``kind`` (the film's:
+    ellipse or ogive), its vertex and semi-axis refitted free from the kept crossings (no image needed);
+    the fit as it was where the refit fails."""
+    lines = replace(getattr(fit, end), kind=kind)
+    a_old = fit.pose.tail_a if end == "tail_lines" else fit.pose.nose_a
+    got = _fit_cap(lines, a_old, fixed_a=False)
+    if got is None or fit.axis_pose is None:
+        return fit
+    s_v, sig, a = got
+    s_tail = float(np.dot(np.array([fit.pose.tail_u, fit.pose.tail_v]) - fit.axis_pose.point(0.0), fit.axis_pose.e))
+    s_nose = s_tail + fit.pose.length
+    if end == "tail_lines":
+        tail_pt = fit.axis_pose.point(s_v)
+        pose = replace(fit.pose, tail_u=float(tail_pt[0]), tail_v=float(tail_pt[1]), length=float(s_nose - s_v),
+                       tail_a=float(a))
+        return replace(fit, pose=pose, tail_lines=lines, sigma_tail_along=float(sig))
+    pose = replace(fit.pose, length=float(s_v - s_tail), nose_a=float(a))
+    return replace(fit, pose=pose, nose_lines=lines, sigma_nose_along=float(sig))
+
+
 def refit_caps(fit: StoreFit, tail_ratio: float, nose_ratio: float, *, residuals: dict | None = None,
                rho: dict | None = None, core=None) -> StoreFit:
     """The same frame's fit with the caps' semi-axes known: a = ratio x apparent length.
@@ -884,6 +905,7 @@ class CapLines:
     radius: float
     blur: float
     sky: SkyTerms | None = None     # what the crossings were fitted from, to refit them with a pooled sky slope
+    kind: str = "ellipse"           # the cap's outline: "ellipse" (an ellipsoid) or "ogive" (a tangent ogive)
 
 
 @dataclass(frozen=True)
@@ -1101,12 +1123,87 @@ def background_crossings(st: SkyTerms, direction: float, x0, bg: np.ndarray, ite
     return out + (np.where(ok, var, np.inf),)
 
 
+OGIVES = True           # caps may be read as tangent ogives (_cap_vertex)
+OGIVE_GAIN = 0.6        # a cap is read as an ogive where that fit's chi-square is under this fraction of the
+                        # ellipse's (a pointed tip, which the ellipse's rounded vertex overshoots)
+OGIVE_TIP_BLURS = 1.5   # the ogive's lines within this many blurs of its tip are left out (the blur rounds the
+                        # point, which no curvature correction describes)
+
+
+def _ogive_h(n, a: float, b: float):
+    """A tangent ogive's outline behind its tip: h(n) = a - x(n) along the axis at |n| across it, x measured
+    from the cylinder's end (the ogive's arc has radius rho = (a^2 + b^2) / (2 b)), with x(n)."""
+    rho = (a * a + b * b) / (2.0 * b)
+    x = np.sqrt(np.maximum(rho * rho - (np.abs(n) + rho - b) ** 2, 0.0))
+    return a - x, x, rho
+
+
+def _fit_ogive_at(lines: CapLines, a: float, w0):
+    """The tangent ogive of length ``a`` fitted to a cap's crossings: (s_v, chi-square per dof, weights,
+    residuals, y) with Huber weights, its blurred outline's offset sigma^2 / (2 rho cos beta) added back."""
+    b, blur, direction, n = lines.radius, lines.blur, lines.direction, lines.n
+    h, x, rho = _ogive_h(n, a, b)
+    corr = direction * blur ** 2 / (2.0 * np.maximum(x, 0.25 * rho))
+    y = lines.s_obs + corr + direction * h
+    sig2 = lines.sig ** 2
+    w = w0.copy()
+    s_v = np.nan
+    for _ in range(3):
+        if not np.any(w > 0):
+            return None
+        s_v = float(np.sum(w * y) / np.sum(w))
+        ar = np.abs((y - s_v) / lines.sig)
+        scale = max(1.4826 * float(median(ar[w0 > 0])), 1.0)
+        w = _huber_weights(ar, scale, w0 > 0, sig2)
+    chi2 = float(np.sum(w * (y - s_v) ** 2) / max(np.count_nonzero(w) - 2, 1))
+    return s_v, chi2, w, (y - s_v) / lines.sig, y
+
+
+def _fit_cap_ogive(lines: CapLines, a_guess: float, fixed_a: bool = False, out: dict | None = None):
+    """Fit a tangent ogive s(n) = s_v - direction h(n; a) (:func:`_ogive_h`) to a cap's crossings: its
+    length a over a grid (or ``a_guess`` with ``fixed_a``), the vertex linear for each. As :func:`_fit_cap`."""
+    b = lines.radius
+    w0 = (lines.ok & (np.abs(lines.n) >= OGIVE_TIP_BLURS * lines.blur)) / lines.sig ** 2
+    if np.count_nonzero(w0) < 5:
+        return None
+    if fixed_a:
+        grid = [float(a_guess)]
+    else:
+        grid = list(b * np.exp(np.linspace(np.log(0.5), np.log(7.0), 40)))
+    best = None
+    for a in grid:
+        got = _fit_ogive_at(lines, a, w0)
+        if got is not None and (best is None or got[1] < best[1][1]):
+            best = (a, got)
+    if best is None:
+        return None
+    a, (s_v, chi2, w, r, y) = best
+    # the vertex's variance with the length free: from the two-parameter design at the best length
+    da = 1e-3 * a
+    dh = (_ogive_h(lines.n, a + da, b)[0] - _ogive_h(lines.n, a - da, b)[0]) / (2 * da)
+    A = np.stack([np.ones_like(dh), -lines.direction * dh], axis=1)
+    if fixed_a:
+        A = A[:, :1]
+    N = (A * w[:, None]).T @ A
+    try:
+        cov = np.linalg.inv(N)
+    except np.linalg.LinAlgError:
+        return None
+    var_v = cov[0, 0] * max(chi2, 1.0)
+    if out is not None:
+        out.update(A=A, w=w * lines.sig ** 2, r=r, scale2=max(chi2, 1.0), chi2=chi2)
+    return float(s_v), float(np.sqrt(max(var_v, 0.0))), float(a)
+
+
 def _fit_cap(lines: CapLines, a_guess: float, fixed_a: bool = False, out: dict | None = None):
-    """Fit the ellipse s(n) = s_v - direction a (1 - sqrt(1 - n^2 / b^2)) to a cap's crossings.
+    """Fit the ellipse s(n) = s_v - direction a (1 - sqrt(1 - n^2 / b^2)) to a cap's crossings (or, for
+    ``lines.kind`` "ogive", the tangent ogive: :func:`_fit_cap_ogive`).
 
     Returns (s_vertex, sigma_s, semi-axis a) or None. ``out`` (a dict), if given, receives the
     final design matrix, weights and normalised residuals (for :func:`refit_caps`'s sandwich errors).
     """
+    if lines.kind == "ogive":
+        return _fit_cap_ogive(lines, a_guess, fixed_a, out)
     b, blur, direction, n = lines.radius, lines.blur, lines.direction, lines.n
     ok, sig, s_obs = lines.ok, lines.sig, lines.s_obs
     g = np.sqrt(np.clip(1 - (n / b) ** 2, 1e-6, 1))
@@ -1158,7 +1255,7 @@ def _fit_cap(lines: CapLines, a_guess: float, fixed_a: bool = False, out: dict |
     chi2 = float(np.sum(w * (y - A @ p) ** 2) / max(np.count_nonzero(w) - A.shape[1], 1))
     var_v = cov[0, 0] * max(chi2, 1.0)
     if out is not None:
-        out.update(A=A, w=w * sig**2, r=(y - A @ p) / sig, scale2=max(chi2, 1.0))
+        out.update(A=A, w=w * sig**2, r=(y - A @ p) / sig, scale2=max(chi2, 1.0), chi2=chi2)
     return s_v, float(np.sqrt(max(var_v, 0.0))), a
 
 
@@ -1219,7 +1316,16 @@ def _cap_vertex(gray, pose: StorePose, s_end: float, a_guess: float, direction: 
     lines = _cap_lines(gray, pose, s_end, a_guess, direction, half, blur, extent)
     if lines is None:
         return None
-    out = _fit_cap(lines, a_guess, fixed_a)
+    info: dict = {}
+    out = _fit_cap(lines, a_guess, fixed_a, out=info)
+    if OGIVES and out is not None:
+        # a pointed cap (an ogive's tip) is overshot by the ellipse's rounded vertex: where the ogive holds
+        # the crossings clearly better, the cap is read as one
+        og_info: dict = {}
+        ogive = replace(lines, kind="ogive")
+        og = _fit_cap(ogive, a_guess, fixed_a, out=og_info)
+        if og is not None and og_info["chi2"] < OGIVE_GAIN * info["chi2"]:
+            return (*og, ogive)
     return None if out is None else (*out, lines)
 
 

@@ -556,13 +556,32 @@ class FilmReader:
 
     # ------------------------------------------------------------------ the film's frames together
     def cap_ratios(self) -> tuple[float, float] | None:
-        """The caps' semi-axes as fractions of the store's apparent length (median over the frames)."""
+        """The caps' semi-axes as fractions of the store's apparent length (median over the frames; over
+        the frames that read each cap as the film does, :meth:`_film_cap_kinds`)."""
         fits = list(self.store_fits.values())
         if len(fits) < MIN_FRAMES_FOR_CAPS:
             return None
-        rt = float(np.median([f.pose.tail_a / f.pose.length for f in fits]))
-        rn = float(np.median([f.pose.nose_a / f.pose.length for f in fits]))
-        return rt, rn
+        out = []
+        for end in ("tail", "nose"):
+            kinds = [getattr(f, f"{end}_lines").kind for f in fits if getattr(f, f"{end}_lines") is not None]
+            kind = max(set(kinds), key=kinds.count) if kinds else "ellipse"
+            same = [f for f in fits if getattr(f, f"{end}_lines") is not None
+                    and getattr(f, f"{end}_lines").kind == kind] or fits
+            out.append(float(np.median([getattr(f.pose, f"{end}_a") / f.pose.length for f in same])))
+        return out[0], out[1]
+
+    def _film_cap_kinds(self) -> None:
+        """Each cap read as the film's frames mostly read it (ellipse or ogive: the store is rigid), in
+        every frame's kept crossings, before the film's cap shape is refitted."""
+        for end in ("tail_lines", "nose_lines"):
+            kinds = [getattr(f, end).kind for f in self.store_fits.values() if getattr(f, end) is not None]
+            if not kinds:
+                continue
+            kind = max(set(kinds), key=kinds.count)
+            for fr, f in self.store_fits.items():
+                lines = getattr(f, end)
+                if lines is not None and lines.kind != kind:
+                    self.store_fits[fr] = store_mod.refit_cap_kind(f, end, kind)
 
     def finish(self, measurements: list[FrameMeasurement]) -> list[FrameMeasurement]:
         """Refit every measured frame's tail and nose with the film's cap shape (the store is rigid),
@@ -591,6 +610,7 @@ class FilmReader:
         ratios = self.cap_ratios()
         if ratios is None:
             return list(measurements)
+        self._film_cap_kinds()
         todo = {m.frame: self.store_fits[m.frame] for m in measurements
                 if m.frame in self.store_fits and not m.reason and np.isfinite(m.tail_u_px)}
         spare = REFIT_ON_SPARE_CORE and frames_mod.DECODE_AHEAD
