@@ -42,6 +42,7 @@ REDUCED_RADIUS_PX = 3.0   # each size is searched on the power-of-two reduction 
 MAX_CANDIDATES = 6      # candidates verified by the precise fit, best first
 CAP_FRACTION = 0.25     # each cap's length as a fraction of the store's in the template (ellipsoid or ogive)
 RATIO_TOLERANCE = 0.3   # the fitted diameter-to-length ratio agrees with film.toml's within this fraction
+ALONG_KEPT = 6          # per reduction, the per-angle edge energies kept (the refinement's +-2 deg about one)
 
 
 @dataclass(frozen=True)
@@ -166,9 +167,13 @@ class _Levels:
         return self.cache[factor]
 
     def along(self, factor: int, phi: float) -> np.ndarray:
+        """The energy along ``phi`` at a reduction, the last ALONG_KEPT of them kept (each is a reduced
+        frame: kept for every angle, a 1600 x 1200 frame's would take 140 MB)."""
         en, mask, _, along = self.get(factor)
         key = round(phi % 180.0, 6)
         if key not in along:
+            if len(along) >= ALONG_KEPT:
+                along.pop(next(iter(along)))
             along[key] = en.along(phi) * mask
         return along[key]
 
@@ -241,8 +246,8 @@ def find_candidates(gray: np.ndarray, colour: np.ndarray | None, *, sizes: list[
     ratio = (sizes[1][0] / sizes[0][0]) ** 2 if len(sizes) > 3 else 1.0
     size_steps = int(np.ceil(np.log(ratio) / np.log(1.04) / 2)) if ratio > 1 else 0
     found = []
-    for L, b in coarse:
-        for phi in phis:
+    for phi in phis:                     # (angle outer: one angle's energies at a time, see _Levels.along)
+        for L, b in coarse:
             got = _match(levels, L, b, phi)
             if got is None:
                 continue
