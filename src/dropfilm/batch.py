@@ -1,7 +1,9 @@
 """``dropfilm batch``: extract every film folder under a root, in parallel, resumably.
 
-A *film folder* is a folder holding a ``film.toml`` (docs/formats.md); the search does
-not descend into film folders, hidden folders or the output folder. Film
+A *film folder* is a folder holding a ``film.toml`` (docs/formats.md); the search follows
+symlinked folders (each real folder once) and does not descend into film folders, hidden folders
+or the output folder. Folders passed over (frames but no film.toml, unreadable, a second link
+into a folder already searched) are listed at the end of the summary, with their count by reason. Film
 ``ROOT/a/b`` is extracted to ``OUT/a/b/trajectory.csv`` (a film at ROOT itself to
 ``OUT/<ROOT's name>/``), and ``OUT/batch.csv`` lists every film with its status:
 
@@ -91,29 +93,66 @@ class FilmResult:
 
 
 # ------------------------------------------------------------------ finding films
-def find_films(root: Path, *, exclude: Sequence[Path] = ()) -> list[Path]:
-    """Film folders (holding film.toml) under ``root``, sorted by path.
+def find_film_folders(root: Path, *, exclude: Sequence[Path] = ()) -> tuple[list[Path], list[tuple[Path, str]]]:
+    """Film folders (holding film.toml) under ``root``, sorted by path, and the folders passed over with
+    why: ``(folder, "no film.toml")`` for one holding frame images but no film.toml, ``(folder,
+    "unreadable (<why>)")`` for one that cannot be listed, ``(folder, "the same folder as <other>")`` for
+    a second way (a symlink) into a folder already searched.
 
+    Symlinked folders are followed (each real folder searched once: a link back up is no loop).
     Hidden folders, folders in ``exclude`` and folders inside a film folder are not searched.
     """
+    from dropfilm.frames import IMAGE_SUFFIXES, frame_number
     root = Path(root)
     excluded = {Path(p).resolve() for p in exclude}
-    films = []
-    for dirpath, dirnames, filenames in os.walk(root):
+    films: list[Path] = []
+    skipped: list[tuple[Path, str]] = []
+    seen: dict[str, Path] = {}
+
+    def unreadable(exc: OSError) -> None:
+        skipped.append((Path(exc.filename or root), f"unreadable ({exc.strerror or type(exc).__name__})"))
+
+    for dirpath, dirnames, filenames in os.walk(root, onerror=unreadable, followlinks=True):
         here = Path(dirpath)
+        real = os.path.realpath(here)
+        if real in seen:                      # (a symlink into a folder searched already, or a loop)
+            skipped.append((here, f"the same folder as {seen[real]}"))
+            dirnames[:] = []
+            continue
+        seen[real] = here
         if "film.toml" in filenames:
             films.append(here)
             dirnames[:] = []
             continue
+        if any(Path(f).suffix.lower() in IMAGE_SUFFIXES and frame_number(f) is not None
+               and not f.startswith(".") for f in filenames):
+            skipped.append((here, "no film.toml"))
         dirnames[:] = sorted(d for d in dirnames
                              if not d.startswith(".") and (here / d).resolve() not in excluded)
-    return sorted(films)
+    return sorted(films), sorted(skipped)
+
+
+def find_films(root: Path, *, exclude: Sequence[Path] = ()) -> list[Path]:
+    """Film folders (holding film.toml) under ``root``, sorted by path (:func:`find_film_folders`)."""
+    return find_film_folders(root, exclude=exclude)[0]
 
 
 def film_name(root: Path, film_dir: Path) -> str:
-    """The film's name: its path relative to ROOT (POSIX separators), or ROOT's own name."""
-    rel = Path(film_dir).resolve().relative_to(Path(root).resolve())
+    """The film's name: its path relative to ROOT (POSIX separators), or ROOT's own name. A film reached
+    through a symlink is named by the link's path under ROOT, not its target's."""
+    try:
+        rel = Path(film_dir).relative_to(Path(root))
+    except ValueError:
+        rel = Path(film_dir).resolve().relative_to(Path(root).resolve())
     return rel.as_posix() if rel.parts else Path(root).resolve().name
+
+
+def skipped_text(skipped: Sequence[tuple[Path, str]]) -> str:
+    """The closing line of a batch that passed over folders: how many, and why (by reason)."""
+    from collections import Counter
+    why = Counter(r.split(" (")[0] if r.startswith("unreadable") else
+                  ("a second way into a folder" if r.startswith("the same folder") else r) for _, r in skipped)
+    return (f"skipped {len(skipped)} folder(s): " + ", ".join(f"{n} {r}" for r, n in sorted(why.items())))
 
 
 def fingerprint(film_dir: Path) -> dict:
@@ -174,6 +213,42 @@ def previous_result(job: FilmJob, out_root: Path) -> FilmResult | None:
     return None
 
 
+# ------------------------------------------------------------------ outputs that must not touch a film
+OUTPUT_RECORDS = ("run.json", "extraction.json", MANIFEST, "batch.csv")   # what marks a dropfilm output folder
+
+
+def foreign_film_folder(folder: Path, own_configs=()) -> str | None:
+    """Why ``folder`` is someone's film folder, which an output must not be written into, else None:
+    it holds frame images (image files with a frame number in the name, at its top level), or a
+    film.toml that is not a copy dropfilm made (an output folder's records beside it, or the same bytes
+    as one of ``own_configs``, the film.toml files of the films being read)."""
+    from dropfilm.frames import IMAGE_SUFFIXES, frame_number
+    folder = Path(folder)
+    try:
+        with os.scandir(folder) as it:
+            names = [e.name for e in it]
+    except OSError:
+        return None                        # (no such folder yet, or unreadable: the write check says so)
+    frames = sorted(n for n in names if not n.startswith(".") and Path(n).suffix.lower() in IMAGE_SUFFIXES
+                    and frame_number(n) is not None)
+    if frames:
+        return f"it holds frame images ({frames[0]}{', ...' if len(frames) > 1 else ''})"
+    if "film.toml" in names and not any(r in names for r in OUTPUT_RECORDS):
+        try:
+            text = (folder / "film.toml").read_bytes()
+        except OSError:
+            text = None
+        own = set()
+        for c in own_configs:
+            try:
+                own.add(Path(c).read_bytes())
+            except OSError:
+                pass
+        if text is None or text not in own:
+            return "it holds a film.toml"
+    return None
+
+
 # ------------------------------------------------------------------ the work (runs in a worker)
 def _resolve(spec: str):
     module, _, attr = spec.partition(":")
@@ -185,15 +260,16 @@ def _one_line(exc: BaseException) -> str:
     return text if isinstance(exc, InputError) else f"{type(exc).__name__}: {text}"
 
 
-def _init_worker() -> None:
-    """One thread per worker process: N workers use N cores, not N x (all cores).
+def _init_worker(parent: int | None = None) -> None:
+    """One thread per worker process: N workers use N cores, not N x (all cores); a local worker dies
+    with its parent process (PID ``parent``: :func:`dropfilm.workers.die_with_parent`).
 
     The films are the parallel work: OpenCV's and BLAS's thread pools and the frame reader's
     decode-ahead thread (:data:`dropfilm.frames.DECODE_AHEAD`) are turned off, so
     that workers do not compete for the cores the other workers run on.
     """
     from dropfilm.workers import init_film_worker
-    init_film_worker()
+    init_film_worker(parent)
 
 
 def extract_one(job: FilmJob, out_root: str) -> FilmResult:
@@ -249,7 +325,7 @@ def _run_local(jobs: list[FilmJob], out_root: Path, workers: int) -> Iterator[Fi
     while pending:
         retry_next: list[FilmJob] = []
         with ProcessPoolExecutor(max_workers=min(workers, len(pending)), mp_context=ctx,
-                                 initializer=_init_worker) as pool:
+                                 initializer=_init_worker, initargs=(os.getpid(),)) as pool:
             futures = {pool.submit(extract_one, job, str(out_root)): job for job in pending}
             for fut in as_completed(futures):
                 job = futures[fut]
@@ -298,22 +374,44 @@ def batch_csv_text(results: Sequence[FilmResult]) -> str:
     return buf.getvalue()
 
 
-def plan_jobs(root: Path, out: Path, extractor: str = DEFAULT_EXTRACTOR) -> list[FilmJob]:
-    """The films under ``root`` as jobs (fingerprints taken now)."""
+def plan_jobs(root: Path, out: Path, extractor: str = DEFAULT_EXTRACTOR,
+              skipped: list | None = None) -> list[FilmJob]:
+    """The films under ``root`` as jobs (fingerprints taken now); ``skipped``, if given, receives the
+    folders passed over and why (:func:`find_film_folders`)."""
     root = Path(root)
     if not root.exists():
-        raise InputError(f"{root}: no such folder")
+        from dropfilm.errors import why_missing
+        raise InputError(f"{root}: {why_missing(root, 'folder')}")
     if not root.is_dir():
         raise InputError(f"{root}: not a folder")
-    films = find_films(root, exclude=[out])
+    films, passed = find_film_folders(root, exclude=[out])
     if not films:
-        raise InputError(f"{root}: no film folders (folders with a film.toml) found")
+        more = ("; " + "; ".join(f"skipped {p}: {r}" for p, r in passed[:3])
+                + (", ..." if len(passed) > 3 else "")) if passed else ""
+        raise InputError(f"{root}: no film folders (folders with a film.toml) found{more}")
     jobs = []
     for film_dir in films:
         name = film_name(root, film_dir)
         jobs.append(FilmJob(name=name, film_dir=str(film_dir.resolve()), out_dir=str((out / name).resolve()),
                             fingerprint=fingerprint(film_dir), extractor=extractor))
+    if skipped is not None:
+        skipped.extend(passed)
     return jobs
+
+
+def check_batch_outputs(jobs: Sequence[FilmJob], out: Path) -> None:
+    """Refuse (:class:`InputError`, one line) an OUT whose film outputs would land in a film folder: OUT
+    or a film's OUT/<film> that is one of the films read, or a folder holding someone's film (frames or
+    its film.toml: :func:`foreign_film_folder`); the worker would clear and write files there."""
+    films = {Path(j.film_dir).resolve(): j.name for j in jobs}
+    for target in [Path(out)] + [Path(j.out_dir) for j in jobs]:
+        t = target.resolve()
+        if t in films:
+            raise InputError(f"-o {out}: {target} is the film folder {films[t]} being read; name an output "
+                             "folder outside the films")
+        why = foreign_film_folder(target)
+        if why is not None:
+            raise InputError(f"-o {out}: {target} is a film folder ({why}); name an output folder of its own")
 
 
 def batch_command(root: Path, out: Path, *, workers: int | None = None, scheduler: str | None = None,
@@ -334,7 +432,11 @@ def batch_command(root: Path, out: Path, *, workers: int | None = None, schedule
     """
     root, out = Path(root), Path(out)
     check_workers(workers)
-    jobs = plan_jobs(root, out, extractor)   # bad input is reported before anything is written
+    from dropfilm.trajectory import check_reachable
+    check_reachable(out)
+    passed: list = []
+    jobs = plan_jobs(root, out, extractor, passed)   # bad input is reported before anything is written
+    check_batch_outputs(jobs, out)
     ensure_writable_dir(out)
     out_root = out.resolve()
     results: list[FilmResult] = []
@@ -355,7 +457,10 @@ def batch_command(root: Path, out: Path, *, workers: int | None = None, schedule
                 log.info("%s: %s %s", res.name, res.status, res.reason)
                 bar.update(label=f"batch {res.name}")
     atomic_write_text(out / "batch.csv", batch_csv_text(results))
-    return summary_text(results, out / "batch.csv"), sum(r.status == "failed" for r in results)
+    text = summary_text(results, out / "batch.csv")
+    if passed:
+        text += "\n" + "\n".join(f"  skipped {folder}: {why}" for folder, why in passed) + "\n" + skipped_text(passed)
+    return text, sum(r.status == "failed" for r in results)
 
 
 def summary_text(results: Sequence[FilmResult], batch_csv: Path) -> str:
@@ -375,6 +480,6 @@ def read_batch_csv(path: Path) -> list[dict]:
         return list(csv.DictReader(fh))
 
 
-__all__ = ["FilmJob", "FilmResult", "find_films", "film_name", "fingerprint", "plan_jobs",
+__all__ = ["FilmJob", "FilmResult", "find_films", "find_film_folders", "film_name", "fingerprint", "plan_jobs",
            "previous_result", "extract_one", "batch_command", "batch_csv_text", "summary_text",
            "read_batch_csv", "sha256_file", "BATCH_COLUMNS", "FRAME_EXTENSIONS"]

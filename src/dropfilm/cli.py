@@ -19,18 +19,55 @@ from dropfilm.errors import InputError
 log = logging.getLogger("dropfilm")
 
 
-def _add_common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("-q", "--quiet", action="store_true", help="no progress bars or info messages")
-    p.add_argument("-v", "--verbose", action="store_true", help="debug messages on stderr")
+def _add_common(p: argparse.ArgumentParser, top: bool = False) -> None:
+    """-q and -v, on the top-level parser and on each subcommand's: accepted before or after the
+    subcommand. A subcommand's default is SUPPRESS, so that its parser does not reset what was given
+    before the subcommand's name."""
+    default = False if top else argparse.SUPPRESS
+    p.add_argument("-q", "--quiet", action="store_true", default=default,
+                   help="no progress bars or info messages")
+    p.add_argument("-v", "--verbose", action="store_true", default=default,
+                   help="debug messages on stderr, and a traceback for an unexpected error")
+
+
+EXIT_STATUSES = """exit status:
+  0    success (extract: also for a film with under 90 % of its frames usable; why is on stderr)
+  1    batch: at least one film failed (see OUT/batch.csv); any command: an unexpected internal
+       error, reported in one line ending "--verbose shows where"
+  2    bad input: one line on stderr, "dropfilm: error: ...", naming the file or key at fault
+       (a missing or malformed film.toml or CSV, an implausible value, an output path that cannot
+       or must not be written); also a command-line usage error
+  130  interrupted (Ctrl-C)
+
+-o FILE (extract, identify, diagnose): "-" or /dev/stdout writes the result to standard output
+(the summary then goes to stderr); a symlink is written through to its target; a device, FIFO or
+socket, and the command's own inputs, are refused."""
 
 
 # ---------------------------------------------------------------- extract (frame reader)
+def _result_out(args):
+    """Where a command's summary goes: stderr when its result (-o - or /dev/stdout) takes stdout."""
+    from dropfilm.trajectory import is_stdout
+    return sys.stderr if is_stdout(args.output) else sys.stdout
+
+
+def _trajectory_inputs(trajectories, config) -> list[Path]:
+    """The files identify and diagnose read (the CSVs, the film.toml beside each or --config)."""
+    paths = [Path(p) for p in trajectories]
+    return paths + ([Path(config)] if config else [p.parent / "film.toml" for p in paths])
+
+
 def _cmd_extract(args) -> int:
     from dropfilm.extract import extract_film
+    from dropfilm.frames import input_files
     from dropfilm.trajectory import check_output_dir, check_output_file
-    check_output_file(Path(args.output))
+    film_inputs = input_files(Path(args.film))
+    check_output_file(Path(args.output), inputs=film_inputs)
     if args.overlays:
         check_output_dir(Path(args.overlays), "--overlays")
+        if Path(args.film).is_dir() and Path(args.overlays).resolve() == Path(args.film).resolve():
+            raise InputError(f"--overlays {args.overlays}: is the film folder {args.film}; the overlays "
+                             "would be mixed into its frames")
     first = args.template == "first-frame"
     hint = _hint(args)
     summary = extract_film(Path(args.film), Path(args.output),
@@ -38,7 +75,7 @@ def _cmd_extract(args) -> int:
                            template=Path(args.template) if args.template and not first else None,
                            progress=not args.quiet, template_from_first_frame=first,
                            store_colour=args.store_colour, hint=hint)
-    print(summary.text())
+    print(summary.text(), file=_result_out(args))
     unfit = summary.unfit_text()
     if unfit:               # (under 90 % usable: why, on stderr, shown even with --quiet)
         sys.stdout.flush()
@@ -53,7 +90,8 @@ def _hint(args):
     from dropfilm.extract import hint_for_film
     film = Path(args.film)
     if not film.is_dir():
-        raise InputError(f"{film}: no such film folder" if not film.exists() else
+        from dropfilm.errors import why_missing
+        raise InputError(f"{film}: {why_missing(film, 'film folder')}" if not film.exists() else
                          f"{film}: not a folder (a film is a folder with film.toml and frame images)")
     return hint_for_film(film, args.hint)
 
@@ -83,15 +121,20 @@ def _cmd_inspect(args) -> int:
 def _cmd_identify(args) -> int:
     from dropfilm.identify import identify_command
     from dropfilm.trajectory import check_output_file
-    check_output_file(Path(args.output))
+    inputs = _trajectory_inputs(args.trajectories, args.config)
+    check_output_file(Path(args.output), inputs=inputs)
     if args.per_frame:
-        check_output_file(Path(args.per_frame), "--per-frame")
+        check_output_file(Path(args.per_frame), "--per-frame", inputs=inputs)
+        from dropfilm.trajectory import is_stdout
+        if is_stdout(args.per_frame) and is_stdout(args.output):
+            raise InputError(f"--per-frame {args.per_frame} and -o {args.output}: both to standard output; "
+                             "name a file for one of them")
     result_text = identify_command([Path(p) for p in args.trajectories],
                                    config=Path(args.config) if args.config else None,
                                    method=args.method, output=Path(args.output),
                                    per_frame=Path(args.per_frame) if args.per_frame else None,
                                    correlated=args.correlated_errors)
-    print(result_text)
+    print(result_text, file=_result_out(args))
     return 0
 
 
@@ -99,11 +142,11 @@ def _cmd_identify(args) -> int:
 def _cmd_diagnose(args) -> int:
     from dropfilm.diagnose import diagnose_command
     from dropfilm.trajectory import check_output_file
-    check_output_file(Path(args.output))
+    check_output_file(Path(args.output), inputs=_trajectory_inputs(args.trajectories, args.config))
     text = diagnose_command([Path(p) for p in args.trajectories],
                             config=Path(args.config) if args.config else None,
                             output=Path(args.output), workers=args.workers)
-    print(text)
+    print(text, file=_result_out(args))
     return 0
 
 
@@ -175,15 +218,19 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="dropfilm",
         description="Store trajectories, lift and pitching moment from drop-test film "
-                    "(measure each frame, reduce, identify, re-simulate, diagnose).")
+                    "(measure each frame, reduce, identify, re-simulate, diagnose).",
+        epilog=EXIT_STATUSES, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--version", action="version", version=f"dropfilm {__version__}")
+    _add_common(parser, top=True)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
 
     p = sub.add_parser("extract", help="measure every frame of a film folder into trajectory.csv",
                        description="Find the roundel, the aircraft axis and the store in every frame of FILM "
                                    "(a folder with film.toml and one image per frame) and write trajectory.csv.")
     p.add_argument("film", metavar="FILM", help="film folder (film.toml + frame images)")
-    p.add_argument("-o", "--output", required=True, metavar="CSV", help="trajectory.csv to write")
+    p.add_argument("-o", "--output", required=True, metavar="CSV",
+                   help="trajectory.csv to write (- or /dev/stdout: to standard output; a symlink is "
+                        "written through to its target)")
     p.add_argument("--overlays", metavar="DIR", help="write QA images (one JPEG a frame) with the detections drawn")
     p.add_argument("--template", metavar="IMAGE", help="roundel template image, or 'first-frame': cut it from the first "
                                                        "frame where the ring model finds the roundel (default: the ring model)")
@@ -218,11 +265,14 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Fit the seed's polynomial models of C_L and C_M to one or several drops "
                                    "(pooled) and re-simulate. film.toml is read from beside each CSV unless "
                                    "--config is given.")
-    p.add_argument("trajectories", nargs="+", metavar="TRAJ.csv")
+    p.add_argument("trajectories", nargs="+", metavar="TRAJ.csv",
+                   help="trajectory.csv of each drop (dropfilm extract's), pooled in one fit; film.toml "
+                        "beside each unless --config")
     p.add_argument("--config", metavar="film.toml", help="one film.toml for all the CSVs")
     p.add_argument("--method", choices=("output-error", "equation-error"), default="output-error",
                    help="output-error (default: integrate Eq. 5, fit positions) or equation-error (the seed's)")
-    p.add_argument("-o", "--output", required=True, metavar="JSON", help="identification.json to write")
+    p.add_argument("-o", "--output", required=True, metavar="JSON",
+                   help="identification.json to write (- or /dev/stdout: to standard output)")
     p.add_argument("--per-frame", metavar="CSV", help="per-frame alpha, alpha-dot, C_L, C_D, C_M (default: beside the JSON)")
     p.add_argument("--correlated-errors", action="store_true",
                    help="weigh each frame's x, z, theta residuals with the reader's error correlations "
@@ -234,10 +284,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("diagnose", help="locate model/film mismatches and test candidate physics",
                        description="Identify, then test each effect of the catalog (drag, interference, "
                                    "ejection, frame-rate, aircraft-motion, apparent-mass) against the residuals.")
-    p.add_argument("trajectories", nargs="+", metavar="TRAJ.csv")
-    p.add_argument("--config", metavar="film.toml")
-    p.add_argument("-o", "--output", required=True, metavar="JSON", help="diagnosis.json to write")
-    p.add_argument("--workers", type=int, default=None,
+    p.add_argument("trajectories", nargs="+", metavar="TRAJ.csv",
+                   help="trajectory.csv of each drop, pooled; film.toml beside each unless --config")
+    p.add_argument("--config", metavar="film.toml", help="one film.toml for all the CSVs")
+    p.add_argument("-o", "--output", required=True, metavar="JSON",
+                   help="diagnosis.json to write (- or /dev/stdout: to standard output)")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
                    help="processes for each round's candidate refits (default: CPU count; the result "
                         "does not depend on it)")
     _add_common(p)
@@ -246,8 +298,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="extract, identify, diagnose and report one or more films",
                        description="The whole job: OUT/trajectory.csv (OUT/<film>/ when several), "
                                    "identification.json, diagnosis.json, report.html and plots.")
-    p.add_argument("films", nargs="+", metavar="FILM")
-    p.add_argument("-o", "--output", required=True, metavar="OUT")
+    p.add_argument("films", nargs="+", metavar="FILM",
+                   help="film folder(s) (film.toml + frame images), all of one store; pooled")
+    p.add_argument("-o", "--output", required=True, metavar="OUT",
+                   help="output folder (made if missing); not a film folder. A re-run into it reuses "
+                        "unchanged extractions and replaces the records only when its own are ready")
     p.add_argument("--no-diagnose", action="store_true", help="skip the diagnosis stage")
     p.add_argument("--method", choices=("output-error", "equation-error"), default="output-error",
                    help="identification method (default output-error; equation-error is the seed's)")
@@ -265,24 +320,32 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Every folder under ROOT holding a film.toml is extracted to "
                                    "OUT/<film>/trajectory.csv; OUT/batch.csv lists each film's status. "
                                    "Films whose inputs are unchanged since their outputs were written are skipped.")
-    p.add_argument("root", metavar="ROOT")
-    p.add_argument("-o", "--output", required=True, metavar="OUT")
-    p.add_argument("--workers", type=int, default=None, help="parallel worker processes (default: CPU count)")
+    p.add_argument("root", metavar="ROOT",
+                   help="folder searched for film folders (each with a film.toml); symlinks are followed")
+    p.add_argument("-o", "--output", required=True, metavar="OUT",
+                   help="output folder: OUT/<film>/trajectory.csv and OUT/batch.csv (made if missing; "
+                        "not a film folder)")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="parallel worker processes (default: CPU count)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="a Dask distributed scheduler address (tcp://host:port)")
     _add_common(p)
     p.set_defaults(func=_cmd_batch)
 
-    p = sub.add_parser("report", help="(re)write report.html and the plots of a run's OUT folder")
-    p.add_argument("output_dir", metavar="OUT")
+    p = sub.add_parser("report", help="(re)write report.html and the plots of a run's OUT folder",
+                       description="Draw the figures (OUT/plots/*.png) and write OUT/report.html again from "
+                                   "the records dropfilm run left in OUT (run.json, trajectory.csv, "
+                                   "identification.json, diagnosis.json, ...).")
+    p.add_argument("output_dir", metavar="OUT", help="the output folder of dropfilm run")
     _add_common(p)
     p.set_defaults(func=_cmd_report)
 
     p = sub.add_parser("synth", help="render a synthetic drop-test film with its truth",
                        description="Render a film folder (film.toml + frames) and its truth (truth.csv, "
                                    "truth.json) from a scenario of synth/scenarios.")
-    p.add_argument("output", nargs="?", metavar="OUT")
-    p.add_argument("--scenario", metavar="NAME")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("output", nargs="?", metavar="OUT", help="film folder to write (film.toml, frames, truth)")
+    p.add_argument("--scenario", metavar="NAME", help="the scenario to render (--list shows them)")
+    p.add_argument("--seed", type=int, default=0, metavar="N",
+                   help="random seed of the noise and (with --randomize) the look (default 0)")
     p.add_argument("--list", action="store_true", help="list the scenarios")
     p.add_argument("--size", metavar="WxH", help="image size in pixels (default the scenario's, 1600x1200)")
     p.add_argument("--frames", type=int, metavar="N", help="number of frames (default the scenario's)")
@@ -318,8 +381,16 @@ def main(argv: list[str] | None = None) -> int:
     level = logging.DEBUG if args.verbose else (logging.ERROR if args.quiet else logging.WARNING)
     logging.basicConfig(level=level, format="dropfilm: %(levelname)s: %(message)s", stream=sys.stderr)
     _quiet_opencv(args.verbose)
+    import warnings
+
+    from dropfilm.workers import warnings_to_debug
     try:
-        return int(args.func(args) or 0)
+        with warnings.catch_warnings():
+            # a library's RuntimeWarning (NumPy's overflow on implausible numbers) is a debug line, not
+            # printed, nor raised where a caller's filter makes warnings errors
+            warnings.filterwarnings("default", category=RuntimeWarning)
+            warnings_to_debug()
+            return int(args.func(args) or 0)
     except InputError as exc:
         msg = " ".join(str(exc).split())
         print(f"dropfilm: error: {msg}", file=sys.stderr)

@@ -81,8 +81,17 @@ class FilmConfig:
         return self.store.length_m / self.flight.airspeed_m_s
 
 
-# key -> (type, rule); rule "pos" = strictly positive, "nonneg" = >= 0, None = no check
-_SCHEMA: dict[str, dict[str, tuple[type, str | None, bool]]] = {
+# The physically plausible ranges (inclusive) of the flight condition and the camera: a value outside is
+# a typo or a unit slip (km/h for m/s, g/cm^3 for kg/m^3), and fed on it would make the identification
+# fail deep inside a linear-algebra routine (a frame rate of 1e308 makes LAPACK print its own complaint).
+FRAME_RATE_RANGE_HZ = (1.0, 100000.0)
+AIRSPEED_RANGE_M_S = (1.0, 1000.0)
+DENSITY_RANGE_KG_M3 = (0.01, 2.0)
+MAX_FRAME_NUMBER = 2**53 - 1      # frames.MAX_FRAME_NUMBER: frame numbers stay exact in float64
+
+# key -> (type, rule, required); rule "pos" = strictly positive (and finite), "nonneg" = >= 0, a tuple
+# (low, high, unit) = within [low, high], None = no check
+_SCHEMA: dict[str, dict[str, tuple[type, Any, bool]]] = {
     "store": {
         "length_m": (float, "pos", True),
         "mass_kg": (float, "pos", True),
@@ -91,12 +100,12 @@ _SCHEMA: dict[str, dict[str, tuple[type, str | None, bool]]] = {
         "reference_area_m2": (float, "pos", True),
     },
     "flight": {
-        "airspeed_m_s": (float, "pos", True),
-        "air_density_kg_m3": (float, "pos", True),
+        "airspeed_m_s": (float, AIRSPEED_RANGE_M_S + ("m/s",), True),
+        "air_density_kg_m3": (float, DENSITY_RANGE_KG_M3 + ("kg/m^3",), True),
     },
     "film": {
-        "frame_rate_hz": (float, "pos", True),
-        "release_frame": (int, None, True),
+        "frame_rate_hz": (float, FRAME_RATE_RANGE_HZ + ("frames/s",), True),
+        "release_frame": (int, (-MAX_FRAME_NUMBER, MAX_FRAME_NUMBER, "(a frame number)"), True),
         "flight_direction": (str, None, False),
         "print_px_per_mm": (float, "pos", False),
         "length_tolerance_mm": (float, "pos", False),
@@ -107,7 +116,16 @@ _SCHEMA: dict[str, dict[str, tuple[type, str | None, bool]]] = {
 _OPTIONAL_SECTIONS = ("hint",)
 
 
-def _check_value(where: str, key: str, value: Any, kind: type, rule: str | None) -> Any:
+def _check_range(where: str, key: str, value, rule) -> None:
+    """A (low, high, unit) rule: ``value`` within [low, high], else :class:`ConfigError` naming the range."""
+    if isinstance(rule, tuple):
+        lo, hi, unit = rule
+        if not lo <= value <= hi:
+            lo_s, hi_s = (f"{v:g}" if isinstance(v, float) else str(v) for v in (lo, hi))
+            raise ConfigError(f"{where} {key}: must be between {lo_s} and {hi_s} {unit}, got {value!r}")
+
+
+def _check_value(where: str, key: str, value: Any, kind: type, rule: Any) -> Any:
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where} {key}: expected a number, got {type(value).__name__} {value!r}")
@@ -116,9 +134,11 @@ def _check_value(where: str, key: str, value: Any, kind: type, rule: str | None)
             raise ConfigError(f"{where} {key}: must be finite, got {value!r}")
         if rule == "pos" and value <= 0:
             raise ConfigError(f"{where} {key}: must be positive, got {value!r}")
+        _check_range(where, key, value, rule)
     elif kind is int:
         if isinstance(value, bool) or not isinstance(value, int):
             raise ConfigError(f"{where} {key}: expected an integer, got {type(value).__name__} {value!r}")
+        _check_range(where, key, value, rule)
     elif kind is list:
         if not isinstance(value, list) or not value:
             raise ConfigError(f"{where} {key}: expected a list of numbers, got {value!r}")
@@ -239,8 +259,10 @@ def load_config(path: str | Path) -> FilmConfig:
         text = path.read_text(encoding="utf-8-sig")
     except FileNotFoundError:
         raise ConfigError(f"{path}: film.toml not found") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read ({exc.__class__.__name__})") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{path}: cannot read (not UTF-8 text)") from None
+    except OSError as exc:               # (a symlink loop, a folder, no permission: the system's reason)
+        raise ConfigError(f"{path}: cannot read ({exc.strerror or exc.__class__.__name__})") from None
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -1014,7 +1014,8 @@ def _pool_for(fit_fn, drops, workers: int | None, n_tasks: int):
         log.debug("diagnose: the fit function or the drops cannot be pickled; candidates run in this process")
         return None
     return ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=init_single_thread, initargs=(worker_state.log_setup(),))
+                               initializer=init_single_thread,
+                               initargs=worker_state.pool_initargs(worker_state.log_setup()))
 
 
 def _cost_order(effect: Effect) -> int:

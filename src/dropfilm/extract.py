@@ -24,12 +24,12 @@ import cv2
 import numpy as np
 
 from dropfilm.config import FilmConfig, Hint, hint_from_option, load_config
-from dropfilm.errors import InputError, message_line
+from dropfilm.errors import InputError, message_line, why_missing
 from dropfilm.frames import MAX_PIXELS, image_size, is_colour, iter_frames, list_frames, read_frame, to_gray
 from dropfilm.locate.track import FilmReader, FrameResult, draw_overlay
 from dropfilm.progress import ProgressBar
 from dropfilm.reduce import reduce
-from dropfilm.trajectory import FrameMeasurement, Trajectory, write_trajectory_csv
+from dropfilm.trajectory import FrameMeasurement, Trajectory, is_stdout, write_trajectory_csv
 
 log = logging.getLogger(__name__)
 
@@ -170,6 +170,34 @@ def iter_measured(files, reader: FilmReader, *, size: tuple[int, int] | None, ma
             yield MeasuredFrame(fr.frame, name, res.measurement, res, fr.image, fr.colour)
 
 
+# A film may start after the release (the camera started late): the release frame is then before the
+# first frame on disk, which is said (a warning), unless the first frame is so long after it that the
+# times (t = (frame - release_frame) / frame_rate_hz) could not be a drop's: then it is refused.
+MAX_LATE_START_S = 60.0
+
+
+def check_release_frame(cfg, files, film_dir, *, warn: bool = True) -> None:
+    """film.toml's release_frame against the film's frame numbers (``files``: :func:`list_frames`'s):
+    :class:`InputError` (one line, naming the key and the frames) after the last frame, or more than
+    :data:`MAX_LATE_START_S` before the first; a warning when before the first frame (a film that
+    starts late)."""
+    if not files:
+        return
+    first, last = files[0].frame, files[-1].frame
+    rf = int(cfg.film.release_frame)
+    where = f"{cfg.path or Path(film_dir) / 'film.toml'}: [film] release_frame"
+    if rf > last:
+        raise InputError(f"{where}: must be within the film's frame numbers {first}-{last}, got {rf} "
+                         "(after its last frame)")
+    late_s = (first - rf) / float(cfg.film.frame_rate_hz)
+    if late_s > MAX_LATE_START_S:
+        raise InputError(f"{where}: must be within the film's frame numbers {first}-{last} (or up to "
+                         f"{MAX_LATE_START_S:g} s before the first), got {rf}")
+    if rf < first and warn:
+        log.warning("%s = %d is before the film's first frame (%d): the film starts %d frame(s) after the "
+                    "release, and its first frame is at t = %.4g s", where, rf, first, first - rf, late_s)
+
+
 def measure_frames(film_dir: str | Path, cfg, *, template: np.ndarray | None = None,
                    overlays: Path | None = None, progress: bool = False, max_pixels: int = MAX_PIXELS,
                    template_from_first_frame: bool = False, info: dict | None = None,
@@ -181,6 +209,7 @@ def measure_frames(film_dir: str | Path, cfg, *, template: np.ndarray | None = N
     ``on_frame``, if given, is called with each :class:`MeasuredFrame` as it is measured (the
     failure summary's watch: :class:`dropfilm.inspect.RejectionWatch`)."""
     files = list_frames(film_dir)
+    check_release_frame(cfg, files, film_dir)
     size = film_frame_size(files)
     reader = FilmReader(cfg, template=template, template_from_first_frame=template_from_first_frame)
     keep = store_colour != "luma"
@@ -278,6 +307,8 @@ def extract_film(film_dir: str | Path, out_csv: str | Path, *, overlays: str | P
     if store_colour not in ("auto", "luma"):
         raise ValueError(f"store_colour must be 'auto' or 'luma', not {store_colour!r}")
     film_dir = Path(film_dir)
+    if not film_dir.exists():        # (not as "film.toml not found": the folder itself is at fault)
+        raise InputError(f"{film_dir}: {why_missing(film_dir, 'film folder')}")
     cfg = film_config(film_dir, hint)
     tmpl = None
     if template is not None:
@@ -299,7 +330,8 @@ def extract_film(film_dir: str | Path, out_csv: str | Path, *, overlays: str | P
     if not fit_for_identification(len(traj), n_usable):
         unfit = unfit_report(film_dir, Path(out_csv), traj, cfg, watch,
                              reader_options=dict(template=tmpl, template_from_first_frame=template_from_first_frame,
-                                                 store_colour=store_colour))
+                                                 store_colour=store_colour),
+                             draw=not is_stdout(out_csv))
     return ExtractSummary(film=film_dir, output=Path(out_csv), n_frames=len(traj),
                           n_usable=n_usable, trajectory=traj, reasons=dict(reasons), unfit=unfit,
                           **info)

@@ -72,6 +72,19 @@ def frame_number(name: str) -> int | None:
     return int(m.group(1)) if m else None
 
 
+def input_files(folder: str | Path) -> list[Path]:
+    """The files of a film folder that a command reads and an output must never replace: its film.toml
+    and every image file in it (a frame or not), without listing or warning as :func:`list_frames` does."""
+    folder = Path(folder)
+    out = [folder / "film.toml"]
+    try:
+        with os.scandir(folder) as it:
+            out += [folder / e.name for e in it if Path(e.name).suffix.lower() in IMAGE_SUFFIXES]
+    except OSError:
+        pass                      # (no folder, no permission: the command's own checks say so)
+    return out
+
+
 def list_frames(folder: str | Path) -> list[FrameFile]:
     """The image files of a film folder in frame-number order.
 
@@ -251,6 +264,28 @@ def _read_tiff_first_page(path: Path, max_pixels: int) -> np.ndarray | None:
     return img
 
 
+def png_problem(data: bytes) -> str | None:
+    """Why a PNG file's bytes would not decode, found before libpng sees them, else None: a chunk cut
+    short, no IEND chunk (a truncated file), or a critical chunk (IHDR, PLTE, IDAT, IEND) whose CRC does
+    not match. libpng reports these by printing to the process's stderr ("libpng error: Read Error")
+    from inside OpenCV, which no Python code can catch; found here they become the frame's reason."""
+    import zlib
+    pos, n = 8, len(data)
+    while pos + 8 <= n:
+        length = int.from_bytes(data[pos:pos + 4], "big")
+        kind = data[pos + 4:pos + 8]
+        end = pos + 12 + length
+        if end > n:
+            return f"truncated PNG (its {kind.decode('latin-1')!r} chunk is cut short at byte {n})"
+        if kind in (b"IHDR", b"PLTE", b"IDAT", b"IEND") \
+                and zlib.crc32(data[pos + 4:end - 4]) != int.from_bytes(data[end - 4:end], "big"):
+            return f"damaged PNG (CRC error in its {kind.decode('latin-1')} chunk at byte {pos})"
+        if kind == b"IEND":
+            return None
+        pos = end
+    return "truncated PNG (no IEND chunk: the file ends early)"
+
+
 def read_frame(path: str | Path, *, max_pixels: int = MAX_PIXELS) -> np.ndarray:
     """Decode one frame file as stored (uint8/uint16/float, grey (H, W) or BGR (H, W, C)).
 
@@ -267,9 +302,12 @@ def read_frame(path: str | Path, *, max_pixels: int = MAX_PIXELS) -> np.ndarray:
     try:
         with open(path, "rb") as fh:
             head = fh.read(32)
-        data = path.read_bytes() if _sniff(head) == "jpeg" else None   # (a JPEG is decoded from these bytes)
+        # (a JPEG or a PNG is checked, then decoded, from these bytes)
+        data = path.read_bytes() if _sniff(head) in ("jpeg", "png") else None
         kind, size, scan = _header(path, data)
-    except (OSError, struct.error) as exc:
+    except OSError as exc:          # (a symlink loop, no permission: the system's reason)
+        raise ValueError(f"cannot read the file ({exc.strerror or exc.__class__.__name__})") from None
+    except struct.error as exc:
         raise ValueError(f"cannot read header ({exc.__class__.__name__})") from None
     if kind is None:
         raise ValueError("not a PNG, JPEG, TIFF or BMP image")
@@ -283,6 +321,11 @@ def read_frame(path: str | Path, *, max_pixels: int = MAX_PIXELS) -> np.ndarray:
         # data after the marker, as cameras and phones append, is allowed)
         if data.find(b"\xff\xd9", scan) < 0:
             raise ValueError("truncated JPEG (no end-of-image marker after the image data)")
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    elif kind == "png" and data is not None:
+        why = png_problem(data)
+        if why is not None:
+            raise ValueError(why)
         img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     else:
         img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)

@@ -20,8 +20,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
-import tempfile
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,7 +32,7 @@ from dropfilm.extract import MeasuredFrame, film_config, film_frame_size, hint_f
 from dropfilm.frames import MAX_PIXELS, full_scale, list_frames
 from dropfilm.locate.track import FilmReader
 from dropfilm.progress import ProgressBar
-from dropfilm.trajectory import atomic_write_text, check_output_dir
+from dropfilm.trajectory import atomic_write_bytes, atomic_write_text, check_output_dir
 
 log = logging.getLogger(__name__)
 
@@ -492,19 +490,11 @@ def inspection_text(mf: MeasuredFrame, cfg=None, *, film: str = "", n_before: in
 
 
 def write_png(path: Path, img: np.ndarray) -> None:
-    """Write a PNG atomically (a temporary file, then a rename)."""
+    """Write a PNG atomically (a temporary file, then a rename: :func:`dropfilm.trajectory.atomic_write_bytes`)."""
     ok, buf = cv2.imencode(".png", img)
     if not ok:
         raise OSError(f"{path}: cannot encode the image")
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(buf.tobytes())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    atomic_write_bytes(path, buf.tobytes())
 
 
 # ------------------------------------------------------------------ the command
@@ -580,7 +570,7 @@ class UnfitReport:
 
 
 def unfit_report(film_dir: Path, out_csv: Path, traj, cfg, watch: RejectionWatch, *,
-                 reader_options: dict | None = None) -> UnfitReport:
+                 reader_options: dict | None = None, draw: bool = True) -> UnfitReport:
     """The failure summary of a film under USABLE_PERCENT usable, with ``inspect.png`` and ``inspect.txt``
     (the summary, then the frame's inspection text) written beside ``out_csv`` for its first frame not
     usable that was decoded. That frame is ``watch.first`` when the reader turned it down; a frame the
@@ -600,6 +590,9 @@ def unfit_report(film_dir: Path, out_csv: Path, traj, cfg, watch: RejectionWatch
         return UnfitReport(**common, note="no frame to draw: the frames not usable could not be decoded")
     frame, file, reason = int(traj.frame[target]), str(traj.file[target]), str(traj.reason[target])
     where = dict(frame=frame, file=file, reason=reason)
+    if not draw:        # (the CSV went to standard output: no folder to draw into)
+        return UnfitReport(**common, **where, note="not drawn: the CSV went to standard output "
+                                                   "(dropfilm inspect draws a frame)")
     mf, n_before = None, 0
     if watch.first is not None and watch.first.frame == frame:
         mf = watch.first

@@ -31,13 +31,15 @@ import json
 import logging
 import math
 import os
+import shutil
+import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
 from dropfilm import __version__
 from dropfilm.config import load_config
-from dropfilm.errors import InputError, check_distinct
+from dropfilm.errors import InputError, check_distinct, why_missing
 from dropfilm.trajectory import atomic_write_text, check_output_dir
 from dropfilm.workers import check_workers
 
@@ -76,12 +78,15 @@ def check_film(film: Path) -> None:
     from dropfilm.frames import list_frames
     film = Path(film)
     if not film.exists():
-        raise InputError(f"{film}: no such film folder")
+        raise InputError(f"{film}: {why_missing(film, 'film folder')}")
     if not film.is_dir():
         raise InputError(f"{film}: not a folder (a film is a folder with film.toml and frame images)")
-    load_config(film / "film.toml")
-    if not list_frames(film):
+    cfg = load_config(film / "film.toml")
+    files = list_frames(film)
+    if not files:
         raise InputError(f"{film}: no frame images (png, jpg, tif, bmp) in the folder")
+    from dropfilm.extract import check_release_frame
+    check_release_frame(cfg, files, film, warn=False)       # (the extraction warns of a late start)
 
 
 def check_output(out: Path) -> bool:
@@ -90,6 +95,31 @@ def check_output(out: Path) -> bool:
     created = not out.exists()
     check_output_dir(out)
     return created
+
+
+def check_run_output(out: Path, films: Sequence[Path]) -> None:
+    """Refuse (:class:`InputError`, one line), before OUT is made, an OUT that would mix the outputs into
+    a film folder: OUT (or OUT/<film>, with several films) that is one of the films being read, or that
+    holds another film (frames, or a film.toml dropfilm did not copy there:
+    :func:`dropfilm.batch.foreign_film_folder`). The outputs include a film.toml copy, which would
+    replace the film's own."""
+    from dropfilm.batch import foreign_film_folder
+    from dropfilm.trajectory import check_reachable
+    out = Path(out)
+    check_reachable(out)
+    sources = {Path(f).resolve(): f for f in films}
+    targets = [out] if len(films) == 1 else [out] + [out / n for n in film_names(films)]
+    configs = [Path(f) / "film.toml" for f in films]
+    for target in targets:
+        t = target.resolve()
+        for src, film in sources.items():
+            if t == src:
+                raise InputError(f"-o {out}: {target} is the film folder {film} being read; its film.toml "
+                                 "and frames would be mixed with the outputs")
+        why = foreign_film_folder(target, configs)
+        if why is not None:
+            raise InputError(f"-o {out}: {target} is another film folder ({why}); name an output folder "
+                             "of its own")
 
 
 def film_names(films: Sequence[Path]) -> list[str]:
@@ -129,11 +159,57 @@ RUN_RECORDS = ("run.json", "identification.json", "per_frame.csv", "resim.csv", 
                "diagnosis_residuals.csv", "report.html")
 
 
-def remove_stale_records(out: Path) -> None:
-    """Delete a previous run's records in OUT, so that a run that stops half-way (or skips
-    the diagnosis) never leaves an older result looking like this run's."""
-    for name in RUN_RECORDS:
-        (Path(out) / name).unlink(missing_ok=True)
+STAGE_PREFIX = ".dropfilm-run-"     # OUT/.dropfilm-run-<pid>-<random>: a run's records until they are ready
+
+
+def make_stage(out: Path) -> Path:
+    """A new folder inside OUT for this run's records (same file system: they are moved by rename)."""
+    return Path(tempfile.mkdtemp(prefix=f"{STAGE_PREFIX}{os.getpid()}-", dir=out))
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:      # (another user's process)
+        return True
+    return True
+
+
+def remove_stale_stages(out: Path) -> None:
+    """Remove the record folders of runs into OUT that were killed (their process is gone)."""
+    for d in Path(out).glob(f"{STAGE_PREFIX}*"):
+        try:
+            pid = int(d.name[len(STAGE_PREFIX):].split("-")[0])
+        except ValueError:
+            continue
+        if d.is_dir() and not _pid_alive(pid):
+            shutil.rmtree(d, ignore_errors=True)
+
+
+def publish_records(stage: Path, out: Path) -> None:
+    """Move this run's records from ``stage`` into OUT, each by a rename that replaces the previous
+    run's; then remove the previous run's records this run did not make (diagnosis.json after a
+    --no-diagnose run) and its figures no longer drawn. report.html goes last: it is what a person
+    opens, and it says what the records say."""
+    stage, out = Path(stage), Path(out)
+    names = [n for n in RUN_RECORDS if n != "report.html"] + ["report.html"]
+    new_plots = stage / "plots"
+    made = sorted(p.name for p in new_plots.glob("*.png")) if new_plots.is_dir() else []
+    if made:
+        (out / "plots").mkdir(exist_ok=True)
+    for name in made:
+        os.replace(new_plots / name, out / "plots" / name)
+    if (out / "plots").is_dir():
+        for old in (out / "plots").glob("*.png"):
+            if old.name not in made:        # a figure of an earlier run whose record is gone
+                old.unlink(missing_ok=True)
+    for name in names:
+        if (stage / name).is_file():
+            os.replace(stage / name, out / name)
+        else:
+            (out / name).unlink(missing_ok=True)
 
 
 def have_module(name: str) -> bool:
@@ -272,9 +348,9 @@ def extract_stage(films: Sequence[Path], out: Path, *, progress: bool, reuse: bo
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from dropfilm.progress import ProgressBar
-    from dropfilm.workers import init_single_thread, log_setup
+    from dropfilm.workers import init_single_thread, log_setup, pool_initargs
     with ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=init_single_thread, initargs=(log_setup(),)) as ex, \
+                             initializer=init_single_thread, initargs=pool_initargs(log_setup())) as ex, \
             ProgressBar(total=len(todo), label=f"extract ({n} workers)", enabled=progress) as bar:
         jobs = {ex.submit(_extract_one, fo.source, str(out / fo.trajectory), str(out / fo.overlays)): (i, fo, inputs)
                 for i, fo, inputs in todo}
@@ -288,15 +364,18 @@ def extract_stage(films: Sequence[Path], out: Path, *, progress: bool, reuse: bo
     return outputs
 
 
-def identify_stage(out: Path, films: Sequence[FilmOutput], method: str = "output-error"):
+def identify_stage(out: Path, films: Sequence[FilmOutput], method: str = "output-error",
+                   records: Path | None = None):
     """Pooled fit of the films' trajectories (``method`` of :data:`dropfilm.identify.METHODS`);
-    writes identification.json, per_frame.csv and resim.csv. Returns (drops, Identification)."""
+    writes identification.json, per_frame.csv and resim.csv (into ``records``, else OUT). Returns
+    (drops, Identification)."""
     from dropfilm.identify import identify, load_drops
     drops = load_drops([out / f.trajectory for f in films], names=[f.name for f in films])   # (one film: not OUT's name)
     ident = identify(drops, method=method)
-    atomic_write_text(out / "identification.json", ident.to_json())
-    atomic_write_text(out / "per_frame.csv", ident.per_frame_csv())
-    atomic_write_text(out / "resim.csv", resim_csv_text(ident))
+    dest = Path(records) if records is not None else out
+    atomic_write_text(dest / "identification.json", ident.to_json())
+    atomic_write_text(dest / "per_frame.csv", ident.per_frame_csv())
+    atomic_write_text(dest / "resim.csv", resim_csv_text(ident))
     return drops, ident
 
 
@@ -319,13 +398,15 @@ def diagnosis_residuals_csv_text(diag, drops) -> str:
     return buf.getvalue()
 
 
-def diagnose_stage(out: Path, drops, baseline=None, workers: int | None = None):
-    """The diagnosis (:func:`dropfilm.diagnose.diagnose`): diagnosis.json and its residuals."""
+def diagnose_stage(out: Path, drops, baseline=None, workers: int | None = None, records: Path | None = None):
+    """The diagnosis (:func:`dropfilm.diagnose.diagnose`): diagnosis.json and its residuals (into
+    ``records``, else OUT)."""
     from dropfilm.diagnose import diagnose
     diag = diagnose(drops, baseline=baseline, workers=workers)
-    atomic_write_text(out / "diagnosis.json", diag.to_json())
+    dest = Path(records) if records is not None else out
+    atomic_write_text(dest / "diagnosis.json", diag.to_json())
     if diag.baseline_fit is not None and diag.final_fit is not None:
-        atomic_write_text(out / "diagnosis_residuals.csv", diagnosis_residuals_csv_text(diag, drops))
+        atomic_write_text(dest / "diagnosis_residuals.csv", diagnosis_residuals_csv_text(diag, drops))
     return diag
 
 
@@ -356,35 +437,44 @@ def run_command(films: Sequence[Path], out: Path, progress: bool = True, diagnos
         check_film(film)
     check_distinct(films, "film", "run: ")
     out = Path(out)
+    check_run_output(out, films)
     check_output(out)
     if len(films) > 1:
         for name in film_names(films):
             if (out / name).exists() and not (out / name).is_dir():
                 raise InputError(f"{out / name}: is a file, where the film's output folder goes")
-    remove_stale_records(out)
-    outputs = extract_stage(films, out, progress=progress, reuse=reuse, workers=workers)
-    try:
-        drops, ident = identify_stage(out, outputs, method=method)
-    except InputError as exc:
-        unfit = unfit_films(outputs)
-        if not unfit:
-            raise
-        # too few usable frames to identify: the report still shows what was extracted and why the
-        # film(s) failed (the failure summary and drawing), and the error line says where it is
-        _write_run_json(out, outputs, {"diagnosis": False})
-        from dropfilm.report import write_report
-        write_report(out)
-        raise InputError(f"{exc}; unfit for identification: " + ", ".join(
-            f"{f.name} ({f.frames_used} of {f.frames} frames usable)" for f in unfit)
-            + f"; why, and the first frame not usable drawn, in {out / 'report.html'}") from None
-    diag = None
-    if diagnose and have_module("diagnose"):
-        diag = diagnose_stage(out, drops, baseline=ident, workers=workers)
-    elif diagnose:
-        log.warning("the diagnosis stage (dropfilm.diagnose) is not installed: skipped")
-    _write_run_json(out, outputs, {"diagnosis": diag is not None})
     from dropfilm.report import write_report
-    write_report(out)
+    remove_stale_stages(out)
+    outputs = extract_stage(films, out, progress=progress, reuse=reuse, workers=workers)
+    # The run's records are written into a folder of their own inside OUT and moved into OUT only when
+    # they are all there (publish_records): a run stopped before then leaves the previous run's records
+    # as they were, and never a mixture of the two.
+    stage = make_stage(out)
+    try:
+        try:
+            drops, ident = identify_stage(out, outputs, method=method, records=stage)
+        except InputError as exc:
+            unfit = unfit_films(outputs)
+            if not unfit:
+                raise
+            # too few usable frames to identify: the report still shows what was extracted and why the
+            # film(s) failed (the failure summary and drawing), and the error line says where it is
+            _write_run_json(stage, outputs, {"diagnosis": False})
+            write_report(out, records=stage)
+            publish_records(stage, out)
+            raise InputError(f"{exc}; unfit for identification: " + ", ".join(
+                f"{f.name} ({f.frames_used} of {f.frames} frames usable)" for f in unfit)
+                + f"; why, and the first frame not usable drawn, in {out / 'report.html'}") from None
+        diag = None
+        if diagnose and have_module("diagnose"):
+            diag = diagnose_stage(out, drops, baseline=ident, workers=workers, records=stage)
+        elif diagnose:
+            log.warning("the diagnosis stage (dropfilm.diagnose) is not installed: skipped")
+        _write_run_json(stage, outputs, {"diagnosis": diag is not None})
+        write_report(out, records=stage)
+        publish_records(stage, out)
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
     return summary_text(out, outputs, ident.to_dict(),
                         json.loads(diag.to_json()) if diag is not None else None)
 

@@ -64,6 +64,7 @@ class RunRecords:
     resim: dict = field(default_factory=dict)        # film -> column -> array
     diagnosis: dict | None = None
     diag_residuals: dict = field(default_factory=dict)
+    records: Path | None = None     # where run.json, the JSONs, plots/ and report.html are (None: out)
 
 
 # ------------------------------------------------------------------ reading OUT
@@ -134,12 +135,15 @@ def _unfit_records(folder: Path, traj: Trajectory) -> tuple[str, Path | None]:
     return text, png if png.is_file() else None
 
 
-def read_run(out: Path) -> RunRecords:
-    """Read a run's OUT folder; :class:`InputError` when it holds no run."""
+def read_run(out: Path, records: Path | None = None) -> RunRecords:
+    """Read a run's OUT folder; :class:`InputError` when it holds no run. ``records``: the folder holding
+    the run's records (run.json, identification.json, ...) when not OUT itself (a run's records before
+    they are moved into OUT: :func:`dropfilm.pipeline.run_command`); the trajectories are OUT's."""
     out = Path(out)
     if not out.is_dir():
         raise InputError(f"{out}: no such output folder")
-    entries = _film_entries(out)
+    rec = Path(records) if records is not None else out
+    entries = _film_entries(rec)
     if not entries:
         raise InputError(f"{out}: no trajectory.csv or run.json here (not the output of dropfilm run)")
     films = []
@@ -152,10 +156,10 @@ def read_run(out: Path) -> RunRecords:
             if ov_dir.is_dir() else ()
         films.append(FilmRecords(e["name"], e.get("source", ""), traj, cfg, overlays,
                                  *_unfit_records((out / e["trajectory"]).parent, traj)))
-    return RunRecords(out=out, films=tuple(films), identification=_read_json(out / "identification.json"),
-                      per_frame=_read_table(out / "per_frame.csv"), resim=_read_table(out / "resim.csv"),
-                      diagnosis=_read_json(out / "diagnosis.json"),
-                      diag_residuals=_read_table(out / "diagnosis_residuals.csv"))
+    return RunRecords(out=out, films=tuple(films), identification=_read_json(rec / "identification.json"),
+                      per_frame=_read_table(rec / "per_frame.csv"), resim=_read_table(rec / "resim.csv"),
+                      diagnosis=_read_json(rec / "diagnosis.json"),
+                      diag_residuals=_read_table(rec / "diagnosis_residuals.csv"), records=records)
 
 
 # ------------------------------------------------------------------ figures
@@ -169,7 +173,7 @@ def _model(ident: dict) -> PolynomialAero | None:
 def make_figures(run: RunRecords) -> list[tuple[str, str, Path]]:
     """Draw every figure the records allow into OUT/plots; returns (key, caption, path) each."""
     from dropfilm import plots
-    pdir = run.out / "plots"
+    pdir = (run.records or run.out) / "plots"
     made: list[tuple[str, str, Path]] = []
 
     def save(key, caption, fig):
@@ -409,11 +413,13 @@ def render_html(run: RunRecords, figures: list[tuple[str, str, Path]]) -> str:
             f"<script>{_SCRIPT}</script></head>\n<body>\n" + "\n".join(body) + "\n</body></html>\n")
 
 
-def write_report(out: Path) -> tuple[Path, list]:
-    """(Re)write OUT/plots/*.png and OUT/report.html from OUT's records; returns (html path, figures)."""
-    run = read_run(Path(out))
+def write_report(out: Path, records: Path | None = None) -> tuple[Path, list]:
+    """(Re)write OUT/plots/*.png and OUT/report.html from OUT's records; returns (html path, figures).
+    ``records``: the folder holding the records, and where the figures and report.html go, when not OUT
+    (:func:`read_run`)."""
+    run = read_run(Path(out), records)
     figures = make_figures(run)
-    path = Path(out) / "report.html"
+    path = (Path(records) if records is not None else Path(out)) / "report.html"
     atomic_write_text(path, render_html(run, figures))
     return path, figures
 

@@ -23,6 +23,8 @@ import csv
 import io
 import math
 import os
+import stat
+import sys
 import tempfile
 from dataclasses import dataclass, fields
 from pathlib import Path
@@ -186,16 +188,92 @@ def _fmt(v) -> str:
     return repr(v)
 
 
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write ``text`` to ``path`` atomically: a temporary file, then a rename."""
+STDOUT_NAMES = ("-", "/dev/stdout")
+
+
+def is_stdout(path) -> bool:
+    """``-o -`` or ``-o /dev/stdout``: the result goes to standard output (written, never renamed over)."""
+    return path is not None and str(path) in STDOUT_NAMES
+
+
+def current_umask() -> int:
+    """This process's umask, read without changing it where Linux says it (/proc/self/status: other
+    threads may be creating files), else by setting and restoring it."""
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _kind_of(mode: int) -> str:
+    """A file type's name for a message (a device, a FIFO, a socket)."""
+    if stat.S_ISCHR(mode):
+        return "a character device"
+    if stat.S_ISBLK(mode):
+        return "a block device"
+    if stat.S_ISFIFO(mode):
+        return "a FIFO (named pipe)"
+    if stat.S_ISSOCK(mode):
+        return "a socket"
+    return "not a regular file"
+
+
+def _write_stdout(data: bytes) -> None:
+    """A result on standard output, as bytes (the CSV's own line ends, no newline translation)."""
+    sys.stdout.flush()
+    out = getattr(sys.stdout, "buffer", None)
+    if out is None:                         # (a text-only stream, as a test's capture may be)
+        sys.stdout.write(data.decode("utf-8"))
+        sys.stdout.flush()
+        return
+    out.write(data)
+    out.flush()
+
+
+def atomic_write_bytes(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically: a temporary file beside the target, then a rename.
+
+    A symlink is written through to its target (as ``cp`` does: the link stays, its target gets the
+    data); an existing target keeps its mode, a new file gets the umask's (as ``open()`` gives it).
+    ``-`` or ``/dev/stdout`` writes to standard output. Anything else that exists and is not a regular
+    file (a device, a FIFO, a socket) is refused with :class:`InputError`: a rename would replace it.
+    A write that fails (a full disk) raises OSError naming ``path``.
+    """
+    if is_stdout(path):
+        _write_stdout(data)
+        return
     path = Path(path)
+    if path.is_symlink():
+        path = Path(os.path.realpath(path))        # (the link's final target; made if it is dangling)
+    try:
+        st = os.stat(path)
+    except (FileNotFoundError, NotADirectoryError):     # (not there yet, or under a file: said below)
+        st = None
+    except OSError as exc:
+        raise InputError(f"{path}: cannot write ({exc.strerror or type(exc).__name__})") from None
+    if st is not None and not stat.S_ISREG(st.st_mode):
+        if stat.S_ISDIR(st.st_mode):
+            raise InputError(f"{path}: is a folder, not a file to write")
+        raise InputError(f"{path}: is {_kind_of(st.st_mode)}, not a regular file; not replaced")
+    mode = stat.S_IMODE(st.st_mode) if st is not None else 0o666 & ~current_umask()
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".part", dir=path.parent)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
+        with os.fdopen(fd, "wb") as fh:
+            try:
+                fh.write(data)
+                fh.flush()
+                os.fchmod(fh.fileno(), mode)        # (mkstemp makes it 0600)
+                os.fsync(fh.fileno())
+            except OSError as exc:
+                # (a full disk: the message names the file being written, not the temporary one)
+                raise OSError(exc.errno, exc.strerror, str(path)) from None
         os.replace(tmp, path)
     except BaseException:
         try:
@@ -205,7 +283,12 @@ def atomic_write_text(path: str | Path, text: str) -> None:
         raise
 
 
-def ensure_writable_dir(out: str | Path) -> None:
+def atomic_write_text(path: str | Path, text: str) -> None:
+    """Write ``text`` (UTF-8, its line ends as they are) to ``path`` atomically: :func:`atomic_write_bytes`."""
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def ensure_writable_dir(out: str | Path, option: str | None = None) -> None:
     """Create folder ``out`` if needed and prove it writable, or raise InputError (one line)."""
     out = Path(out)
     try:
@@ -214,7 +297,10 @@ def ensure_writable_dir(out: str | Path) -> None:
         probe.write_bytes(b"")
         probe.unlink()
     except OSError as exc:
-        raise InputError(f"{out}: output folder is not writable ({exc.strerror or type(exc).__name__})") from None
+        why = exc.strerror or type(exc).__name__
+        if option:
+            raise InputError(f"{option}: its folder {out} is not writable ({why})") from None
+        raise InputError(f"{out}: output folder is not writable ({why})") from None
 
 
 def _file_in_the_way(path: Path) -> Path | None:
@@ -225,22 +311,66 @@ def _file_in_the_way(path: Path) -> Path | None:
     return None
 
 
-def check_output_file(path: str | Path, option: str = "-o") -> None:
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return os.path.realpath(a) == os.path.realpath(b)
+
+
+def check_output_file(path: str | Path, option: str = "-o", inputs=()) -> None:
     """Refuse, before any work, an output file that cannot be written (one line): a path that is a folder,
-    or one under a file; its folder is made (as the writer would make it) and proved writable."""
+    a device, a FIFO or a socket, one under a file, or one that is (or links to) one of ``inputs`` (the
+    files the command reads: a film's frames and film.toml, the CSVs); its folder is made (as the writer
+    would make it) and proved writable. ``-`` and ``/dev/stdout`` (standard output) pass."""
+    if is_stdout(path):
+        return
     path = Path(path)
-    if path.is_dir():
+    try:
+        st = os.stat(path)                          # (through a symlink: its target is what is written)
+    except (FileNotFoundError, NotADirectoryError):     # (not there yet, or under a file: said below)
+        st = None
+    except OSError as exc:                          # a symlink loop, a component that is not a folder
+        raise InputError(f"{option} {path}: cannot be written ({exc.strerror or type(exc).__name__})") from None
+    if st is not None and stat.S_ISDIR(st.st_mode):
         raise InputError(f"{option} {path}: is a folder; {option} names the file to write")
-    anc = _file_in_the_way(path)
+    if st is not None and not stat.S_ISREG(st.st_mode):
+        raise InputError(f"{option} {path}: is {_kind_of(st.st_mode)}, not a regular file "
+                         f"(use {option} - for standard output)")
+    for inp in inputs:
+        if _same_file(path, Path(inp)):
+            raise InputError(f"{option} {path}: is {inp}, an input of this command; it would be overwritten")
+    target = Path(os.path.realpath(path))
+    anc = _file_in_the_way(target)
     if anc is not None:
         raise InputError(f"{option} {path}: {anc} is a file, not a folder")
-    ensure_writable_dir(path.parent)
+    ensure_writable_dir(target.parent, f"{option} {path}")
+
+
+def check_reachable(path: str | Path, option: str = "-o") -> None:
+    """Refuse (one line) an output path the system cannot reach: a symlink loop, a component without
+    permission. A path not there yet passes (it is made later)."""
+    try:
+        os.stat(path)
+    except (FileNotFoundError, NotADirectoryError):
+        pass
+    except OSError as exc:
+        from dropfilm.errors import why_missing
+        raise InputError(f"{option} {path}: {why_missing(path, 'folder')}") from None
 
 
 def check_output_dir(path: str | Path, option: str = "-o") -> None:
     """Refuse, before any work, an output folder that cannot be made or written (one line)."""
+    if is_stdout(path):
+        raise InputError(f"{option} {path}: this command writes a folder of files; name the folder")
     path = Path(path)
-    if path.exists() and not path.is_dir():
+    try:
+        st = os.stat(path)
+    except (FileNotFoundError, NotADirectoryError):     # (not there yet, or under a file: said below)
+        st = None
+    except OSError as exc:
+        raise InputError(f"{option} {path}: cannot be used ({exc.strerror or type(exc).__name__})") from None
+    if st is not None and not stat.S_ISDIR(st.st_mode):
         raise InputError(f"{option} {path}: is a file, not a folder")
     anc = _file_in_the_way(path)
     if anc is not None:
@@ -273,6 +403,14 @@ def _parse_float(text: str, where: str) -> float:
         raise InputError(f"{where}: not a number: {text[:40]!r}") from None
 
 
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def parse_trajectory_csv(text: str, name: str = "trajectory.csv") -> Trajectory:
     """Parse trajectory.csv text; any malformation raises :class:`InputError` (one line)."""
     try:
@@ -284,6 +422,12 @@ def parse_trajectory_csv(text: str, name: str = "trajectory.csv") -> Trajectory:
     header = [h.strip() for h in rows[0]]
     if header and header[0].startswith("\ufeff"):
         header[0] = header[0][1:]
+    numeric = [c for c in header if c and _is_number(c)]
+    if numeric and not any(c in header for c in REQUIRED_COLUMNS):
+        # (a CSV saved without its header: its first data row read as column names)
+        raise InputError(f"{name}: the first line is not a header (it holds numbers: "
+                         f"{', '.join(numeric[:3])}{', ...' if len(numeric) > 3 else ''}); expected the "
+                         f"column names {', '.join(REQUIRED_COLUMNS)}")
     twice = sorted({c for c in header if c and header.count(c) > 1})
     if twice:
         raise InputError(f"{name}: column(s) {', '.join(twice)} appear more than once in the header")
@@ -337,7 +481,10 @@ def read_trajectory_csv(path: str | Path) -> Trajectory:
     try:
         text = path.read_text(encoding="utf-8-sig")     # (a spreadsheet's "CSV UTF-8" starts with a BOM)
     except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: cannot read ({exc.__class__.__name__})") from None
+        from dropfilm.errors import why_missing
+        raise InputError(f"{path}: {why_missing(path)}") from None
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: cannot read (not UTF-8 text)") from None
+    except OSError as exc:               # (a symlink loop, a folder, no permission: the system's reason)
+        raise InputError(f"{path}: cannot read ({exc.strerror or exc.__class__.__name__})") from None
     return parse_trajectory_csv(text, str(path))

@@ -40,15 +40,61 @@ def log_setup() -> tuple | None:
     return None
 
 
-def init_single_thread(log: tuple | None = None) -> None:
-    """A pool initializer: BLAS and OpenCV on one thread in this (worker) process.
+def _warning_to_debug(message, category, filename, lineno, file=None, line=None) -> None:
+    logging.getLogger("dropfilm").debug("%s:%d: %s: %s", filename, lineno, category.__name__, message)
+
+
+def warnings_to_debug() -> None:
+    """Python warnings (NumPy's "overflow encountered", "All-NaN slice") as debug messages, shown with
+    --verbose only: what a command says about its input is its own one line, not a library's. Numerical
+    trouble that matters ends in a failed fit, which is reported."""
+    import warnings
+    warnings.showwarning = _warning_to_debug
+
+
+PR_SET_PDEATHSIG = 1    # prctl(2) option: the signal this process gets when its parent exits
+
+
+def die_with_parent(parent: int | None) -> None:
+    """Linux: have the kernel SIGKILL this worker when its parent process dies (``prctl(PR_SET_PDEATHSIG)``),
+    so that a killed ``dropfilm`` (``kill -9``, an OOM kill) leaves no worker running under PID 1. A
+    parent that died before this call is seen here (the worker's parent is then no longer ``parent``),
+    and the worker leaves at once. The multiprocessing resource tracker then exits by itself: it reads
+    its pipe until the last process holding it, parent or worker, is gone. Elsewhere (no prctl)
+    nothing is done, and so where ``parent`` is None (a process dropfilm did not start, such as a Dask
+    worker, whose own parent manages its life). The signal follows the thread that started the
+    worker: the pools are made and fed from the main thread, which lives as long as the process."""
+    if parent is None or not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, int(signal.SIGKILL), 0, 0, 0)
+    except (OSError, AttributeError):       # pragma: no cover - a libc without prctl
+        return
+    if os.getppid() != parent:
+        os._exit(1)
+
+
+def pool_initargs(log: tuple | None = None) -> tuple:
+    """The arguments of :func:`init_single_thread` for a pool made by this process: its logging and its
+    PID (for :func:`die_with_parent`)."""
+    return (log, os.getpid())
+
+
+def init_single_thread(log: tuple | None = None, parent: int | None = None) -> None:
+    """A pool initializer: BLAS and OpenCV on one thread in this (worker) process, which dies with its
+    parent (PID ``parent``: :func:`die_with_parent`).
 
     The environment variables hold for the libraries not loaded yet; threadpoolctl limits
     those already loaded (it sees only those), so the BLAS users are imported first. ``log``:
     the parent's :func:`log_setup`, repeated here (a ``spawn`` worker starts unconfigured).
     """
     global _LIMITS, IN_WORKER
+    die_with_parent(parent)
     IN_WORKER = True
+    warnings_to_debug()
     if log is not None:
         logging.basicConfig(level=log[0], format=log[1], stream=sys.stderr)
     for name in THREAD_VARIABLES:
@@ -70,12 +116,14 @@ def thread_counts() -> dict:
     return {os.path.basename(i["filepath"]): int(i["num_threads"]) for i in threadpool_info()}
 
 
-def init_film_worker() -> None:
-    """A pool initializer for workers that each measure whole films: one thread in all.
+def init_film_worker(parent: int | None = None) -> None:
+    """A pool initializer for workers that each measure whole films: one thread in all, dying with
+    their parent (PID ``parent``: :func:`die_with_parent`).
 
     The films are the parallel work, so the frame reader's decode-ahead threads
     (:data:`dropfilm.frames.DECODE_AHEAD`) are off as well (the frames are the same).
     """
+    die_with_parent(parent)
     from dropfilm import frames
     frames.DECODE_AHEAD = False
     init_single_thread()
@@ -125,9 +173,11 @@ def fork_map(fn, items, *, enabled: bool = True) -> list:
     with warnings.catch_warnings():
         # Python >= 3.12 warns of any fork in a process with other (here native, parked) threads
         warnings.filterwarnings("ignore", category=DeprecationWarning, message=r".*fork\(\).*")
-        pid = os.fork()
+        parent = os.getpid()
+    pid = os.fork()
     if pid == 0:                                   # the child
         try:
+            die_with_parent(parent)                # (a killed parent leaves no child computing)
             os.close(r)
             try:
                 data = pickle.dumps(("ok", [fn(x) for x in theirs]), protocol=pickle.HIGHEST_PROTOCOL)

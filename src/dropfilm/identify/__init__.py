@@ -33,7 +33,7 @@ from dropfilm.identify.drops import MIN_FRAMES_PER_DROP, MIN_FRAMES_TOTAL, Drop,
 from dropfilm.identify.equation import equation_error
 from dropfilm.identify.output import output_error
 from dropfilm.identify.result import CHANNELS, Identification, ResimCheck, collinearity, json_safe
-from dropfilm.trajectory import atomic_write_text
+from dropfilm.trajectory import atomic_write_text, is_stdout
 
 METHODS = ("output-error", "equation-error")
 
@@ -74,7 +74,9 @@ def identify_command(csv_paths: Sequence[Path], *, config: Path | None = None, m
     written atomically). Returns the summary text for the terminal.
     """
     output = Path(output)
-    per_frame = Path(per_frame) if per_frame else output.with_name(output.stem + "_per_frame.csv")
+    # (with the JSON on standard output the per-frame CSV is written only where --per-frame names it)
+    per_frame = Path(per_frame) if per_frame else (None if is_stdout(output) else
+                                                   output.with_name(output.stem + "_per_frame.csv"))
     drops = load_drops(csv_paths, config)
     if correlated and method != "output-error":
         raise InputError("identify: --correlated-errors needs --method output-error")
@@ -85,7 +87,8 @@ def identify_command(csv_paths: Sequence[Path], *, config: Path | None = None, m
     d = ident.to_dict()
     d["correlated_errors"] = bool(correlated)
     d["sources"] = [dr.source for dr in drops]
-    atomic_write_text(per_frame, ident.per_frame_csv())
+    if per_frame is not None:
+        atomic_write_text(per_frame, ident.per_frame_csv())
     atomic_write_text(output, json.dumps(json_safe(d), indent=2, allow_nan=False) + "\n")
     return summary_text(ident, output)
 

@@ -148,6 +148,16 @@ def unique_names(names, empty: str = "drop") -> list[str]:
     return out
 
 
+def same_trajectory(a, b) -> bool:
+    """Two trajectories of identical content: the same frames, and in every frame the same usable flag,
+    time and x, z, theta (NaN equal to NaN), however the CSVs were written (a copy, a re-saved file)."""
+    if len(a.frame) != len(b.frame) or not np.array_equal(a.frame, b.frame) \
+            or not np.array_equal(a.usable, b.usable):
+        return False
+    return all(np.array_equal(getattr(a, c), getattr(b, c), equal_nan=True)
+               for c in ("t_s", "x_m", "z_m", "theta_deg"))
+
+
 def load_drops(csv_paths: Sequence[str | Path], config: str | Path | None = None,
                names: Sequence[str] | None = None) -> list[Drop]:
     """Read trajectory.csv files and their film.toml (beside each CSV unless ``config``); ``names``: the
@@ -162,8 +172,14 @@ def load_drops(csv_paths: Sequence[str | Path], config: str | Path | None = None
     names = unique_names(list(names) if names is not None else
                           [p.parent.name if p.stem == "trajectory" and p.parent.name else p.stem for p in paths])
     drops = []
+    seen: list = []
     for path, name in zip(paths, names):
         traj = read_trajectory_csv(path)
+        for other_path, other in seen:
+            if same_trajectory(traj, other):
+                raise InputError(f"{other_path} and {path} hold the same trajectory (the same frames and "
+                                 "values): a copy would be pooled as a second drop")
+        seen.append((path, traj))
         cfg = shared_cfg if shared_cfg is not None else load_config(path.parent / "film.toml")
         drops.append(Drop.from_trajectory(traj, cfg, name=name, source=str(path)))
     check_drops(drops)

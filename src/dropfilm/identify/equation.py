@@ -173,9 +173,23 @@ def release_state(drop: Drop, smooths: dict[str, PolynomialSmooth]) -> InitialSt
                         theta_deg=float(np.degrees(smooths["theta"](0.0))))
 
 
+# The re-simulation's work limit (right-hand side evaluations): a drop takes about 200 (the three
+# fixtures' drops: 176-260); a model regressed from a film.toml that is not the film's (the airspeed
+# ten times the film's) can make the motion so stiff that the integrator would crawl for hours. Past
+# the limit the re-simulation is abandoned (NaN, said in a warning), as a tumble's frames are.
+RESIM_MAX_EVALUATIONS = 10_000
+
+
 def _resimulate(drop: Drop, smooths, model: PolynomialAero):
     init = release_state(drop, smooths)
-    sim = simulate(drop.cfg.store, drop.cfg.flight, [model], init, drop.t_s, rtol=1e-8, atol=1e-8)
+    try:
+        sim = simulate(drop.cfg.store, drop.cfg.flight, [model], init, drop.t_s, rtol=1e-8, atol=1e-8,
+                       max_evaluations=RESIM_MAX_EVALUATIONS)
+    except RuntimeError as exc:
+        log.warning("%s: the equation-error model's re-simulation was abandoned (%s): is film.toml's "
+                    "flight condition the film's?", drop.name, exc)
+        nan = np.full(len(drop), np.nan)
+        return resim_check(drop, nan, nan, nan, nan, nan, nan, nan, nan)
     if not np.all(np.isfinite(sim.z_m)):
         log.warning("%s: the equation-error model's re-simulation leaves the model's range "
                     "(|alpha| > 90 deg) after %d of %d frames", drop.name,
