@@ -121,6 +121,8 @@ def weighted_match(edges: np.ndarray, tmpl: np.ndarray):
 
 SEARCH_PLACES = 8     # places a whole-frame roundel search returns for verification (keep_others)
 ONE_CIRCLE = RoundelModel(ring_fractions=(1.0,))
+CLEAR_EVIDENCE = 80.0  # a place with this much ring evidence (three boundaries well above the noise) is the roundel:
+                       # the second search, by one circle's template, is not needed
 
 
 def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), radius_range=(8.0, 200.0),
@@ -540,7 +542,7 @@ def cut_template(gray: np.ndarray, fit: RoundelFit, *, margin: float = 1.0) -> n
 
 def _most_like_a_roundel(gray, colour, places):
     """Of the search's places (best match first), the one with the most ring evidence (:func:`ring_evidence`:
-    at least two concentric boundaries); the best match where none has two."""
+    at least two concentric boundaries), and its evidence; the best match (evidence -1) where none has two."""
     best, best_ev = places[0], -1.0
     for place in places:
         u, v, r, _ = place
@@ -551,7 +553,7 @@ def _most_like_a_roundel(gray, colour, places):
             ev, n = ring_evidence(gray, u, v, r)
         if n >= 2 and ev > best_ev:
             best, best_ev = place, ev
-    return best
+    return best, best_ev
 
 
 def locate_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), radius_range=(10.0, 200.0),
@@ -565,12 +567,14 @@ def locate_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), ra
     places = search_roundel(gray, model=model, radius_range=radius_range, template=template, keep_others=True)
     if not places:
         return places, None
-    if template is None:
+    best, ev = _most_like_a_roundel(gray, colour, places)
+    if template is None and ev < CLEAR_EVIDENCE:
         # a marking of other rings than the model's (two rings, four, an inner disc only where the outer ring
         # matches the fuselage) is not the model's best match: its circles are found by one circle's template
         more = search_roundel(gray, model=ONE_CIRCLE, radius_range=radius_range, keep_others=True)
-        places = places + (more if more else [])
-    u, v, r, _ = _most_like_a_roundel(gray, colour, places)
+        if more:
+            best, ev = _most_like_a_roundel(gray, colour, places + more)
+    u, v, r, _ = best
     first = refine_roundel(gray, u, v, r, model.ring_fractions)
     if first:
         u, v, r = first.u, first.v, first.diameter / 2.0

@@ -328,7 +328,7 @@ def cylinder_width(widths: np.ndarray, tol: float, expected: float, min_count: i
 
 def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half: int = 5, step: int | None = None,
                   fixed_caps: bool = False, blur: float = 1.0, coarse_ends: bool = False,
-                  opposite_limbs: bool | None = False):
+                  opposite_limbs: bool | None = False, cap_kinds: tuple[str, str] | None = None):
     """Refine a store pose (predicted or found) in a grey frame region: StoreFit or StoreFailure.
 
     ``fixed_caps``: the pose's cap semi-axes are known (a rigid body seen in earlier frames);
@@ -339,6 +339,7 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
     mattering against the 0.02 deg target and the cost stays below the frame's decode).
     ``opposite_limbs``: the store's limbs contrast with opposite signs (lighter than the sky along one,
     darker along the other: lit so); None: decide from the frame (a searched store), kept in the fit.
+    ``cap_kinds``: the (tail, nose) cap shapes the film has decided (:func:`_cap_vertex`), or None.
     """
     H, W = gray.shape
     if abs(pose.e[0]) < 0.7:
@@ -376,8 +377,9 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
     if coarse_ends:
         s_tail0 = _coarse_end(gray, axis_pose, s_tail0, -1.0, 0.08 * L)
         s_nose0 = _coarse_end(gray, axis_pose, s_nose0, +1.0, 0.08 * L)
-    tail = _cap_vertex(gray, axis_pose, s_tail0, pose.tail_a, -1.0, half_cap, blur, fixed_caps)
-    nose = _cap_vertex(gray, axis_pose, s_nose0, pose.nose_a, +1.0, half_cap, blur, fixed_caps)
+    kt, kn = cap_kinds if cap_kinds is not None else (None, None)
+    tail = _cap_vertex(gray, axis_pose, s_tail0, pose.tail_a, -1.0, half_cap, blur, fixed_caps, kind=kt)
+    nose = _cap_vertex(gray, axis_pose, s_nose0, pose.nose_a, +1.0, half_cap, blur, fixed_caps, kind=kn)
     if tail is None or nose is None:
         return StoreFailure("no-store")
     s_tail, sig_st, a_t, tail_lines = tail
@@ -1168,8 +1170,8 @@ def _fit_cap_ogive(lines: CapLines, a_guess: float, fixed_a: bool = False, out: 
         return None
     if fixed_a:
         grid = [float(a_guess)]
-    else:
-        grid = list(b * np.exp(np.linspace(np.log(0.5), np.log(7.0), 40)))
+    else:     # a coarse grid of lengths, then a finer one about the best
+        grid = list(b * np.exp(np.linspace(np.log(0.5), np.log(7.0), 12)))
     best = None
     for a in grid:
         got = _fit_ogive_at(lines, a, w0)
@@ -1177,6 +1179,12 @@ def _fit_cap_ogive(lines: CapLines, a_guess: float, fixed_a: bool = False, out: 
             best = (a, got)
     if best is None:
         return None
+    if not fixed_a:
+        step = (7.0 / 0.5) ** (1.0 / 11)
+        for a in best[0] * step ** np.linspace(-1.0, 1.0, 9):
+            got = _fit_ogive_at(lines, a, w0)
+            if got is not None and got[1] < best[1][1]:
+                best = (a, got)
     a, (s_v, chi2, w, r, y) = best
     # the vertex's variance with the length free: from the two-parameter design at the best length
     da = 1e-3 * a
@@ -1291,7 +1299,7 @@ def _robust_start(y, sig, ok, w):
 
 
 def _cap_vertex(gray, pose: StorePose, s_end: float, a_guess: float, direction: float, half: int, blur: float,
-                fixed_a: bool = False, extent: float | None = None):
+                fixed_a: bool = False, extent: float | None = None, kind: str | None = None):
     """The cap's vertex along the axis (s, px from the pose's tail) by an ellipse fit of its outline.
 
     Lines parallel to the axis at offsets n (1 px apart) are sampled (bicubic) across the
@@ -1311,11 +1319,17 @@ def _cap_vertex(gray, pose: StorePose, s_end: float, a_guess: float, direction: 
     rooted on the cone would be met before the body's outline; NOSE_EXTENT at the nose).
     The far lines fix the cap's semi-axis a, which the near ones see only weakly.
     ``fixed_a``: take ``a_guess`` as the cap's known semi-axis and fit the vertex only.
+    ``kind``: the cap's shape ("ellipse" or "ogive") where the film has decided it; None: both are fitted
+    and the ogive taken where it holds clearly better (OGIVE_GAIN).
     Returns (s_vertex, sigma_s, semi-axis a, CapLines) or None.
     """
     lines = _cap_lines(gray, pose, s_end, a_guess, direction, half, blur, extent)
     if lines is None:
         return None
+    if kind is not None:        # the film's cap shape is known: that fit only
+        lines = replace(lines, kind=kind)
+        out = _fit_cap(lines, a_guess, fixed_a)
+        return None if out is None else (*out, lines)
     info: dict = {}
     out = _fit_cap(lines, a_guess, fixed_a, out=info)
     if OGIVES and out is not None:

@@ -49,9 +49,11 @@ MIN_STORE_PX = 8.0           # a store expected shorter than this (from the roun
 MIN_SEARCH_VALUE = 0.1       # a searched store is accepted at this fit quality times proportion agreement, at least
 VERIFY_LENGTHS = (1.0, 1.12, 1.25, 0.88)   # a searched pose's length is tried at these factors (_verify)
 GOOD_FIT_QUALITY = 0.3       # ... until a fit of this quality holds
+VERIFY_ROUNDS = 3            # a candidate is judged on its fit refined to rest (one round took a part of a store)
 CONFIDENT_VALUE = 0.3        # a search at the prior's size is trusted at this value ...
 PRIOR_LENGTH_TOLERANCE = 0.1  # ... with its fitted length within this fraction of the prior's
 PRIOR_PREFERENCE = 1.5       # a store of another size is taken over the prior's only if it holds this much better
+CAP_KINDS_AFTER = 5          # the film's cap shapes decided by its first this many measured frames (then fitted alone)
 FULL_SEARCHES, FULL_SEARCH_EVERY = 2, 10   # frames searched at every size: the first two, then every 10th
 HINT_GATE_PX, HINT_GATE_LENGTHS = 10.0, 0.03   # a hinted store's fitted tail within this of the hint's
 RING_RATIO_TOLERANCE = 0.03  # a measured ring ratio agrees with film.toml's roundel_rings_m within this
@@ -129,6 +131,7 @@ class FilmReader:
         self._hint_frame = False    # this frame is the hint's, and the hint gives the roundel
         self._full_searches = 0     # frames searched at every size so far
         self.opposite_limbs = False  # the store's limbs contrast with opposite signs (decided on its first fit)
+        self.cap_kinds: tuple[str, str] | None = None   # (tail, nose) ellipse or ogive, once CAP_KINDS_AFTER frames say
         self.rings_disagreement: str | None = None   # film.toml's rings against the film's ("" agreeing)
 
     def lose_track(self) -> None:
@@ -362,11 +365,11 @@ class FilmReader:
         if pred is not None:
             with self._store_image(gray, colour, pred, blur) as img:
                 fit = store_mod.measure_store(img, pred, flying_left=self.flying_left,
-                                              opposite_limbs=self.opposite_limbs)
+                                              opposite_limbs=self.opposite_limbs, cap_kinds=self.cap_kinds)
                 if fit and (np.hypot(fit.pose.tail_u - pred.tail_u, fit.pose.tail_v - pred.tail_v) > 1.0
                             or abs(fit.pose.phi_deg - pred.phi_deg) > 0.3):
                     fit2 = store_mod.measure_store(img, fit.pose, flying_left=self.flying_left,
-                                                   opposite_limbs=self.opposite_limbs)
+                                                   opposite_limbs=self.opposite_limbs, cap_kinds=self.cap_kinds)
                     fit = fit2 if fit2 else fit
             # (the prediction extrapolates the last three frames: on a shaking camera with grainy frames
             # it is a few px off, which a fit that kept the store's length has simply corrected)
@@ -468,7 +471,8 @@ class FilmReader:
                             tail_v=float(pose.tail_v - 0.5 * (k - 1) * pose.length * e[1]),
                             length=pose.length * k, radius=pose.radius * k, tail_a=pose.tail_a * k,
                             nose_a=pose.nose_a * k)
-            fit = store_mod.locate_store(gray, start, flying_left=self.flying_left, opposite_limbs=None)
+            fit = store_mod.locate_store(gray, start, flying_left=self.flying_left, opposite_limbs=None,
+                                         rounds=VERIFY_ROUNDS)
             if fit and (best is None or not best or fit.quality > best.quality):
                 best = fit
             elif best is None:
@@ -544,6 +548,8 @@ class FilmReader:
                              quality=float(min(rfit.quality, efit.quality, sfit.quality)),
                              **_tail_errors(sfit, sfit.sigma_tail_along, efit.sigma_angle_deg), **base)
         self.store_fits[frame] = sfit
+        if self.cap_kinds is None and len(self.store_fits) >= CAP_KINDS_AFTER:
+            self.cap_kinds = self._majority_cap_kinds()
         proj = self._proj if self.store_in_colour else None
         self.background.add(frame, gray, colour, proj, sfit, self.sky_motion.update(frame, gray, p))
         return FrameResult(m, rfit, efit, sfit, self._frame_candidates(rfit))
@@ -568,6 +574,14 @@ class FilmReader:
             same = [f for f in fits if getattr(f, f"{end}_lines") is not None
                     and getattr(f, f"{end}_lines").kind == kind] or fits
             out.append(float(np.median([getattr(f.pose, f"{end}_a") / f.pose.length for f in same])))
+        return out[0], out[1]
+
+    def _majority_cap_kinds(self) -> tuple[str, str]:
+        """The (tail, nose) cap shapes most of the film's measured frames read."""
+        out = []
+        for end in ("tail_lines", "nose_lines"):
+            kinds = [getattr(f, end).kind for f in self.store_fits.values() if getattr(f, end) is not None]
+            out.append(max(set(kinds), key=kinds.count) if kinds else "ellipse")
         return out[0], out[1]
 
     def _film_cap_kinds(self) -> None:
