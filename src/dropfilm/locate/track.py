@@ -401,7 +401,8 @@ class FilmReader:
         prior = self._expected_store_size(roundel_diam, W)
         has_prior = len(prior) == 1
         circle = (roundel_uv[0], roundel_uv[1], roundel_diam / 2.0) if roundel_diam else None
-        found = []       # (value, fit, candidates, from the prior's sizes)
+        found = []       # (value, fit, candidates, the best's index among them, from the prior's sizes, offset)
+        every: list = []  # every stage's candidates, in order
         stages = [(prior, True)] if has_prior else []
         if not has_prior or self.store_size is None:
             stages.append((self._all_sizes(W), False))
@@ -413,32 +414,35 @@ class FilmReader:
                 if self._full_searches >= FULL_SEARCHES and frame % FULL_SEARCH_EVERY:
                     break
                 self._full_searches += 1
-            best, best_value, cands = self._verify_candidates(gray, colour, sizes, exclude_above, circle, is_prior)
-            found.append((best_value, best, cands, is_prior))
-        every = [c for f in found for c in f[2]]
+            found.append((*self._verify_candidates(gray, colour, sizes, exclude_above, circle, is_prior), is_prior,
+                          len(every)))
+            every += found[-1][2]
         found = [f for f in found if f[1] is not None and f[0] >= MIN_SEARCH_VALUE]
         if not found:
             self.candidates = every
             return store_mod.StoreFailure("no-store")
         # the prior's best unless a store of another size holds clearly better (a wrong prior's best is a
         # part of the store, or another body, and holds worse than the store at its own size)
-        best_value, best, cands, is_prior = max(found, key=lambda f: f[0] * (PRIOR_PREFERENCE if f[3] else 1.0))
+        best_value, best, _, best_i, is_prior, offset = max(
+            found, key=lambda f: f[0] * (PRIOR_PREFERENCE if f[4] else 1.0))
         with self._store_image(gray, colour, best.pose, blur) as img:
             fit = store_mod.locate_store(img, best.pose, flying_left=self.flying_left,
                                          opposite_limbs=best.opposite_limbs)
         fit = fit if fit else best
-        self.candidates = [replace(c, accepted=True, reason="") if c.score == best_value else c for c in cands]
+        every[offset + best_i] = replace(every[offset + best_i], accepted=True, reason="")
+        self.candidates = every
         if has_prior and (not is_prior or abs(fit.pose.length / prior[0][0] - 1) >= PRIOR_LENGTH_TOLERANCE):
             self._note_prior(prior, fit.pose.length)
         return fit
 
     def _verify_candidates(self, gray, colour, sizes, exclude_above, circle, is_prior):
         """The search's candidates at ``sizes``, each verified by the precise fit: the best fit, its value
-        (fit quality times the proportions' agreement) and every candidate as a Candidate record."""
+        (fit quality times the proportions' agreement), every candidate as a Candidate record, and the best's
+        index among them."""
         poses = search_mod.find_candidates(gray, colour, sizes=sizes, flying_left=self.flying_left,
                                            exclude_above=exclude_above, exclude_circle=circle)
         d_over_l = self._d_over_l()
-        best, best_value, cands = None, 0.0, []
+        best, best_value, cands, best_i = None, 0.0, [], -1
         for score, pose in poses:
             fit = self._verify(gray, pose, is_prior)
             if not fit:
@@ -447,8 +451,8 @@ class FilmReader:
             value = fit.quality * search_mod.ratio_agreement(fit.pose, d_over_l)
             cands.append(search_mod.candidate_of(value, fit.pose, reason="weaker"))
             if value > best_value:
-                best, best_value = fit, value
-        return best, best_value, cands
+                best, best_value, best_i = fit, value, len(cands) - 1
+        return best_value, best, cands, best_i
 
     def _all_sizes(self, width: int):
         """Every apparent size a store can have in a frame this wide: a geometric series, 1/12 to 2/3 of it."""
