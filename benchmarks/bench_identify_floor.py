@@ -11,7 +11,7 @@ and the coloured-residual bounds, pooled. What the film's figures add to these i
 these are above 1 is the identification's (a nonlinear fit of 22 parameters to 3 x 40 frames) and, for
 the coloured bound, the coloured-residual estimator's own bias on white residuals.
 
-Measured (session 13, 12 seeds x 8 draws): C_L 1.17x the white and 1.17x the coloured bound (error
+Measured (12 seeds x 8 draws): C_L 1.17x the white and 1.17x the coloured bound (error
 0.0135; the film's 0.0202, 1.47x / 1.36x), C_M 1.17x / 1.15x (the film's 1.07x / 1.02x). On these
 white residuals the coloured bound is 1.00x the white one; before its calibration (the hat matrix's
 share of the residuals' autocovariance put back: identify.output._coloured_covariance) 0.87x, which

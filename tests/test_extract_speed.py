@@ -287,12 +287,11 @@ def test_decoders_run_nicer_than_the_measuring_thread(tmp_path):
 
 
 SPEED_FRAMES = 12
-SPEED_BOUND = 2.3     # extraction / plain decode loop, best of 3. Measured on these 12 frames, where the first
-                      # frame's whole-frame searches weigh more than on the benchmark's 40: session 11 1.85-1.93x;
-                      # session 13, the same kind of 2-core machine, 1.80-2.03x standalone and 2.02-2.13x in the
-                      # suite (the bound was 2.0, and failed there), and with the decode-ahead threads off (the
-                      # regression this guards against) 2.60-2.78x. 2.3 lies between the two. Session 16, the edge
-                      # fits compiled: 1.50-1.56x (1.76-1.83x with them in NumPy, as without a C compiler).
+SPEED_BOUND = 2.3     # extraction / plain decode loop, best of 3, on these 12 frames, where the first frame's
+                      # whole-frame searches weigh more than on the benchmark's 40. Measured on this kind of 2-core
+                      # machine: 1.80-2.13x with the edge fits in NumPy, 2.60-2.78x with the decode-ahead threads
+                      # off (the regression this guards against); 2.3 lies between the two. With the edge fits
+                      # compiled 1.50-1.56x (1.76-1.83x in NumPy, as without a C compiler).
 
 
 def test_extraction_keeps_up_with_decoding(tmp_path):

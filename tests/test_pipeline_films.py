@@ -1,4 +1,4 @@
-"""Rendered test films (synth.render_film), made once per test session and shared.
+"""Rendered test films (synth.render_film), made once per pytest run and shared.
 
 20 frames of 1600 x 1200 (the renderer's default size; the reader needs the
 full-size aircraft edge) keep a film at about 2.5 s to render and 1.5 s to read.

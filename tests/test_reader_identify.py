@@ -34,7 +34,7 @@ error 0.0195 -> 0.0203; over 65 seeds 1.38x / 1.36x, the error +5 %, the bound +
 1.08x / 1.16x. Before it, what was left of C_L was in z:
 with the other channels' errors replaced by white noise of their own size, z's own error alone
 gives C_L 1.64x (1.31x under the clear sky; x's alone 1.01x, theta's 1.26x); three seeds (5, 6,
-11) carry most of it. Then (session 13) the coloured bound itself was found biased low: on white
+11) carry most of it. The coloured bound itself was found biased low: on white
 errors it gave 0.87x the white bound in the coefficient functions, because the residuals of a fit
 lack the part the fit absorbed (identify.output._coloured_covariance now puts the hat matrix's share
 back; tests/test_identify.py). With it C_L is 1.47x the white and 1.36x the coloured bound here, C_M
@@ -117,9 +117,8 @@ def test_reported_z_theta_correlation(runs):
 
 
 def test_cl_within_1p5_bound(runs):
-    """Measured 1.47x the white and 1.36x the coloured bound (session 13; before the coloured bound's
-    calibration, 1.53x the coloured one, and a strict xfail here). The white figure is near the
-    line: over 65 seeds it was 1.38x (session 11)."""
+    """Measured 1.47x the white and 1.36x the coloured bound (before the coloured bound's calibration,
+    1.53x the coloured one). The white figure is near the line: over 65 seeds it was 1.38x."""
     p = pooled(runs)
     assert p["cl_white"] <= 1.5 and p["cl_coloured"] <= 1.5, p
 
