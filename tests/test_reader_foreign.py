@@ -156,3 +156,22 @@ def test_roundel_of_other_rings_than_the_model_is_found_among_stencils(tmp_path,
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     fit, _ = roundel_mod.locate_roundel(to_gray(image), colour=image if image.ndim == 3 else None)
     assert np.hypot(fit.u - truth["roundel_u_px"], fit.v - truth["roundel_v_px"]) < 0.1
+
+
+@pytest.mark.parametrize("seed", [210, 226, 228, 231])
+def test_roundel_found_in_colour_and_by_its_whole_circles(tmp_path, seed):
+    """``random`` films at 1600 x 1200 whose roundel the search missed: an outer ring of the fuselage's
+    luma (210: two rings; 228), four rings (226), a dark marking on a dark fuselage outscored by a
+    stencil's strong edges (231). The search sees colour edges as well as luma's, proposes the places
+    most like the rings in shape whatever their contrast, and counts a boundary only where every quarter
+    of the circle sees it (a stencil's lines, a letter's arcs pass for rings in a median)."""
+    import synth
+    synth.render_film("random", tmp_path / "film", seed=seed,
+                      overrides={"frames": 2, "camera": {"width_px": 1600, "height_px": 1200}})
+    truth = _truth(tmp_path / "film")[1]
+    path = next(p for p in sorted((tmp_path / "film").iterdir()) if p.name.startswith("frame_"))
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    fit, _ = roundel_mod.locate_roundel(to_gray(image), colour=image if image.ndim == 3 else None)
+    assert fit, fit
+    # (the roundel's target on a heavy film: 0.2 px RMS)
+    assert np.hypot(fit.u - truth["roundel_u_px"], fit.v - truth["roundel_v_px"]) < 0.2

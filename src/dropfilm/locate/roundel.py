@@ -65,6 +65,20 @@ def _edge_image(img: np.ndarray) -> np.ndarray:
     return cv2.magnitude(gx, gy)
 
 
+def _colour_edge_image(gray_small: np.ndarray, colour_small: np.ndarray) -> np.ndarray:
+    """The gradient magnitude of luma and two opponent colour channels together (the square root of the
+    colour structure tensor's trace): a ring boundary between two colours of one luma has an edge here.
+    ``colour_small``: float BGR in [0, 1], the size of ``gray_small``."""
+    b, g, r = colour_small[..., 0], colour_small[..., 1], colour_small[..., 2]
+    total = None
+    for ch in (gray_small, (r - g) * np.float32(0.5), (b - 0.5 * (r + g)) * np.float32(0.5)):
+        gx = cv2.Sobel(ch, cv2.CV_32F, 1, 0, ksize=3)
+        gy = cv2.Sobel(ch, cv2.CV_32F, 0, 1, ksize=3)
+        sq = gx * gx + gy * gy
+        total = sq if total is None else total + sq
+    return np.sqrt(total)
+
+
 def ring_template(radius_px: float, model: RoundelModel) -> np.ndarray:
     """Gradient-magnitude template of the model's rings (thin circles), float32, square."""
     half = int(np.ceil(radius_px * 1.15)) + 2
@@ -109,26 +123,35 @@ def coarse_to_fine(fn, n: int) -> dict:
     return found
 
 
-def weighted_match(edges: np.ndarray, tmpl: np.ndarray):
+def weighted_match(edges: np.ndarray, tmpl: np.ndarray, *, with_score: bool = False):
     """A template's normalised correlation with an edge image, weighted by the edge strength under it
     (so that faint texture, sky or clouds, that happens to correlate cannot win): the best weighted
-    score, its (u, v) corner and the unweighted correlation map."""
+    score, its (u, v) corner and the unweighted correlation map (and, ``with_score``, the weighted map and the
+    edge strength map)."""
     res = cv2.matchTemplate(edges, tmpl, cv2.TM_CCOEFF_NORMED)
     strength = cv2.matchTemplate(edges, tmpl / tmpl.sum(), cv2.TM_CCORR)
-    _, mx, _, loc = cv2.minMaxLoc(res * np.sqrt(np.maximum(strength, 0.0)))
-    return mx, loc, res
+    score = res * np.sqrt(np.maximum(strength, 0.0))
+    _, mx, _, loc = cv2.minMaxLoc(score)
+    return (mx, loc, res, score, strength) if with_score else (mx, loc, res)
 
 
 SEARCH_PLACES = 8     # places a whole-frame roundel search returns for verification (keep_others)
+SHAPE_PLACES = 4      # ... and the places best correlated in shape alone (of each scale's best two), of edges at least
+SHAPE_STRENGTH = 2.0  # ... this many times the frame's median edge strength, with a correlation above
+SHAPE_MIN_NCC = 0.3
 ONE_CIRCLE = RoundelModel(ring_fractions=(1.0,))
 CLEAR_EVIDENCE = 80.0  # a place with this much ring evidence (three boundaries well above the noise) is the roundel:
                        # the second search, by one circle's template, is not needed
 
 
 def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), radius_range=(8.0, 200.0),
-                   template: np.ndarray | None = None, step: float = 1.1, keep_others: bool = False):
+                   template: np.ndarray | None = None, step: float = 1.1, keep_others: bool = False,
+                   pyramid: dict | None = None, colour: np.ndarray | None = None):
     """Find the roundel in a whole frame: returns (u, v, radius_px, score) or RoundelFailure; with
     ``keep_others`` a list of up to SEARCH_PLACES such tuples, best first, one per place.
+    ``pyramid``: a dict in which the frame's edge images per reduction are kept for another search of
+    the same frame. ``colour``: the frame in colour (any dtype), whose colour edges are searched as well
+    as luma's (:func:`_colour_edge_image`).
 
     ``template``: a user's grey roundel image (cropped to the outer ring; its
     outer radius is taken as half its width).
@@ -147,9 +170,16 @@ def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), ra
         scales.append((r, int(2 ** np.clip(np.floor(np.log2(max(r / 5.0, 1.0))), 0, top))))
         r *= step
 
+    in_colour = colour is not None and user is None and colour.ndim == 3
+    full = float_colour(colour) if in_colour and any(f not in (pyramid or {}) for f in
+                                                     {f for _, f in scales}) else None
+
     def edges_at(f: int) -> np.ndarray:
         small = cv2.resize(gray, (W // f, H // f), interpolation=cv2.INTER_AREA) if f > 1 else gray
-        return _edge_image(small)
+        if full is None:
+            return _edge_image(small)
+        c = cv2.resize(full, (W // f, H // f), interpolation=cv2.INTER_AREA) if f > 1 else full
+        return _colour_edge_image(np.asarray(small, np.float32), c)
 
     def match(r: float, edges: np.ndarray, f: int):
         """The best (score, u, v, r) of one scale, or None (template too big, weak match)."""
@@ -161,7 +191,7 @@ def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), ra
             tmpl = ring_template(rs, model)
         if not (tmpl.shape[0] < edges.shape[0] and tmpl.shape[1] < edges.shape[1]):
             return None
-        mx, loc, res = weighted_match(edges, tmpl)
+        mx, loc, res, score, strength = weighted_match(edges, tmpl, with_score=True)
         if not res[loc[1], loc[0]] > 0.2:
             return None
         cu = (loc[0] + (tmpl.shape[1] - 1) / 2.0) * f + (f - 1) / 2.0
@@ -169,8 +199,6 @@ def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), ra
         if not keep_others:
             return mx, cu, cv, r
         # the scale's next best places too (a stencil's letter or a rivet can outscore a faint roundel)
-        strength = cv2.matchTemplate(edges, tmpl / tmpl.sum(), cv2.TM_CCORR)
-        score = res * np.sqrt(np.maximum(strength, 0.0))
         others = []
         for _ in range(SEARCH_PLACES - 1):
             cv2.circle(score, loc, max(int(rs), 2), 0.0, -1)
@@ -179,10 +207,23 @@ def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), ra
                 break
             others.append((m2, (loc[0] + (tmpl.shape[1] - 1) / 2.0) * f + (f - 1) / 2.0,
                            (loc[1] + (tmpl.shape[0] - 1) / 2.0) * f + (f - 1) / 2.0, r))
+        # and the places most like the rings in shape, whatever their contrast (a dark marking on a dark
+        # fuselage is outscored by every stencil's strong edges): where the edges are above the frame's
+        # typical level, so that a flat patch's correlation with its grain does not count
+        shape = np.where(strength > SHAPE_STRENGTH * float(np.median(strength)), res, -1.0).astype(np.float32)
+        for _ in range(SHAPE_PLACES):
+            _, m2, _, loc = cv2.minMaxLoc(shape)
+            if not m2 > SHAPE_MIN_NCC:
+                break
+            cv2.circle(shape, loc, max(int(rs), 2), -1.0, -1)
+            others.append((float(score[loc[1], loc[0]]), (loc[0] + (tmpl.shape[1] - 1) / 2.0) * f + (f - 1) / 2.0,
+                           (loc[1] + (tmpl.shape[0] - 1) / 2.0) * f + (f - 1) / 2.0, r, float(m2)))
         return mx, cu, cv, r, others
 
     levels = sorted({f for _, f in scales})
-    pyramid = dict(zip(levels, search_map(edges_at, levels)))
+    pyramid = {} if pyramid is None else pyramid
+    missing = [f for f in levels if f not in pyramid]
+    pyramid.update(zip(missing, search_map(edges_at, missing)))
     found = coarse_to_fine(lambda k: match(scales[k][0], pyramid[scales[k][1]], scales[k][1]), len(scales))
     best = (-2.0, 0.0, 0.0, 0.0)
     for k in sorted(found):             # in the order of the scales, as a sequential search
@@ -192,14 +233,25 @@ def search_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), ra
     if best[0] <= 0.0:
         return RoundelFailure("no-roundel")
     if keep_others:
-        places = [c[:4] for c in found.values() if c is not None]
-        places += [o for c in found.values() if c is not None for o in c[4]]
-        places.sort(key=lambda c: -c[0])
-        kept: list[tuple] = []
-        for c in places:      # one per place: the best scale of each
-            if all(np.hypot(c[1] - k[1], c[2] - k[2]) > 0.5 * min(c[3], k[3]) for k in kept):
-                kept.append(c)
-        return [(c[1], c[2], c[3], c[0]) for c in kept[:SEARCH_PLACES]]
+        pool = [c[:4] for c in found.values() if c is not None]
+        pool += [o for c in found.values() if c is not None for o in c[4]]
+
+        def one_per_place(items, limit, kept=()):
+            kept = list(kept)
+            out: list[tuple] = []
+            for c in items:      # one per place: the best scale of each
+                if all(np.hypot(c[1] - k[1], c[2] - k[2]) > 0.5 * min(c[3], k[3]) for k in kept):
+                    kept.append(c)
+                    out.append(c)
+                    if len(out) >= limit:
+                        break
+            return out
+
+        by_score = one_per_place(sorted((c[:4] for c in pool), key=lambda c: -c[0]), SEARCH_PLACES)
+        # then the places best in shape alone (of every scale's), where not among those already
+        by_shape = one_per_place(sorted((c for c in pool if len(c) == 5), key=lambda c: -c[4]), SHAPE_PLACES,
+                                 kept=by_score)
+        return [(c[1], c[2], c[3], c[0]) for c in by_score + by_shape]
     return best[1], best[2], best[3], best[0]
 
 
@@ -267,17 +319,19 @@ def _ring_consistency(samples: np.ndarray) -> np.ndarray:
     return proj.mean(axis=0) / np.maximum(se, 1e-12)
 
 
+EVIDENCE_REACH = 1.7    # ... looked for out to this many times the matched radius (farther, a stencil's lines and
+                        # the fuselage's edges, crossed in most sectors, pass for rings)
 RING_EVIDENCE_Z = 6.0   # a ring boundary, for the roundel's verification: its step this many times the noise
                         # in the median sector of the circle (either sign: a fuselage shaded across the roundel
                         # turns an outer ring of its mean shade lighter on one side, darker on the other)
 
 
 def ring_evidence(img: np.ndarray, u: float, v: float, radius: float) -> tuple[float, int]:
-    """How much a place looks like a roundel: the concentric boundaries about (u, v) out to 1.7 ``radius``
+    """How much a place looks like a roundel: the concentric boundaries about (u, v) out to EVIDENCE_REACH ``radius``
     that most sectors of the circle see at the same radius (a letter, a rivet, a cloud or a panel corner
     has one or none), as (the sum of their strengths, capped at 40 each, over the best four; their number).
     ``img``: grey, or float colour (H, W, 3)."""
-    rr = np.arange(0.0, 1.7 * radius, 0.5, dtype=np.float32)
+    rr = np.arange(0.0, EVIDENCE_REACH * radius, 0.5, dtype=np.float32)
     ang = np.linspace(0, 2 * np.pi, 128, endpoint=False, dtype=np.float32)
     mx = (u + rr[None, :] * np.cos(ang)[:, None]).astype(np.float32)
     my = (v + rr[None, :] * np.sin(ang)[:, None]).astype(np.float32)
@@ -296,8 +350,18 @@ def ring_evidence(img: np.ndarray, u: float, v: float, radius: float) -> tuple[f
     for i in sorted(peaks, key=lambda i: -zz[i]):
         if all(abs(rr[i] - rr[j]) >= max(3.0, 0.12 * radius) for j in kept):
             kept.append(i)
-    strength = sorted((min(float(zz[i]), 40.0) for i in kept), reverse=True)[:4]
-    return float(sum(strength)), len(kept)
+    # a ring's boundary is seen by every sector, a line's, an arc's or a letter's by some: each boundary
+    # counts as strong as its weakest quarter of the sectors sees it (within a few per cent of its radius,
+    # for the search's centre is known to a reduced pixel), and not at all where that is under the threshold
+    zs = d / noise[:, None]
+    w = max(2, int(np.ceil(0.06 * radius / 0.5)))
+    strength = []
+    for i in kept:
+        z25 = float(np.percentile(zs[:, max(i - w, 0):i + w + 1].max(axis=1), 25))
+        if z25 >= RING_EVIDENCE_Z:
+            strength.append(min(z25, 40.0))
+    n = len(strength)
+    return float(sum(sorted(strength, reverse=True)[:4])), n
 
 
 def _circle_points(img: np.ndarray, u: float, v: float, radius: float, half: int, step: int):
@@ -540,20 +604,27 @@ def cut_template(gray: np.ndarray, fit: RoundelFit, *, margin: float = 1.0) -> n
     return patch
 
 
+def _evidence_at(gray, colour, u, v, r):
+    """:func:`ring_evidence` about (u, v), in colour where the frame is."""
+    if colour is not None:
+        box, u0, v0 = _colour_box(colour, u, v, EVIDENCE_REACH * r + 4)
+        return ring_evidence(box, u - u0, v - v0, r)
+    return ring_evidence(gray, u, v, r)
+
+
 def _most_like_a_roundel(gray, colour, places):
-    """Of the search's places (best match first), the one with the most ring evidence (:func:`ring_evidence`:
-    at least two concentric boundaries), and its evidence; the best match (evidence -1) where none has two."""
-    best, best_ev = places[0], -1.0
+    """Of the search's places (best match first), the one with the most ring evidence (:func:`ring_evidence`):
+    of those with at least two concentric boundaries; where none has two, of those with one (a marking whose
+    outer ring matches the fuselage shows its inner disc only, a stencil's letter shows no circle); where none
+    has one, the best match (evidence -1). Returns the place and its evidence."""
+    best, best_key = places[0], (0, -1.0)
     for place in places:
         u, v, r, _ = place
-        if colour is not None:
-            box, u0, v0 = _colour_box(colour, u, v, 1.7 * r + 4)
-            ev, n = ring_evidence(box, u - u0, v - v0, r)
-        else:
-            ev, n = ring_evidence(gray, u, v, r)
-        if n >= 2 and ev > best_ev:
-            best, best_ev = place, ev
-    return best, best_ev
+        ev, n = _evidence_at(gray, colour, u, v, r)
+        key = (min(n, 2), ev)
+        if n >= 1 and key > best_key:
+            best, best_key = place, key
+    return best, best_key[1]
 
 
 def locate_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), radius_range=(10.0, 200.0),
@@ -564,18 +635,29 @@ def locate_roundel(gray: np.ndarray, *, model: RoundelModel = RoundelModel(), ra
     as well as their luma step, and each is fitted in luma or its colour projection (:func:`ring_weights`).
     Returns (RoundelFit, fractions) or (RoundelFailure, None).
     """
-    places = search_roundel(gray, model=model, radius_range=radius_range, template=template, keep_others=True)
+    pyramid: dict = {}
+    places = search_roundel(gray, model=model, radius_range=radius_range, template=template, keep_others=True,
+                            pyramid=pyramid, colour=colour)
     if not places:
         return places, None
     best, ev = _most_like_a_roundel(gray, colour, places)
+    u, v, r, _ = best
+    first = refine_roundel(gray, u, v, r, model.ring_fractions)
+    if template is None and ev < CLEAR_EVIDENCE and first:
+        # the search's centre is known to its reduction's pixel, which smears the rings' azimuthal mean:
+        # the place is judged again about its refined centre
+        ev = max(ev, _evidence_at(gray, colour, first.u, first.v, first.diameter / 2.0)[0])
     if template is None and ev < CLEAR_EVIDENCE:
         # a marking of other rings than the model's (two rings, four, an inner disc only where the outer ring
         # matches the fuselage) is not the model's best match: its circles are found by one circle's template
-        more = search_roundel(gray, model=ONE_CIRCLE, radius_range=radius_range, keep_others=True)
+        more = search_roundel(gray, model=ONE_CIRCLE, radius_range=radius_range, keep_others=True,
+                              pyramid=pyramid, colour=colour)
         if more:
-            best, ev = _most_like_a_roundel(gray, colour, places + more)
-    u, v, r, _ = best
-    first = refine_roundel(gray, u, v, r, model.ring_fractions)
+            chosen, ev = _most_like_a_roundel(gray, colour, places + more)
+            if chosen is not best:
+                best = chosen
+                u, v, r, _ = best
+                first = refine_roundel(gray, u, v, r, model.ring_fractions)
     if first:
         u, v, r = first.u, first.v, first.diameter / 2.0
     weights = None

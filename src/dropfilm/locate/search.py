@@ -27,6 +27,7 @@ Every candidate is recorded (:class:`dropfilm.locate.candidates.Candidate`) for 
 
 from __future__ import annotations
 
+import threading
 from dataclasses import dataclass
 
 import cv2
@@ -58,11 +59,15 @@ class EdgeEnergy:
         """The energy of edges running along the image angle phi: sqrt(n^T J n), n the normal."""
         p = np.radians(phi_deg)
         nx, ny = -np.sin(p), np.cos(p)
-        e = self.jxx * (nx * nx) + self.jxy * (2 * nx * ny) + self.jyy * (ny * ny)
-        return np.sqrt(np.maximum(e, 0.0)).astype(np.float32)
+        # in float32 throughout (a float64 weight would promote the frame-sized sums)
+        e = self.jxx * np.float32(nx * nx)
+        e += self.jxy * np.float32(2 * nx * ny)
+        e += self.jyy * np.float32(ny * ny)
+        np.maximum(e, np.float32(0.0), out=e)
+        return np.sqrt(e, out=e)
 
     def magnitude(self) -> np.ndarray:
-        return np.sqrt(np.maximum(self.jxx + self.jyy, 0.0)).astype(np.float32)
+        return np.sqrt(np.maximum(self.jxx + self.jyy, np.float32(0.0)))
 
 
 def _channels(gray: np.ndarray, colour: np.ndarray | None, factor: int) -> list[np.ndarray]:
@@ -144,38 +149,47 @@ class _Levels:
         self.gray, self.colour = gray, colour
         self.exclude_above, self.exclude_circle = exclude_above, exclude_circle
         self.cache: dict[int, tuple] = {}
+        self.lock = threading.Lock()     # the angles of the fan are matched on search_map's threads
 
     @staticmethod
     def factor(radius: float) -> int:
         return int(np.clip(2 ** np.floor(np.log2(max(radius / REDUCED_RADIUS_PX, 1.0))), 1, 16))
 
     def get(self, factor: int):
-        if factor not in self.cache:
-            W = self.gray.shape[1]
-            en = edge_energy(self.gray, self.colour, factor)
-            h, w = en.jxx.shape
-            mask = np.ones((h, w), np.float32)
-            if self.exclude_above is not None:
-                v_mid, slope = self.exclude_above
-                vv = (v_mid + slope * (np.arange(w) * factor - W / 2.0)) / factor
-                mask *= (np.arange(h)[:, None] > vv[None, :] + 1).astype(np.float32)
-            if self.exclude_circle is not None:
-                cu, cvv, cr = self.exclude_circle
-                cv2.circle(mask, (int(cu / factor), int(cvv / factor)), int(np.ceil(1.2 * cr / factor)) + 1,
-                           0.0, -1)
-            self.cache[factor] = (en, mask, en.magnitude() * mask, {})
-        return self.cache[factor]
+        with self.lock:
+            if factor not in self.cache:
+                self._compute(factor)
+            return self.cache[factor]
+
+    def _compute(self, factor: int) -> None:
+        W = self.gray.shape[1]
+        en = edge_energy(self.gray, self.colour, factor)
+        h, w = en.jxx.shape
+        mask = np.ones((h, w), np.float32)
+        if self.exclude_above is not None:
+            v_mid, slope = self.exclude_above
+            vv = (v_mid + slope * (np.arange(w) * factor - W / 2.0)) / factor
+            mask *= (np.arange(h)[:, None] > vv[None, :] + 1).astype(np.float32)
+        if self.exclude_circle is not None:
+            cu, cvv, cr = self.exclude_circle
+            cv2.circle(mask, (int(cu / factor), int(cvv / factor)), int(np.ceil(1.2 * cr / factor)) + 1,
+                       0.0, -1)
+        self.cache[factor] = (en, mask, en.magnitude() * mask, {})
 
     def along(self, factor: int, phi: float) -> np.ndarray:
         """The energy along ``phi`` at a reduction, the last ALONG_KEPT of them kept (each is a reduced
         frame: kept for every angle, a 1600 x 1200 frame's would take 140 MB)."""
         en, mask, _, along = self.get(factor)
         key = round(phi % 180.0, 6)
-        if key not in along:
-            if len(along) >= ALONG_KEPT:
-                along.pop(next(iter(along)))
-            along[key] = en.along(phi) * mask
-        return along[key]
+        with self.lock:
+            got = along.get(key)
+        if got is None:
+            got = en.along(phi) * mask
+            with self.lock:
+                if key not in along and len(along) >= ALONG_KEPT:
+                    along.pop(next(iter(along)))
+                along[key] = got
+        return got
 
 
 def _match(levels: _Levels, L: float, b: float, phi: float, window=None):
@@ -197,7 +211,8 @@ def _match(levels: _Levels, L: float, b: float, phi: float, window=None):
     out = None
     for img, t, k in ((along[sl], limbs, 1.0), (mag[sl], caps, 0.5)):
         tz = t - t.mean()
-        r = cv2.matchTemplate(img, t, cv2.TM_CCOEFF) * np.float32(k / max(float(np.sum(tz * t)), 1e-6))
+        # (correlation with the zero-mean template is TM_CCOEFF, without its window sums: 1.5x faster)
+        r = cv2.matchTemplate(img, tz, cv2.TM_CCORR) * np.float32(k / max(float(np.sum(tz * t)), 1e-6))
         out = r if out is None else out + r
     return out, (th, tw), factor, (u0, v0)
 
@@ -245,15 +260,23 @@ def find_candidates(gray: np.ndarray, colour: np.ndarray | None, *, sizes: list[
     # a series is refined between its searched sizes; a prior's size is kept (the fit's ends settle it)
     ratio = (sizes[1][0] / sizes[0][0]) ** 2 if len(sizes) > 3 else 1.0
     size_steps = int(np.ceil(np.log(ratio) / np.log(1.04) / 2)) if ratio > 1 else 0
-    found = []
-    for phi in phis:                     # (angle outer: one angle's energies at a time, see _Levels.along)
+
+    def one_angle(phi):
+        out = []
         for L, b in coarse:
             got = _match(levels, L, b, phi)
             if got is None:
                 continue
             r, shape, factor, corner = got
             for sc, pu, pv in _peaks(r, 3, b / factor):
-                found.append((sc, _centre((pu, pv), shape, factor, corner), phi, L, b))
+                out.append((sc, _centre((pu, pv), shape, factor, corner), phi, L, b))
+        return out
+
+    for factor in sorted({levels.factor(b) for _, b in coarse}):
+        levels.get(factor)
+    # (angle outer: one angle's energies at a time, see _Levels.along; the angles on search_map's threads,
+    # their candidates in the order of the angles, as one by one)
+    found = [f for part in _roundel.search_map(one_angle, phis) for f in part]
     found.sort(key=lambda f: -f[0])
     kept: list[tuple] = []
     for f in found:
