@@ -115,6 +115,35 @@ def test_hint_measures_the_store_it_points_at():
     assert np.max(tail) < 1.0 and np.sqrt(np.mean(axis ** 2)) < 0.04
 
 
+def test_hint_reads_every_frame_where_the_automatic_search_fails(tmp_path):
+    """A film whose film.toml gives a reference area that is not the body's section (0.4 m2 where the body's
+    is 0.0707: a finned store's may be its fins'), so that every store the search finds disagrees with
+    film.toml's proportions and none is taken. The hint's clicks (to 2 px) start the fit at a ladder of radii
+    (the fit most starts converge to is kept) and every frame is then tracked and measured."""
+    import synth
+    from dropfilm.config import Hint
+    film = tmp_path / "film"
+    synth.render_film("clean-b", film, seed=3, overrides={"camera": {"width_px": 800, "height_px": 600},
+                                                           "frames": 12})
+    toml = (film / "film.toml").read_text()
+    assert "reference_area_m2 = 0.0707" in toml
+    (film / "film.toml").write_text(toml.replace("reference_area_m2 = 0.0707", "reference_area_m2 = 0.4"))
+    cfg = load_config(film / "film.toml")
+    _, rows = _read(film, cfg)
+    assert not [m for m in rows if not m.reason]          # the automatic search finds no store it takes
+    truth = _truth(film)[1]
+    rng = np.random.default_rng(11)
+    click = lambda u, v: (u + float(rng.normal(0, 2.0)), v + float(rng.normal(0, 2.0)))  # noqa: E731
+    phi = np.radians(truth["aircraft_axis_deg"] + truth["axis_deg"])
+    nose = (truth["tail_u_px"] + truth["length_px"] * np.cos(phi), truth["tail_v_px"] + truth["length_px"] * np.sin(phi))
+    hint = Hint(frame=1, tail_px=click(truth["tail_u_px"], truth["tail_v_px"]), nose_px=click(*nose))
+    _, rows = _read(film, dataclasses.replace(cfg, hint=hint))
+    usable, tail, axis = _errors(film, rows)
+    assert len(usable) == 12
+    # (synth's clean film at 800 x 600: the tail to ~0.05 px RMS, the axis to ~0.01 deg)
+    assert np.max(tail) < 0.2 and np.sqrt(np.mean(tail ** 2)) < 0.1 and np.sqrt(np.mean(axis ** 2)) < 0.04
+
+
 @pytest.mark.parametrize("rings, agrees", [((0.6, 0.4, 0.2), True), ((0.6, 0.3), False)])
 def test_reader_says_when_the_rings_disagree_with_film_toml(rings, agrees):
     cfg = load_config(FOREIGN / "film.toml")

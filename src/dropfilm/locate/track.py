@@ -56,6 +56,7 @@ PRIOR_PREFERENCE = 1.5       # a store of another size is taken over the prior's
 CAP_KINDS_AFTER = 5          # the film's cap shapes decided by its first this many measured frames (then fitted alone)
 FULL_SEARCHES, FULL_SEARCH_EVERY = 2, 10   # frames searched at every size: the first two, then every 10th
 HINT_GATE_PX, HINT_GATE_LENGTHS = 10.0, 0.03   # a hinted store's fitted tail within this of the hint's
+HINT_RADII = (0.025, 0.035, 0.05, 0.07, 0.1, 0.14)   # a hinted store's radius tried at these fractions of its length
 RING_RATIO_TOLERANCE = 0.03  # a measured ring ratio agrees with film.toml's roundel_rings_m within this
 HINT_ROUNDEL_PX = 150        # the roundel searched first within this many px of the hint's roundel_px
 # The film-level refit (finish) runs after the last frame, when the decoders have left their core idle: its
@@ -338,13 +339,35 @@ class FilmReader:
         tail, nose = np.array(h.tail_px, float), np.array(h.nose_px, float)
         d = nose - tail
         L = float(np.hypot(*d))
-        pose = store_mod.StorePose(tail_u=float(tail[0]), tail_v=float(tail[1]),
-                                   phi_deg=float(np.degrees(np.arctan2(d[1], d[0]))), length=L,
-                                   radius=0.5 * self._d_over_l() * L, tail_a=search_mod.CAP_FRACTION * L,
-                                   nose_a=search_mod.CAP_FRACTION * L)
-        fit = self._verify(gray, pose, is_prior=False)
-        if fit and np.hypot(fit.pose.tail_u - tail[0], fit.pose.tail_v - tail[1]) <= max(HINT_GATE_PX,
-                                                                                       HINT_GATE_LENGTHS * L):
+        gate = max(HINT_GATE_PX, HINT_GATE_LENGTHS * L)
+
+        def held(f):
+            return bool(f) and np.hypot(f.pose.tail_u - tail[0], f.pose.tail_v - tail[1]) <= gate
+
+        # started at the radius film.toml's reference area gives and at a ladder of radii (a reference area
+        # need not be the body's section: a finned store's may be its fins'): the fit most starts converge
+        # to is the store's; of two as well supported, the wider that fits well (a start too narrow settles
+        # on one limb and a highlight or a band's edge inside the silhouette, and can hold better than the
+        # limb against the pylon on the release frame)
+        fits, fit = [], None
+        for radius in [0.5 * self._d_over_l() * L] + [k * L for k in HINT_RADII]:
+            pose = store_mod.StorePose(tail_u=float(tail[0]), tail_v=float(tail[1]),
+                                       phi_deg=float(np.degrees(np.arctan2(d[1], d[0]))), length=L,
+                                       radius=radius, tail_a=search_mod.CAP_FRACTION * L,
+                                       nose_a=search_mod.CAP_FRACTION * L)
+            got = self._verify(gray, pose, is_prior=False)
+            if held(got):
+                fits.append(got)
+            elif fit is None:
+                fit = got
+
+        def support(f):
+            return sum(np.hypot(g.pose.tail_u - f.pose.tail_u, g.pose.tail_v - f.pose.tail_v) < 1.0
+                       and abs(g.pose.radius / f.pose.radius - 1.0) < 0.1 for g in fits)
+
+        if fits:
+            fit = max(fits, key=lambda f: (support(f), f.quality >= GOOD_FIT_QUALITY, f.pose.radius))
+        if held(fit):
             with self._store_image(gray, colour, fit.pose, blur) as img:
                 refit = store_mod.locate_store(img, fit.pose, flying_left=self.flying_left,
                                                opposite_limbs=fit.opposite_limbs)
