@@ -82,3 +82,26 @@ def test_the_film_names_are_the_links_names(tmp_path):
     assert film_name(root, root / "link") == "link"
     assert film_name(root, root) == "root"
     assert Path(find_film_folders(root)[0][0]) == root / "link"
+
+
+def interrupted_extract(film_dir, out_csv, **kw):
+    """An extractor stopped part-way, as by Ctrl-C: its CSV's temporary file begun, not renamed."""
+    Path(out_csv).with_name(f".{Path(out_csv).name}.123.part").write_text("frame,t_s\n1,")
+    raise KeyboardInterrupt
+
+
+def test_a_rerun_stopped_during_extraction_keeps_the_previous_output_and_manifest(tmp_path):
+    import pytest
+    from dropfilm.batch import FilmJob, extract_one, fingerprint, previous_result
+    from test_batch_standin import SPEC, make_film
+    film = make_film(tmp_path / "root" / "a", 3, seed=0)
+    out = tmp_path / "out"
+    job = FilmJob("a", str(film), str(out / "a"), fingerprint(film), SPEC)
+    assert extract_one(job, str(out)).status == "done"
+    before = {p.name: p.read_bytes() for p in (out / "a").iterdir()}
+    stopped = FilmJob("a", str(film), str(out / "a"), fingerprint(film), "test_batch_folders:interrupted_extract")
+    with pytest.raises(KeyboardInterrupt):
+        extract_one(stopped, str(out))
+    after = {p.name: p.read_bytes() for p in (out / "a").iterdir() if not p.name.endswith(".part")}
+    assert after == before                    # the previous trajectory.csv and its manifest, untouched
+    assert previous_result(job, out).status == "skipped"     # and still vouched for

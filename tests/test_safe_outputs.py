@@ -330,6 +330,45 @@ def test_records_are_published_together_and_the_previous_runs_extras_go(tmp_path
     assert not dead.exists() and stage.exists()
 
 
+def _extract_writing(frames, *, stop=False):
+    """An extract_film that writes its CSV (the stand-in's) and an overlay per frame of ``frames`` to the
+    paths it is given, then stops as a user's Ctrl-C would (``stop``)."""
+    def fake(film_dir, out_csv, *, overlays=None, progress=False, **kw):
+        s = _Summary(standin_extract(film_dir, out_csv), film_dir, out_csv)
+        Path(overlays).mkdir(parents=True, exist_ok=True)
+        for k in frames:
+            (Path(overlays) / f"overlay_{k:04d}.jpg").write_text(f"drawn {k} by {'stopped' if stop else 'this'} run")
+        if stop:
+            raise KeyboardInterrupt
+        return s
+    return fake
+
+
+def test_a_rerun_stopped_during_extraction_keeps_the_previous_extraction(tmp_path, monkeypatch):
+    import dropfilm.extract
+    import dropfilm.pipeline as pl
+    from dropfilm.batch import fingerprint
+    film = make_film(tmp_path / "film", 3, seed=0)
+    out = tmp_path / "out"
+    out.mkdir()
+    monkeypatch.setattr(dropfilm.extract, "extract_film", _extract_writing([1, 2, 3]))
+    pl.extract_stage([film], out, progress=False, reuse=False, workers=1)
+    before = {p.relative_to(out).as_posix(): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert {"trajectory.csv", "extraction.json", "overlays/overlay_0003.jpg"} <= set(before)
+    monkeypatch.setattr(dropfilm.extract, "extract_film", _extract_writing([1], stop=True))
+    with pytest.raises(KeyboardInterrupt):
+        pl.extract_stage([film], out, progress=False, reuse=False, workers=1)
+    after = {p.relative_to(out).as_posix(): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    assert after == before                       # nothing deleted, nothing half-written in its place
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]    # no temporary folder left
+    # a re-run that completes replaces them, and an overlay it did not draw goes with the old extraction
+    monkeypatch.setattr(dropfilm.extract, "extract_film", _extract_writing([1, 2]))
+    pl.extract_stage([film], out, progress=False, reuse=False, workers=1)
+    assert (out / "overlays" / "overlay_0001.jpg").read_text() == "drawn 1 by this run"
+    assert not (out / "overlays" / "overlay_0003.jpg").exists()
+    assert pl.reusable_extraction(out, pl.FilmOutput("film", str(film.resolve()), ""), fingerprint(film)) is not None
+
+
 # ------------------------------------------------------------------ 7: a full disk names the file
 def test_a_full_disk_names_the_file_being_written(tmp_path, film, capsys, fake_extract, monkeypatch):
     import dropfilm.trajectory as tr

@@ -19,11 +19,12 @@ fingerprint matches and whose trajectory.csv still has the recorded hash. A film
 that failed on bad input (:class:`~dropfilm.errors.InputError`) is not retried
 while its inputs stay unchanged; any other failure (a crash, a lost worker) is.
 
-Interruptions. A worker first removes the film's old manifest and output, then
-extracts (trajectory.csv is written to a temporary name and renamed), then writes
-the new manifest (also atomically). A run killed at any point therefore leaves, per film,
-either a complete output with its manifest or no manifest (redone on the next run),
-never a truncated CSV under the final name. ``batch.csv`` is written at the end.
+Interruptions. A worker extracts (trajectory.csv is written to a temporary name and
+renamed over the previous one), then writes the new manifest (also atomically); nothing of
+the previous run's is deleted first. A run killed at any point therefore leaves, per film,
+the previous output with its manifest, or a new output with its manifest, or a manifest
+whose recorded SHA-256 is not the CSV's (redone on the next run); never a truncated CSV
+under the final name. ``batch.csv`` is written at the end.
 
 Parallelism. Local worker processes by default (``spawn`` start method, one
 thread each so that N workers use N cores); with ``scheduler`` the same tasks go
@@ -279,12 +280,10 @@ def extract_one(job: FilmJob, out_root: str) -> FilmResult:
     csv_path = out_dir / TRAJECTORY
     try:
         out_dir.mkdir(parents=True, exist_ok=True)
-        # Manifest first, then the old output: a run killed from here on leaves no
-        # trajectory.csv that a manifest vouches for, and none from inputs that changed.
-        (out_dir / MANIFEST).unlink(missing_ok=True)
-        csv_path.unlink(missing_ok=True)
-        for drawn in ("inspect.png", "inspect.txt"):     # an earlier unfit extraction's (dropfilm.inspect)
-            (out_dir / drawn).unlink(missing_ok=True)
+        # The previous output stays until this one replaces it: the CSV is written to a temporary name
+        # and renamed, then the manifest. A run killed before the rename leaves the previous CSV and the
+        # manifest that vouches for it; killed between the two, a manifest whose SHA-256 is not the CSV's,
+        # which vouches for nothing (previous_result: extracted again).
         for stale in out_dir.glob(f".{TRAJECTORY}.*.part"):   # left by a killed atomic write
             stale.unlink(missing_ok=True)
     except OSError as exc:     # the film's output folder cannot be made or cleared (a file in the way)
@@ -304,6 +303,11 @@ def extract_one(job: FilmJob, out_root: str) -> FilmResult:
         reason, retry = _one_line(exc), True
     if reason and frames == 0:
         csv_path.unlink(missing_ok=True)   # nothing that looks like a result
+    if not reason:
+        from dropfilm.extract import fit_for_identification
+        if fit_for_identification(frames, used):     # (an unfit one's are this extraction's: dropfilm.inspect)
+            for drawn in ("inspect.png", "inspect.txt"):     # an earlier unfit extraction's
+                (out_dir / drawn).unlink(missing_ok=True)
     status = "failed" if reason else "done"
     have_csv = csv_path.is_file()
     manifest = {"dropfilm": __version__, "film": job.name, "film_dir": job.film_dir,

@@ -160,6 +160,7 @@ RUN_RECORDS = ("run.json", "identification.json", "per_frame.csv", "resim.csv", 
 
 
 STAGE_PREFIX = ".dropfilm-run-"     # OUT/.dropfilm-run-<pid>-<random>: a run's records until they are ready
+TRAJECTORY_NAME = "trajectory.csv"
 
 
 def make_stage(out: Path) -> Path:
@@ -261,12 +262,17 @@ def _inspect_paths(fo: FilmOutput) -> list[str]:
     return [f"{fo.dir}/{n}" if fo.dir else n for n in (INSPECT_IMAGE, INSPECT_TEXT)]
 
 
-def _extract_one(film: str, csv: str, overlays: str, progress: bool = False) -> tuple[int, int, str, str]:
+def _extract_one(film: str, csv: str, overlays: str, progress: bool = False,
+                 final_dir: str | None = None) -> tuple[int, int, str, str]:
     """Extract one film of a run (in this process or a worker's): (frames, usable, summary line, the
-    failure summary: "" for a film fit for identification)."""
+    failure summary: "" for a film fit for identification). ``final_dir``: where the CSV's folder is
+    moved when complete, named in the texts instead of the folder it was written in."""
     from dropfilm.extract import extract_film
     s = extract_film(Path(film), Path(csv), overlays=Path(overlays), progress=progress)
-    return int(s.n_frames), int(s.n_usable), s.text(), s.unfit_text()
+    text, unfit = s.text(), s.unfit_text()
+    if final_dir is not None:
+        text, unfit = (t.replace(str(Path(csv).parent), str(final_dir)) for t in (text, unfit))
+    return int(s.n_frames), int(s.n_usable), text, unfit
 
 
 def extract_workers(workers: int | None, n_films: int) -> int:
@@ -285,10 +291,11 @@ def extract_stage(films: Sequence[Path], out: Path, *, progress: bool, reuse: bo
 
     With ``reuse``, a film whose extraction in OUT still stands (:func:`reusable_extraction`)
     is not extracted again: a second run into the same OUT (another method, the diagnosis
-    added) costs only the stages after extraction. Otherwise the film's record and old
-    overlays are removed first and the record is written when its extraction is complete, so that
-    a run stopped half-way keeps the films finished and never leaves a record vouching for a
-    partial extraction.
+    added) costs only the stages after extraction. Otherwise the film is extracted into a folder
+    of its own inside OUT and its trajectory.csv, overlays and failure drawing are moved into place
+    when complete, then its record written: a run stopped half-way keeps the films finished, the
+    previous extraction of the others as it was, and never a record vouching for a partial one (a
+    record whose trajectory's SHA-256 is not the CSV's vouches for nothing).
 
     Several films to extract go to ``workers`` processes (:func:`extract_workers`; BLAS and OpenCV
     on one thread each, the reader decoding ahead on a second: :func:`dropfilm.workers.init_single_thread`);
@@ -316,21 +323,42 @@ def extract_stage(films: Sequence[Path], out: Path, *, progress: bool, reuse: bo
                             "usable): why in %s", name, out, rec["frames_used"], rec["frames"],
                             " and ".join(str(out / n) for n in rec["inspect"]) or "the report")
             continue
-        _record_path(out, fo).unlink(missing_ok=True)
-        for name in _inspect_paths(fo):                      # an earlier extraction's failure drawing
-            (out / name).unlink(missing_ok=True)
+        todo.append((i, fo, inputs))
+    if not todo:
+        return outputs
+    # Each film is extracted into a folder of its own inside OUT (its trajectory.csv, overlays and any
+    # failure drawing) and moved into place when complete (_publish_film): a run stopped half-way leaves
+    # the previous extraction of a film not finished as it was, never a mixture of the two.
+    xstage = make_stage(out)
+    staged = {i: xstage / str(i) for i, _, _ in todo}
+
+    def publish(i: int, fo: FilmOutput) -> None:
+        src = staged[i]
+        (out / fo.trajectory).parent.mkdir(parents=True, exist_ok=True)
+        os.replace(src / TRAJECTORY_NAME, out / fo.trajectory)
+        new = sorted(p.name for p in (src / "overlays").glob(OVERLAY_GLOB)) if (src / "overlays").is_dir() else []
         overlays = out / fo.overlays
+        if new:
+            overlays.mkdir(parents=True, exist_ok=True)
+        for name in new:
+            os.replace(src / "overlays" / name, overlays / name)
         if overlays.is_dir():
             for old in overlays.glob("overlay_*"):            # an earlier extraction's (PNG in older versions)
-                if old.suffix.lower() in OVERLAY_SUFFIXES:
-                    old.unlink()
-        todo.append((i, fo, inputs))
+                if old.suffix.lower() in OVERLAY_SUFFIXES and old.name not in new:
+                    old.unlink(missing_ok=True)
+        for rel in _inspect_paths(fo):                        # the failure drawing: this extraction's or none
+            made = src / Path(rel).name
+            if made.is_file():
+                os.replace(made, out / rel)
+            else:
+                (out / rel).unlink(missing_ok=True)
 
     def done(i: int, fo: FilmOutput, inputs: dict, result: tuple[int, int, str, str]) -> None:
         frames, usable, text, unfit = result
         log.info("%s: %s", fo.name, text)
         if unfit:
             log.warning("%s", unfit)
+        publish(i, fo)
         overlays = out / fo.overlays
         record = {"dropfilm": __version__, "source": fo.source, "inputs": inputs, "frames": frames,
                   "frames_used": usable, "trajectory_sha256": sha256_file(out / fo.trajectory),
@@ -340,11 +368,27 @@ def extract_stage(films: Sequence[Path], out: Path, *, progress: bool, reuse: bo
         atomic_write_text(_record_path(out, fo), json.dumps(record, indent=1) + "\n")
         outputs[i] = FilmOutput(fo.name, fo.source, fo.dir, frames, usable)
 
+    try:
+        _extract_films(todo, staged, done, out, progress=progress, workers=workers)
+    finally:
+        shutil.rmtree(xstage, ignore_errors=True)
+    return outputs
+
+
+def _extract_films(todo, staged, done, out: Path, *, progress: bool, workers: int | None) -> None:
+    """Extract the films of ``todo`` ((index, FilmOutput, inputs)) each into its folder ``staged[index]``,
+    here or in worker processes, calling ``done`` for each as it completes."""
+    def args(i, fo):
+        return fo.source, str(staged[i] / TRAJECTORY_NAME), str(staged[i] / "overlays")
+
+    def final(fo):
+        return str((out / fo.trajectory).parent)
+
     n = extract_workers(workers, len(todo))
     if n == 1:
         for i, fo, inputs in todo:
-            done(i, fo, inputs, _extract_one(fo.source, str(out / fo.trajectory), str(out / fo.overlays), progress))
-        return outputs
+            done(i, fo, inputs, _extract_one(*args(i, fo), progress, final(fo)))
+        return
     import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from dropfilm.progress import ProgressBar
@@ -352,8 +396,7 @@ def extract_stage(films: Sequence[Path], out: Path, *, progress: bool, reuse: bo
     with ProcessPoolExecutor(max_workers=n, mp_context=multiprocessing.get_context("spawn"),
                              initializer=init_single_thread, initargs=pool_initargs(log_setup())) as ex, \
             ProgressBar(total=len(todo), label=f"extract ({n} workers)", enabled=progress) as bar:
-        jobs = {ex.submit(_extract_one, fo.source, str(out / fo.trajectory), str(out / fo.overlays)): (i, fo, inputs)
-                for i, fo, inputs in todo}
+        jobs = {ex.submit(_extract_one, *args(i, fo), False, final(fo)): (i, fo, inputs) for i, fo, inputs in todo}
         try:
             for fut in as_completed(jobs):
                 done(*jobs[fut], fut.result())
@@ -361,7 +404,6 @@ def extract_stage(films: Sequence[Path], out: Path, *, progress: bool, reuse: bo
         except BaseException:
             ex.shutdown(wait=True, cancel_futures=True)      # the films finished keep their records
             raise
-    return outputs
 
 
 def identify_stage(out: Path, films: Sequence[FilmOutput], method: str = "output-error",
