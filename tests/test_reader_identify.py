@@ -163,7 +163,7 @@ def test_clear_sky_correlated_fit(clear_runs):
     0.93x / 0.90x its bound, C_M 0.73x / 0.67x (error 0.00125 against 0.00137); over the twelve seeds
     of the benchmark C_L 0.0118 against 0.0161, 1.02x / 0.98x, C_M 0.89x / 0.79x (the groups of four:
     C_L error 0.66-0.88x the default fit's). Under the clouds it is not (C_L
-    1.47x / 1.49x here, 1.63x / 1.59x over 65 seeds; README): what the clouds behind the long edges
+    1.47x / 1.49x here, 1.63x / 1.59x over 65 seeds; docs/decisions/measurement-log.md): what the clouds behind the long edges
     add is outside that model."""
     p = pooled(clear_runs)
     c = pooled([r["correlated"] for r in clear_runs])

@@ -51,7 +51,7 @@ the likelihood of correlated errors and the bound their Cramer-Rao bound. The fr
 reader's c.g. and axis angle share the store axis's error (its z and theta errors
 correlate by about +0.5 on rendered film, :func:`dropfilm.reduce.cg_covariance`).
 Off by default: on 65 rendered campaigns it lowered C_M's error by 8 % (95 %:
-1-14 %) and raised C_L's by 10 % (-3..+24 %, not significant); see README.
+1-14 %) and raised C_L's by 10 % (-3..+24 %, not significant): docs/decisions/measurement-log.md.
 
 Minimiser: :func:`scipy.optimize.least_squares` (trust-region reflective, so
 effect bounds are honoured) on scaled parameters. The Jacobian is by forward

@@ -49,7 +49,7 @@ from dropfilm.locate import store as store_mod
 from dropfilm.locate.colour import store_region
 from dropfilm.locate.edges import median
 
-BG_FRAMES = 5            # frames either side whose sky is looked up (3, 5, 8 measured: README)
+BG_FRAMES = 5            # frames either side whose sky is looked up (3, 5, 8 measured: docs/decisions/measurement-log.md)
 BG_MARGIN_BLURS = 3.0    # a look is taken only this many blurs (plus BG_MARGIN_PX) outside that frame's store
 BG_MARGIN_PX = 2.0
 BG_MIN_LOOKS = 2         # looks a line's sky side needs (from its crossing out to BG_SIDE_BLURS blurs)
