@@ -499,6 +499,7 @@ def summary_text(out: Path, films: Sequence[FilmOutput], ident: dict, diag: dict
     """One screen: frames used per film, the coefficients with standard errors, the
     re-simulation deviation, what the diagnosis found and where the files are."""
     from dropfilm.extract import USABLE_PERCENT
+    from dropfilm.identify.result import NOT_DETERMINED_MARK
     lines = [f"dropfilm run: {len(films)} film(s) -> {out}"]
     unfit = {f.name for f in unfit_films(films)}
     for f in films:
@@ -509,9 +510,14 @@ def summary_text(out: Path, films: Sequence[FilmOutput], ident: dict, diag: dict
     lines.append(f"identification ({ident.get('method', '?')}, {ident.get('frames_used', '?')} frames pooled);"
                  " alpha in deg, alpha-dot in rad/s:")
     coeffs, se = ident.get("coefficients", {}), ident.get("std_errors", {})
-    cells = [f"{k:>4s} = {_fmt(v):>11s} +- {_fmt(se.get(k), 2):<9s}" for k, v in coeffs.items()]
+    # a coefficient whose standard error exceeds it is marked (identification.json's determination)
+    undetermined = set((ident.get("determination") or {}).get("not_determined") or [])
+    cells = [f"{k:>4s} = {_fmt(v):>11s} +- {_fmt(se.get(k), 2):<8s}{'*' if k in undetermined else ' '}"
+             for k, v in coeffs.items()]
     for i in range(0, len(cells), 3):
         lines.append("  " + "  ".join(cells[i:i + 3]))
+    if undetermined:
+        lines.append(f"  * {NOT_DETERMINED_MARK} (standard error larger than the coefficient)")
     rms = ident.get("trajectory_rms", {})
     lines.append(f"re-simulation rms deviation: x {_fmt(rms.get('x_m'), 3)} m, z {_fmt(rms.get('z_m'), 3)} m, "
                  f"theta {_fmt(rms.get('theta_deg'), 3)} deg")

@@ -32,7 +32,8 @@ from dropfilm.errors import InputError
 from dropfilm.identify.drops import MIN_FRAMES_PER_DROP, MIN_FRAMES_TOTAL, Drop, check_drops, load_drops
 from dropfilm.identify.equation import equation_error
 from dropfilm.identify.output import output_error
-from dropfilm.identify.result import CHANNELS, Identification, ResimCheck, collinearity, json_safe
+from dropfilm.identify.result import (CHANNELS, NOT_DETERMINED_MARK, Identification, ResimCheck, collinearity,
+                                      json_safe)
 from dropfilm.trajectory import atomic_write_text, is_stdout
 
 METHODS = ("output-error", "equation-error")
@@ -53,16 +54,18 @@ def summary_text(ident: Identification, output: Path | None = None) -> str:
     lines = [f"{ident.method}: {len(ident.films)} drop(s), {ident.frames_used} frames"
              + (f" -> {output}" if output else "")]
     c, s = ident.coefficients, ident.std_errors
-    lines.append("  C_L: " + "  ".join(f"{k}={c[k]:+.4g}({s[k]:.2g})" for k in list(c)[:6]))
-    lines.append("  C_M: " + "  ".join(f"{k}={c[k]:+.4g}({s[k]:.2g})" for k in list(c)[6:]))
+    det = ident.determination
+    nd = set(det["not_determined"])
+    lines.append("  C_L: " + "  ".join(f"{k}={c[k]:+.4g}({s[k]:.2g}){'*' if k in nd else ''}" for k in list(c)[:6]))
+    lines.append("  C_M: " + "  ".join(f"{k}={c[k]:+.4g}({s[k]:.2g}){'*' if k in nd else ''}" for k in list(c)[6:]))
+    if nd:
+        lines.append(f"  * {NOT_DETERMINED_MARK} (standard error larger than the coefficient)")
     for r in ident.resim:
         pct = r.percent_of_travel()
         rms = r.rms
         lines.append(f"  re-simulation {r.name}: RMS x {rms['x_m'] * 1e3:.2f} mm, z {rms['z_m'] * 1e3:.2f} mm "
                      f"({pct['z_m']['rms']:.2f} % of travel), theta {rms['theta_deg']:.3f} deg "
                      f"({pct['theta_deg']['rms']:.2f} % of range)")
-    for w in ident.collinearity.get("warnings", [])[:3]:
-        lines.append(f"  collinear: {w}")
     return "\n".join(lines)
 
 

@@ -142,7 +142,7 @@ def equation_error(drops: Sequence[Drop], *, cl0: float | None = None, criterion
     estimate = np.concatenate([bl, bm])
     alpha = np.concatenate([f["alpha_deg"] for f in frames])
     alpha_dot = np.concatenate([f["alpha_dot"] for f in frames])
-    coll = collinearity(alpha, alpha_dot, label="equation-error", warn=not quiet)
+    coll = collinearity(alpha, alpha_dot, warn=False)     # (said once below, as what it means)
     model = PolynomialAero.from_vector(estimate)
     resim = tuple(_resimulate(d, s, model) for d, s in zip(drops, smooths)) if resimulate else ()
     per_frame = tuple({"frame": d.frame, "t_s": d.t_s, "alpha_deg": f["alpha_deg"],
@@ -159,11 +159,15 @@ def equation_error(drops: Sequence[Drop], *, cl0: float | None = None, criterion
             "cl0_fixed": cl0, "smoothing_criterion": criterion,
             "smoothing_degrees": {d.name: {k: s[k].degree for k in ("xi", "zeta", "theta")}
                                   for d, s in zip(drops, smooths)}}
-    return Identification(method="equation-error", param_names=COEFF_NAMES, estimate=estimate,
-                          covariance=cov_c, free=free, films=tuple(d.name for d in drops),
-                          frames_used=int(sum(len(d) for d in drops)), resim=resim, per_frame=per_frame,
-                          noise=noise, collinearity=coll, info=info, covariance_alt=cov_w,
-                          alt_label="std_errors_white")
+    ident = Identification(method="equation-error", param_names=COEFF_NAMES, estimate=estimate,
+                           covariance=cov_c, free=free, films=tuple(d.name for d in drops),
+                           frames_used=int(sum(len(d) for d in drops)), resim=resim, per_frame=per_frame,
+                           noise=noise, collinearity=coll, info=info, covariance_alt=cov_w,
+                           alt_label="std_errors_white")
+    note = ident.determination["text"]
+    if note and not quiet:
+        log.warning("equation-error: %s", note)
+    return ident
 
 
 def release_state(drop: Drop, smooths: dict[str, PolynomialSmooth]) -> InitialState:

@@ -107,10 +107,15 @@ FD_STEP = 1e-3         # forward-difference step in scaled parameters (C_L ~1e-4
 # Stopping: the cost is chi^2/2 ~ N/2 (N ~ 350 residuals); ftol 1e-6 stops when a step
 # gains < ~2e-4 in chi^2/2, i.e. within ~0.02 standard deviations of the optimum along
 # any direction. Along the long curved valleys of poorly determined directions (the
-# seed's tolerance) Levenberg-Marquardt crawls; MAX_EVALUATIONS caps it (reported in info).
+# seed's tolerance) Levenberg-Marquardt crawls; MAX_EVALUATIONS caps one minimisation.
+# A minimisation stopped by that cap has not found the minimum: it is continued from where
+# it stopped (a fresh trust region, which is what lets LM leave a valley it has been
+# crawling along), up to MAX_CONTINUATIONS times. A fit still at the cap after them is
+# reported as not converged (info["success"] False and a warning that says so).
 FTOL = 1e-6
 XTOL = 1e-6
 MAX_EVALUATIONS = 60
+MAX_CONTINUATIONS = 4
 RESTART_CHI2 = 5.0      # a first fit beyond this chi^2 per degree of freedom is repeated from the other starts
 RESTART_PROBE_EVALUATIONS = 25   # ... each probed this long first, and fitted on only if it is then below the first
 MAX_NOISE_PASSES = 4   # refits while the per-channel noise estimates change by more than 20 %
@@ -566,22 +571,31 @@ def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start
                        "CL": s["CL"], "CD": s["CD"], "CM": s["CM"]} for dr, s in zip(drops, final))
     a = np.concatenate([s["alpha_deg"] for s in final])
     q = np.concatenate([s["alpha_dot"] for s in final])
-    coll = collinearity(a, q, label="output-error", warn=not quiet)
+    coll = collinearity(a, q, warn=False)      # (said once below, as what it means for the coefficients)
     noise = {dr.name: {c: float(np.mean(s[k])) for k, c in enumerate(CHANNELS)}
              for dr, s in zip(drops, model.sigma)}
     info = {"success": bool(sol.success), "message": str(sol.message), "integrations": int(n_sim),
-            "minimiser": sol.method_used,
+            "minimiser": sol.method_used, "evaluations": int(sol.nfev),
             "noise_passes": passes, "cost": float(sol.cost), "chi2_per_dof": float(r @ r / max(r.size - free.sum(), 1)),
             "n_residuals": int(r.size), "n_free": int(free.sum()), "rank": int(rank),
             "effects": [e.id for e in effects], "fixed": fix,
             "per_frame_sigmas": [d.name for d in drops if d.sigma_x_m is not None]}
     if not sol.success:
-        log.warning("output-error: the fit did not converge (%s)", sol.message)
-    return Identification(method="output-error", param_names=model.names, estimate=theta, covariance=cov,
-                          free=free, films=tuple(d.name for d in drops),
-                          frames_used=int(sum(len(d) for d in drops)), resim=resim, per_frame=per_frame,
-                          noise=noise, collinearity=coll, info=info, covariance_alt=cov_c,
-                          alt_label="std_errors_coloured")
+        what = f" (with {', '.join(e.id for e in effects)})" if effects else ""
+        capped = sol.status == 0
+        log.warning("output-error%s: the fit did not converge: %s; its coefficients and standard errors "
+                    "are not a minimum of the misfit and should not be used", what,
+                    f"it was still improving after {sol.nfev} evaluations ({MAX_CONTINUATIONS} restarts "
+                    f"from where it stopped)" if capped else str(sol.message))
+    ident = Identification(method="output-error", param_names=model.names, estimate=theta, covariance=cov,
+                           free=free, films=tuple(d.name for d in drops),
+                           frames_used=int(sum(len(d) for d in drops)), resim=resim, per_frame=per_frame,
+                           noise=noise, collinearity=coll, info=info, covariance_alt=cov_c,
+                           alt_label="std_errors_coloured")
+    note = ident.determination["text"]
+    if note and not quiet:
+        log.warning("output-error: %s", note)
+    return ident
 
 
 def _restart_if_misfit(sol, prob: _Problem, model: _Model, free: np.ndarray, n_sim: int, quiet: bool):
@@ -606,7 +620,7 @@ def _restart_if_misfit(sol, prob: _Problem, model: _Model, free: np.ndarray, n_s
         # a short probe first: where the model misses physics every start ends at the same misfit,
         # and a full fit from each would only cost time (the diagnosis's baseline fits)
         p2 = _Problem(model, start, free)
-        probe = _minimise(p2, max_nfev=RESTART_PROBE_EVALUATIONS)
+        probe = _minimise(p2, max_nfev=RESTART_PROBE_EVALUATIONS, continue_capped=False)
         n_sim += p2.n_sim
         if not probe.cost < best[0].cost:
             continue
@@ -622,17 +636,30 @@ def _restart_if_misfit(sol, prob: _Problem, model: _Model, free: np.ndarray, n_s
     return best[0], best[1], n_sim
 
 
-def _minimise(prob: _Problem, max_nfev: int = MAX_EVALUATIONS):
-    """Levenberg-Marquardt (MINPACK) when nothing is bounded, else trust-region reflective."""
+def _minimise(prob: _Problem, max_nfev: int = MAX_EVALUATIONS, continue_capped: bool = True):
+    """Levenberg-Marquardt (MINPACK) when nothing is bounded, else trust-region reflective.
+
+    A minimisation that stops at ``max_nfev`` (status 0) is continued from where it stopped, up to
+    :data:`MAX_CONTINUATIONS` times (``continue_capped``; the restart probes are short on purpose
+    and are not continued). ``sol.nfev`` is then the total and ``sol.continuations`` the count."""
     lo, hi = prob.bounds()
     x0 = np.zeros(prob.free.size)
     bounded = bool(np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)))
-    if bounded:
-        sol = least_squares(prob.fun, x0, jac=prob.jac, bounds=(lo, hi), method="trf", x_scale=1.0,
-                            ftol=FTOL, xtol=XTOL, gtol=1e-10, max_nfev=max_nfev)
-    else:
-        sol = least_squares(prob.fun, x0, jac=prob.jac, method="lm", x_scale=1.0,
-                            ftol=FTOL, xtol=XTOL, gtol=1e-10, max_nfev=max_nfev)
+    nfev, continuations = 0, 0
+    while True:
+        if bounded:
+            sol = least_squares(prob.fun, x0, jac=prob.jac, bounds=(lo, hi), method="trf", x_scale=1.0,
+                                ftol=FTOL, xtol=XTOL, gtol=1e-10, max_nfev=max_nfev)
+        else:
+            sol = least_squares(prob.fun, x0, jac=prob.jac, method="lm", x_scale=1.0,
+                                ftol=FTOL, xtol=XTOL, gtol=1e-10, max_nfev=max_nfev)
+        nfev += int(sol.nfev)
+        if sol.status != 0 or not continue_capped or continuations >= MAX_CONTINUATIONS:
+            break
+        continuations += 1
+        x0 = sol.x
+    sol.nfev = nfev
+    sol.continuations = continuations
     sol.method_used = "trf" if bounded else "lm"
     return sol
 

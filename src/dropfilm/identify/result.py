@@ -26,6 +26,12 @@ CM_TERMS = CL_TERMS + ("alpha*alpha_dot^2",)
 STRONG_CORRELATION = 0.9
 # Condition number (unit-norm columns, Belsley) above which the regression is ill conditioned.
 ILL_CONDITIONED = 100.0
+# A coefficient whose standard error exceeds its magnitude (relative error over 100 %) is not
+# determined by the drops: its sign is not even known at one standard error.
+NOT_DETERMINED = 1.0
+# ... and one over 25 % is poorly determined (named in the warning, with the range of its errors).
+POORLY_DETERMINED = 0.25
+NOT_DETERMINED_MARK = "not determined by these drops"
 
 
 def json_safe(obj):
@@ -168,6 +174,8 @@ def collinearity(alpha_deg, alpha_dot, *, warn: bool = True, label: str = "") ->
         for s in d["strong"]:
             warnings.append(f"{what}: {s['terms'][0]} and {s['terms'][1]} correlated (r = {s['r']:+.3f})")
     if warn:
+        # (the identifications pass warn=False and say one sentence of what this means for the
+        # coefficients instead: Identification.determination)
         for part, what in (("cl", "C_L (Eq. 9)"), ("cm", "C_M (Eq. 11)")):
             d = out[part]
             pairs = ", ".join(f"{s['terms'][0]}~{s['terms'][1]} ({s['r']:+.2f})" for s in d["strong"])
@@ -177,6 +185,24 @@ def collinearity(alpha_deg, alpha_dot, *, warn: bool = True, label: str = "") ->
                             d["condition_number"], f"; correlated: {pairs}" if pairs else "")
     out["warnings"] = warnings
     return out
+
+
+def name_ranges(names) -> str:
+    """Coefficient names as runs of :data:`COEFF_NAMES`: ("a3", "a4", "a5", "b4") -> "a3-a5, b4"."""
+    idx = sorted(COEFF_NAMES.index(n) for n in names)
+    runs: list[list[int]] = []
+    for i in idx:
+        if runs and i == runs[-1][-1] + 1 and COEFF_NAMES[i][0] == COEFF_NAMES[runs[-1][0]][0]:
+            runs[-1].append(i)
+        else:
+            runs.append([i])
+    return ", ".join(COEFF_NAMES[r[0]] if len(r) == 1 else
+                     (f"{COEFF_NAMES[r[0]]}, {COEFF_NAMES[r[1]]}" if len(r) == 2 else
+                      f"{COEFF_NAMES[r[0]]}-{COEFF_NAMES[r[-1]]}") for r in runs)
+
+
+def _fmt_range(lo: float, hi: float, digits: int) -> str:
+    return f"{lo:.{digits}f}..{hi:.{digits}f}"
 
 
 def correlation_from_covariance(cov: np.ndarray) -> np.ndarray:
@@ -294,6 +320,77 @@ class Identification:
         return sl, sm
 
     @property
+    def envelope(self) -> dict:
+        """The flown (alpha, alpha-dot): ``{"alpha_deg": [lo, hi], "alpha_dot": [lo, hi]}`` over the
+        frames of every drop (output-error: along the fitted trajectories); None where no frame has both."""
+        a = np.concatenate([np.asarray(pf["alpha_deg"], float) for pf in self.per_frame]) if self.per_frame else np.array([])
+        q = np.concatenate([np.asarray(pf["alpha_dot"], float) for pf in self.per_frame]) if self.per_frame else np.array([])
+        ok = np.isfinite(a) & np.isfinite(q)
+        if not np.any(ok):
+            return {"alpha_deg": None, "alpha_dot": None}
+        return {"alpha_deg": [float(a[ok].min()), float(a[ok].max())],
+                "alpha_dot": [float(q[ok].min()), float(q[ok].max())]}
+
+    @property
+    def determination(self) -> dict:
+        """What the drops determine: the envelope, each coefficient's relative standard error, the
+        coefficients not determined (over :data:`NOT_DETERMINED`) and poorly determined (over
+        :data:`POORLY_DETERMINED`), the largest standard error of C_L and of C_M at a flown point,
+        and ``text``, one sentence of what this means (None when nothing needs saying: the
+        regressors well conditioned and every coefficient within 25 %). The command line warns
+        with ``text``; the report prints it under the coefficients."""
+        c, s = self.coefficients, self.std_errors
+        rel = {k: (abs(s[k] / c[k]) if c[k] != 0 else (math.inf if s[k] > 0 else 0.0)) for k in c}
+        fixed = {n for n, f in zip(self.param_names, self.free) if not f}
+        free_rel = {k: v for k, v in rel.items() if k not in fixed and math.isfinite(s[k])}
+        not_det = [k for k, v in free_rel.items() if v > NOT_DETERMINED]
+        poor = [k for k, v in free_rel.items() if v > POORLY_DETERMINED]
+        env = self.envelope
+        fstd = {"CL": None, "CM": None}
+        if env["alpha_deg"] is not None:
+            a = np.concatenate([np.asarray(pf["alpha_deg"], float) for pf in self.per_frame])
+            q = np.concatenate([np.asarray(pf["alpha_dot"], float) for pf in self.per_frame])
+            ok = np.isfinite(a) & np.isfinite(q)
+            sl, sm = self.function_std(a[ok], q[ok])
+            fstd = {"CL": float(np.max(sl)), "CM": float(np.max(sm))}
+        coll = self.collinearity or {}
+        flagged = [w for w in ("cl", "cm") if (coll.get(w) or {}).get("condition_number", 0) > ILL_CONDITIONED
+                   or (coll.get(w) or {}).get("strong")]
+        text = None
+        if (poor or flagged) and env["alpha_deg"] is not None:
+            head = (f"the drops span alpha {_fmt_range(*env['alpha_deg'], 1)} deg and alpha-dot "
+                    f"{_fmt_range(*env['alpha_dot'], 2)} rad/s")
+            pairs = []
+            for w in flagged:
+                for p in coll[w].get("strong", []):
+                    pr = f"{p['terms'][0]}~{p['terms'][1]}"
+                    if pr not in pairs:
+                        pairs.append(pr)
+            if flagged:
+                head += (", over which the regressors are collinear ("
+                         + (", ".join(pairs[:3]) + (f" and {len(pairs) - 3} more pairs" if len(pairs) > 3 else "")
+                            if pairs else "ill-conditioned") + ")")
+            parts = [head]
+            only_poor = [k for k in poor if k not in not_det]
+            for names, what in ((not_det, NOT_DETERMINED_MARK), (only_poor, "poorly determined")):
+                if not names:
+                    continue
+                pc = sorted(100 * free_rel[k] for k in names)
+                parts.append(f"{name_ranges(names)} {'is' if len(names) == 1 else 'are'} {what} "
+                             + (f"(relative standard errors {pc[0]:.0f}-{pc[-1]:.0f} %)" if len(pc) > 1
+                                else f"(relative standard error {pc[0]:.0f} %)"))
+            if not poor:
+                parts.append("yet every coefficient is within 25 %")
+            if fstd["CL"] is not None:
+                parts.append(f"C_L and C_M are reliable inside that envelope (standard error at most "
+                             f"{fstd['CL']:.2g} and {fstd['CM']:.2g} at a flown point) and extrapolated outside it")
+            text = "; ".join(parts)
+        return {"envelope": env,
+                "relative_errors": {k: _num(v) for k, v in rel.items()},
+                "not_determined": not_det, "poorly_determined": poor,
+                "function_std_max": fstd, "text": text}
+
+    @property
     def trajectory_rms(self) -> dict:
         """RMS re-simulation deviation over all drops, per channel (m, m, deg)."""
         out = {}
@@ -334,6 +431,7 @@ class Identification:
         if self.covariance_alt is not None:
             sw = np.sqrt(np.clip(np.diag(self.covariance_alt), 0, None))
             d[self.alt_label or "std_errors_alt"] = {k: _num(v) for k, v in zip(COEFF_NAMES, sw[:13])}
+        d["determination"] = self.determination
         return d
 
     def to_json(self) -> str:
@@ -351,4 +449,4 @@ class Identification:
         return buf.getvalue()
 
 
-__all__ = ["CHANNELS", "CL_NAMES", "CM_NAMES", "Identification", "ResimCheck", "collinearity", "resim_check"]
+__all__ = ["CHANNELS", "CL_NAMES", "CM_NAMES", "NOT_DETERMINED", "NOT_DETERMINED_MARK", "Identification", "ResimCheck", "collinearity", "resim_check"]
