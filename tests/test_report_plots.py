@@ -62,3 +62,60 @@ def test_contact_sheet_and_atomic_save(tmp_path):
     out = plots.save_png(fig, tmp_path / "plots" / "sheet.png")
     assert cv2.imread(str(out)) is not None
     assert not list((tmp_path / "plots").glob("*.part"))
+
+
+def test_envelope_is_the_hull_of_the_flown_points():
+    """A square of flown points: inside and on its edge is flown, beyond a corner is not; points on
+    one line fall back to their bounding box."""
+    a, q = np.meshgrid(np.linspace(0, 10, 6), np.linspace(-1, 1, 5))
+    env = plots.Envelope(a.ravel(), q.ravel())
+    assert env.contains([5.0, 0.0, 10.0, 10.01, -0.01], [0.0, -1.0, 1.0, 0.0, 0.5]).tolist() == \
+        [True, True, True, False, False]
+    diag = plots.Envelope([0, 1, 2], [0, 0.1, 0.2])                 # collinear: the box
+    assert diag.contains([1.0, 2.5], [0.05, 0.1]).tolist() == [True, False]
+    assert not plots.Envelope([np.nan], [0.0]).contains(0.0, 0.0)
+
+
+def test_coefficient_figure_greys_what_was_not_flown():
+    """Points along a thin band of (alpha, alpha-dot) as a drop flies it (alpha-dot rising with
+    alpha): each level's solid line lies inside the band's hull, and the grey dashed extrapolation
+    covers the rest of the drawn alpha grid, labelled as such."""
+    rng = np.random.default_rng(5)
+    alpha = np.sort(rng.uniform(-7, 5, 60))
+    adot = 0.14 * alpha + rng.normal(0, 0.05, 60)
+    env = plots.Envelope(alpha, adot)
+    fig = plots.coefficient_figure(SEED_TRUTH, "CL", alpha, adot)
+    ax = fig.axes[0]
+    levels = plots.alpha_dot_levels(adot)
+    grid = plots._alpha_grid(alpha)
+    grey = [c for c in ax.collections if c.get_label() == plots.EXTRAPOLATION_LABEL]
+    assert len(grey) == 1
+    segs = grey[0].get_segments()
+    for line, lev in zip(ax.lines[:len(levels)], levels):
+        x, y = line.get_data()
+        assert np.all(env.contains(x, lev))                          # solid only where flown
+        np.testing.assert_allclose(y, SEED_TRUTH.cl_of(x, lev), rtol=1e-12)
+        assert len(x) < len(grid)                                   # a thin band: most of it is not flown
+    # every grid point not inside is on a grey segment (the segments also hold their inside neighbours)
+    grey_x = np.concatenate([s[:, 0] for s in segs])
+    outside = sum(int(np.sum(~env.contains(grid, lev))) for lev in levels)
+    assert len(grey_x) >= outside and outside > 0
+
+
+def test_clmax_shown_only_where_its_maximum_was_flown():
+    """With Eq. 13's C_L the maximum lies at 25.8 deg at alpha-dot 0 (test above): an envelope of
+    alpha -7..5 deg does not reach it (nothing drawn, the axes say so); one of 0..30 deg over
+    alpha-dot -1..1 does, and every point drawn is a maximum inside it, over the flown alpha-dot only."""
+    low = plots.Envelope([-7, 5, 5, -7], [-0.8, -0.8, 0.9, 0.9])
+    fig = plots.clmax_figure(SEED_TRUTH, envelope=low)
+    assert np.all(np.isnan(fig.axes[0].lines[0].get_ydata()))
+    assert any("do not determine C_Lmax" in t.get_text() for t in fig.axes[0].texts)
+    assert fig.axes[0].get_xlim() == (-0.8, 0.9)
+    wide = plots.Envelope([0, 30, 30, 0], [-1, -1, 1, 1])
+    fig = plots.clmax_figure(SEED_TRUTH, envelope=wide)
+    q, c = fig.axes[0].lines[0].get_data()
+    a = fig.axes[1].lines[0].get_ydata()
+    shown = np.isfinite(c)
+    assert shown.sum() > 100 and q.min() == -1 and q.max() == 1
+    np.testing.assert_allclose(c[shown], plots.clmax_curve(SEED_TRUTH, q[shown])[1], rtol=1e-12)
+    assert np.all(wide.contains(a[shown], q[shown]))

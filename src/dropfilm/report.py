@@ -195,14 +195,17 @@ def make_figures(run: RunRecords) -> list[tuple[str, str, Path]]:
         a = np.concatenate([c["alpha_deg"] for c in run.per_frame.values()]) if run.per_frame else np.array([])
         ad = np.concatenate([c["alpha_dot_rad_s"] for c in run.per_frame.values()]) if run.per_frame \
             else np.array([])
+        env = plots.Envelope(a, ad)
+        flown = f" ({env.text()})" if not env.empty else ""
         save("cl_alpha", "C_L against alpha for several alpha-dot (Eq. 9 as identified; cf. seed Fig. 7), "
-             "with the points the drops visited.", plots.coefficient_figure(model, "CL", a, ad))
-        save("cm_alpha", "C_M against alpha for several alpha-dot (Eq. 11 as identified; cf. seed Fig. 8).",
+             f"with the points the drops visited: solid inside the flown envelope{flown}, grey dashed where "
+             "the polynomial is extrapolated beyond it.", plots.coefficient_figure(model, "CL", a, ad))
+        save("cm_alpha", "C_M against alpha for several alpha-dot (Eq. 11 as identified; cf. seed Fig. 8): "
+             "solid inside the flown envelope, grey dashed where extrapolated.",
              plots.coefficient_figure(model, "CM", a, ad))
-        fin = ad[np.isfinite(ad)]
-        span = (min(-6.0, float(fin.min())) if fin.size else -6.0, max(6.0, float(fin.max())) if fin.size else 6.0)
-        save("clmax", "C_Lmax and the alpha where it occurs against alpha-dot (cf. seed Fig. 9).",
-             plots.clmax_figure(model, span))
+        save("clmax", "C_Lmax and the alpha where it occurs against alpha-dot (cf. seed Fig. 9), over the "
+             "flown alpha-dot and only where the maximum lies inside the flown envelope.",
+             plots.clmax_figure(model, envelope=env) if not env.empty else plots.clmax_figure(model))
     for f in run.films:
         if f.overlays:
             key = "contact_sheet" if len(run.films) == 1 else f"contact_sheet_{_slug(f.name)}"
