@@ -14,6 +14,7 @@ beats luma, the roundel and the aircraft's axis in luma.
 
 from __future__ import annotations
 
+import json
 import logging
 import struct
 from collections import Counter
@@ -29,7 +30,7 @@ from dropfilm.frames import MAX_PIXELS, image_size, is_colour, iter_frames, list
 from dropfilm.locate.track import FilmReader, FrameResult, draw_overlay
 from dropfilm.progress import ProgressBar
 from dropfilm.reduce import reduce
-from dropfilm.trajectory import FrameMeasurement, Trajectory, is_stdout, write_trajectory_csv
+from dropfilm.trajectory import FrameMeasurement, Trajectory, atomic_write_text, is_stdout, write_trajectory_csv
 
 log = logging.getLogger(__name__)
 
@@ -77,6 +78,33 @@ class ExtractSummary:
 # frame) into 0.5 MB (PNG: 2.6 MB).
 OVERLAY_JPEG_QUALITY = 95
 OVERLAY_GLOB = "overlay_*.jpg"
+
+
+# Beside the overlays: each frame's fitted geometry (roundel rings, reference edge, store silhouette) as
+# the reader found it, so that the report's detection sheet can draw it on the frame's own pixels
+# (dropfilm.sheet; the format is in docs/formats.md).
+DETECTIONS_NAME = "detections.json"
+
+
+def detection_record(mf: "MeasuredFrame") -> dict:
+    """One frame's fitted geometry for :data:`DETECTIONS_NAME` (frame px; None where not found)."""
+    res = mf.result
+    rec: dict = {"frame": int(mf.frame), "file": mf.file, "roundel": None, "edge": None, "store": None}
+    if res is None:
+        return rec
+    f = lambda v: float(v) if np.isfinite(v) else None      # noqa: E731 - strict JSON
+    if res.roundel is not None:
+        r = res.roundel
+        rec["roundel"] = {"u": f(r.u), "v": f(r.v), "radii": [f(x) for x in r.radii]}
+    if res.edge is not None:
+        e = res.edge
+        u0, u1 = e.u_span
+        rec["edge"] = {"u0": f(u0), "v0": f(e.v_at(u0)), "u1": f(u1), "v1": f(e.v_at(u1))}
+    if res.store is not None:
+        p = res.store.pose
+        rec["store"] = {k: f(getattr(p, k)) for k in ("tail_u", "tail_v", "phi_deg", "length", "radius",
+                                                       "tail_a", "nose_a")}
+    return rec
 
 
 def overlay_name(frame: int) -> str:
@@ -214,17 +242,23 @@ def measure_frames(film_dir: str | Path, cfg, *, template: np.ndarray | None = N
     reader = FilmReader(cfg, template=template, template_from_first_frame=template_from_first_frame)
     keep = store_colour != "luma"
     out: list[FrameMeasurement] = []
+    detections: list[dict] = []
     if overlays is not None:
         Path(overlays).mkdir(parents=True, exist_ok=True)
     with ProgressBar(total=len(files), label=Path(film_dir).name, enabled=progress) as bar:
         for mf in iter_measured(files, reader, size=size, max_pixels=max_pixels, keep_colour=keep):
             out.append(mf.measurement)
+            if overlays is not None:
+                detections.append(detection_record(mf))
             if overlays is not None and mf.result is not None:
                 cv2.imwrite(str(Path(overlays) / overlay_name(mf.frame)), draw_overlay(mf.image, mf.result),
                             [cv2.IMWRITE_JPEG_QUALITY, OVERLAY_JPEG_QUALITY])
             if on_frame is not None:
                 on_frame(mf)
             bar.update()
+    if overlays is not None:
+        atomic_write_text(Path(overlays) / DETECTIONS_NAME,
+                          json.dumps({"film": Path(film_dir).name, "frames": detections}, allow_nan=False) + "\n")
     if info is not None:
         info.update(store_in_colour=reader.store_in_colour, colour_gain=reader.colour_gain,
                     luma_cnr=reader.luma_cnr, colour_declined=reader.colour_declined)

@@ -51,6 +51,7 @@ class FilmRecords:
     overlays: tuple = ()
     unfit_text: str = ""              # under USABLE_PERCENT usable: extract's failure summary (inspect.txt)
     unfit_image: Path | None = None   # ... and its drawing of the first frame not usable (inspect.png)
+    overlay_dir: Path | None = None   # the overlays' folder in OUT (with the reader's detections.json)
 
 
 @dataclass(frozen=True)
@@ -155,7 +156,7 @@ def read_run(out: Path, records: Path | None = None) -> RunRecords:
         overlays = tuple(sorted(p for p in ov_dir.iterdir() if p.suffix.lower() in OVERLAY_SUFFIXES)) \
             if ov_dir.is_dir() else ()
         films.append(FilmRecords(e["name"], e.get("source", ""), traj, cfg, overlays,
-                                 *_unfit_records((out / e["trajectory"]).parent, traj)))
+                                 *_unfit_records((out / e["trajectory"]).parent, traj), overlay_dir=ov_dir))
     return RunRecords(out=out, films=tuple(films), identification=_read_json(rec / "identification.json"),
                       per_frame=_read_table(rec / "per_frame.csv"), resim=_read_table(rec / "resim.csv"),
                       diagnosis=_read_json(rec / "diagnosis.json"),
@@ -206,11 +207,17 @@ def make_figures(run: RunRecords) -> list[tuple[str, str, Path]]:
         save("clmax", "C_Lmax and the alpha where it occurs against alpha-dot (cf. seed Fig. 9), over the "
              "flown alpha-dot and only where the maximum lies inside the flown envelope.",
              plots.clmax_figure(model, envelope=env) if not env.empty else plots.clmax_figure(model))
+    noise = (run.identification or {}).get("noise") or {}
     for f in run.films:
-        if f.overlays:
+        sheet_path = _detection_sheet(run, f, noise.get(f.name), pdir, len(run.films) == 1)
+        if sheet_path is not None:
+            path, why = sheet_path
+            made.append(("detections" if len(run.films) == 1 else f"detections_{_slug(f.name)}",
+                         f"Detection sheet of {f.name}: {why}", path))
+        elif f.overlays:
             key = "contact_sheet" if len(run.films) == 1 else f"contact_sheet_{_slug(f.name)}"
-            save(key, f"Overlays of {f.name}: the detections drawn on the frames.",
-                 plots.contact_sheet(f.overlays, title=f"Detections: {f.name}"))
+            save(key, f"Overlays of {f.name}: the detections drawn on the frames (no detection sheet: "
+                 f"{_no_sheet_reason(f)}).", plots.contact_sheet(f.overlays, title=f"Detections: {f.name}"))
     if run.diag_residuals:
         series = []
         for name, cols in run.diag_residuals.items():
@@ -224,6 +231,49 @@ def make_figures(run: RunRecords) -> list[tuple[str, str, Path]]:
         if old.name not in keep:            # a figure of an earlier run whose record is gone
             old.unlink()
     return made
+
+
+SHEET_PNG_COMPRESSION = 6     # zlib level: 10 % smaller than OpenCV's default 3 at about the same speed
+
+
+def _no_sheet_reason(f: FilmRecords) -> str:
+    from dropfilm.extract import DETECTIONS_NAME
+    if f.overlay_dir is None or not (f.overlay_dir / DETECTIONS_NAME).is_file():
+        return (f"no {DETECTIONS_NAME} beside the overlays (extracted by an older dropfilm: "
+                "run again with --re-extract)")
+    return f"the film's frames are not at {f.source or 'its source'} any more"
+
+
+def _detection_sheet(run: RunRecords, f: FilmRecords, noise: dict | None, pdir: Path,
+                     single: bool) -> tuple[Path, str] | None:
+    """The film's detection sheet (:mod:`dropfilm.sheet`) as plots/detections[_<film>].png and its
+    caption; None where the reader's detections or the film's frames are not there."""
+    from dropfilm import sheet
+    from dropfilm.extract import DETECTIONS_NAME
+    from dropfilm.trajectory import atomic_write_bytes
+    if f.overlay_dir is None or not f.source:
+        return None
+    det = sheet.read_detections(f.overlay_dir / DETECTIONS_NAME)
+    film_dir = Path(f.source)
+    if not det or not film_dir.is_dir():
+        return None
+    residuals = sheet.frame_residuals(run.resim.get(f.name), noise)
+    try:
+        img, shown = sheet.detection_sheet(film_dir, f.trajectory, det, residuals, f.cfg,
+                                           title=f"{f.name}: detections on the frame's pixels")
+    except (OSError, InputError) as exc:
+        log.warning("%s: no detection sheet (%s)", f.name, exc)
+        return None
+    import cv2
+    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, SHEET_PNG_COMPRESSION])
+    path = pdir / ("detections.png" if single else f"detections_{_slug(f.name)}.png")
+    atomic_write_bytes(path, buf.tobytes())
+    n_res = min(sheet.N_WORST, len(residuals))
+    why = (f"crops of the store (2x) and of its tail, nose and the roundel (4x, each frame pixel a block) with "
+           f"the reader's fits drawn, for the {n_res} frames with the largest re-simulation residuals "
+           f"(largest first) and the first and last frames (frames {', '.join(map(str, shown))}); each labelled "
+           "with its frame, usable or its reason, its residuals in sigmas and its standard errors.")
+    return path, why
 
 
 def _slug(name: str) -> str:
@@ -251,26 +301,60 @@ def _table(header, rows, cls: str = "") -> str:
     return f'<table class="{cls}"><thead><tr>{head}</tr></thead><tbody>\n{body}\n</tbody></table>'
 
 
-def _film_section(f: FilmRecords) -> str:
+def _store_rows(f: FilmRecords) -> list[tuple[str, str]]:
+    """The store's quantities from a film's film.toml (one store for all the films of a run)."""
+    s = f.cfg.store
+    return [("store length l", f"{s.length_m:g} m"), ("mass m", f"{s.mass_kg:g} kg"),
+            ("c.g. from tail d", f"{s.cg_from_tail_m:g} m"), ("I_yy", f"{s.pitch_inertia_kg_m2:g} kg m^2"),
+            ("reference area S", f"{s.reference_area_m2:g} m^2"), ("K_yy = sqrt(I/m)/l", f"{s.k_yy:.4g}")]
+
+
+def _flight_rows(f: FilmRecords) -> list[tuple[str, str]]:
+    """A film's flight and camera quantities (and mu, which takes the flight's air density)."""
+    fl, fm = f.cfg.flight, f.cfg.film
+    return [("mu = m/(rho S l)", f"{f.cfg.mu():.4g}"), ("airspeed U", f"{fl.airspeed_m_s:g} m/s"),
+            ("air density rho", f"{fl.air_density_kg_m3:g} kg/m^3"),
+            ("frame rate N", f"{fm.frame_rate_hz:g} frames/s"), ("release frame", f"{fm.release_frame}"),
+            ("flight direction", fm.flight_direction), ("length gate", _gate_text(fm))]
+
+
+def _frames_rows(f: FilmRecords) -> list[tuple[str, str]]:
     t = f.trajectory
     reasons = Counter(str(r) for r, u in zip(t.reason, t.usable) if not u)
-    parts = [f"<h3>{_e(f.name)}</h3>",
-             f"<p>Source: <code>{_e(f.source or 'n/a')}</code>. {len(t)} frames on disk, "
-             f"{int(t.usable.sum())} usable"
-             + (", rejected: " + ", ".join(f"{_e(k)} &times; {n}" for k, n in sorted(reasons.items()))
-                if reasons else "") + ".</p>"]
-    if f.cfg is not None:
-        s, fl, fm = f.cfg.store, f.cfg.flight, f.cfg.film
-        rows = [("store length l", f"{s.length_m:g} m"), ("mass m", f"{s.mass_kg:g} kg"),
-                ("c.g. from tail d", f"{s.cg_from_tail_m:g} m"), ("I_yy", f"{s.pitch_inertia_kg_m2:g} kg m^2"),
-                ("reference area S", f"{s.reference_area_m2:g} m^2"), ("K_yy = sqrt(I/m)/l", f"{s.k_yy:.4g}"),
-                ("mu = m/(rho S l)", f"{f.cfg.mu():.4g}"), ("airspeed U", f"{fl.airspeed_m_s:g} m/s"),
-                ("air density rho", f"{fl.air_density_kg_m3:g} kg/m^3"),
-                ("frame rate N", f"{fm.frame_rate_hz:g} frames/s"), ("release frame", f"{fm.release_frame}"),
-                ("flight direction", fm.flight_direction),
-                ("length gate", _gate_text(fm))]
-        parts.append(_table(("quantity", "value"), [(_e(a), _e(b)) for a, b in rows], "kv"))
-    parts.append(_unfit_section(f))
+    return [("source", f.source or "n/a"), ("frames on disk", f"{len(t)}"), ("usable", f"{int(t.usable.sum())}"),
+            ("rejected", ", ".join(f"{k} x {n}" for k, n in sorted(reasons.items())) or "none")]
+
+
+def _films_section(films) -> str:
+    """One table of the store (and of what every film shares), then one table of the films: a column
+    per film, only the rows in which they differ (where they come from, their frames, and any film.toml
+    quantity not the same in all). A quantity of the store that differs between films is listed among
+    them, marked: the films of one run should be of one store."""
+    films = list(films)
+    with_cfg = [f for f in films if f.cfg is not None]
+    parts = []
+    common, differ = [], []
+    if with_cfg:
+        for getter, store in ((_store_rows, True), (_flight_rows, False)):
+            per = [getter(f) for f in with_cfg]
+            for k, (name, value) in enumerate(per[0]):
+                values = [p[k][1] for p in per]
+                if all(v == value for v in values):
+                    common.append((name, value))
+                else:
+                    differ.append((name + (" (the store's: differs between the films!)" if store else ""),
+                                   {f.name: p[k][1] for f, p in zip(with_cfg, per)}))
+        title = "quantity" if len(films) == 1 else "store, and what every film shares"
+        parts.append(_table((title, "value"), [(_e(a), _e(b)) for a, b in common], "kv store"))
+    rows = []
+    per = [_frames_rows(f) for f in films]
+    for k, (name, _) in enumerate(per[0]):
+        rows.append((name, {f.name: p[k][1] for f, p in zip(films, per)}))
+    rows += differ
+    header = ("", *[f.name for f in films])
+    body = [(_e(name), *[_e(vals.get(f.name, "n/a")) for f in films]) for name, vals in rows]
+    parts.append(_table(header, body, "films"))
+    parts += [_unfit_section(f) for f in films]
     return "\n".join(p for p in parts if p)
 
 
@@ -284,7 +368,7 @@ def _unfit_section(f: FilmRecords) -> str:
         return ""
     # (styled in place: the page's style sheet stays that of a report without an unfit film)
     parts = ['<div class="unfit" style="border-left:4px solid #b00;padding-left:.8em">'
-             f"<p><b>This trajectory is unfit for identification</b>: {n_used} of {len(t)} frames usable, "
+             f"<p>{_e(f.name)}: <b>This trajectory is unfit for identification</b>: {n_used} of {len(t)} frames usable, "
              f"under the {USABLE_PERCENT} % needed.</p>"]
     if f.unfit_text:
         parts.append(f'<pre style="font-size:.8em;white-space:pre-wrap">{_e(f.unfit_text.rstrip())}</pre>')
@@ -303,14 +387,28 @@ def _unfit_section(f: FilmRecords) -> str:
 def _identification_section(ident: dict | None) -> str:
     if not ident:
         return "<p>No identification.json in this folder.</p>"
+    from dropfilm.identify.result import NOT_DETERMINED_MARK
     c, se = ident.get("coefficients", {}), ident.get("std_errors", {})
+    det = ident.get("determination") or {}
+    undetermined = set(det.get("not_determined") or [])
     rows = [(_e(k), _num(c.get(k), 6), _num(se.get(k), 3),
-             _num(abs(se[k] / c[k]) * 100 if c.get(k) and se.get(k) is not None else None, 3))
+             _num(abs(se[k] / c[k]) * 100 if c.get(k) and se.get(k) is not None else None, 3),
+             f'<b class="undetermined">{_e(NOT_DETERMINED_MARK)}</b>' if k in undetermined else "")
             for k in COEFF_NAMES]
+    if not undetermined:
+        rows = [r[:4] for r in rows]
     rms = ident.get("trajectory_rms", {})
     txt = (f"<p>Method: {_e(ident.get('method', '?'))}; films: {_e(', '.join(map(str, ident.get('films', []))))}; "
            f"{_e(ident.get('frames_used', '?'))} frames used. alpha in degrees, alpha-dot in rad/s (Eqs. 9, 11).</p>")
-    t = _table(("coefficient", "value", "standard error", "relative (%)"), rows, "coef")
+    t = _table(("coefficient", "value", "standard error", "relative (%)", "note")[:len(rows[0])], rows, "coef")
+    # what the drops determine, the same sentence the command line warned with (identification.json)
+    if det.get("text"):
+        t += f'<p class="determination"><b>What these drops determine:</b> {_e(det["text"])}.</p>'
+    info = ident.get("info") or {}
+    if info.get("success") is False:
+        t += (f'<p class="determination"><b>The fit did not converge</b> ({_e(info.get("message", ""))}; '
+              f'{_e(info.get("evaluations", "?"))} evaluations): its coefficients and standard errors are not '
+              "a minimum of the misfit and should not be used.</p>")
     # x's deviation in metres beside its travel (x - U t moves only mm without much drag: a per cent of
     # that says nothing about the fit); z's and theta's as the seed checks them, per cent of travel
     rs = [(_e(r.get("film")), _e(r.get("frames_reached")),
@@ -381,7 +479,8 @@ def _per_frame_section(f: FilmRecords, per_frame: dict) -> str:
 _CSS = """
 body{font-family:system-ui,sans-serif;margin:2em auto;max-width:1200px;color:#222;padding:0 1em}
 table{border-collapse:collapse;margin:.6em 0;font-size:.9em}th,td{border:1px solid #ccc;padding:.2em .5em}
-th{background:#f2f2f2}table.frames td{font-family:monospace}.rej{color:#b00}
+th{background:#f2f2f2}table.frames td{font-family:monospace}.rej{color:#b00}.undetermined{color:#b00}
+p.determination{border-left:4px solid #c80;padding-left:.8em;max-width:60em}
 figure{margin:1.2em 0}figure img{max-width:100%;border:1px solid #ddd}figcaption{font-size:.9em;color:#444}
 """
 
@@ -404,7 +503,7 @@ def render_html(run: RunRecords, figures: list[tuple[str, str, Path]]) -> str:
                     f"<figcaption>{_e(caption)}</figcaption></figure>")
     body = [f"<h1>dropfilm report: {_e(names)}</h1>",
             f"<p>dropfilm {_e(__version__)}; folder <code>{_e(run.out.resolve())}</code>.</p>",
-            "<h2>Films, store and flight</h2>", *[_film_section(f) for f in run.films],
+            "<h2>Store and films</h2>", _films_section(run.films),
             "<h2>Identified coefficients</h2>", _identification_section(run.identification),
             "<h2>Figures</h2>", *figs,
             "<h2>Diagnosis</h2>", _diagnosis_section(run.diagnosis),
