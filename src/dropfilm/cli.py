@@ -173,6 +173,19 @@ def _cmd_report(args) -> int:
     return 0
 
 
+# ---------------------------------------------------------------- init / check (a user's own film)
+def _cmd_init(args) -> int:
+    from dropfilm.newfilm import init_command
+    print(init_command(Path(args.film)))
+    return 0
+
+
+def _cmd_check(args) -> int:
+    from dropfilm.newfilm import check_command
+    print(check_command(Path(args.film)))
+    return 0
+
+
 # ---------------------------------------------------------------- synth
 def _cmd_synth(args) -> int:
     import tomllib
@@ -242,6 +255,27 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.set_defaults(func=_cmd_extract)
 
+    p = sub.add_parser("init", help="write a commented film.toml for a folder of frames, to fill in",
+                       description="For a new film (a folder of scanned frames, one image each, numbered in "
+                                   "their names): write FILM/film.toml with every key commented (its unit, "
+                                   "default and where to find it: the store's drawing and weight sheet, the "
+                                   "flight log, the camera's speed), the frames found and their numbering, "
+                                   "release_frame set to the first frame, and the values that cannot be read "
+                                   "from the frames left as \"FILL IN\" placeholders, which extract, run and "
+                                   "check refuse until numbers replace them. An existing film.toml is never "
+                                   "replaced (exit status 2).")
+    p.add_argument("film", metavar="FILM", help="the folder of frame images (png, jpg, tif, bmp; a frame number "
+                                                "in each name)")
+    _add_common(p)
+    p.set_defaults(func=_cmd_init)
+    p = sub.add_parser("check", help="validate a film folder's film.toml and frames, as extract reads them",
+                       description="Read FILM/film.toml as extract does (every key and its range, the release "
+                                   "frame against the frames on disk) and the frames' headers, and print what "
+                                   "the film is: frames, store, flight, camera. Bad input (a missing or "
+                                   "unfilled key, an implausible value, no frames) is one line, exit status 2.")
+    p.add_argument("film", metavar="FILM", help="film folder (film.toml + frame images)")
+    _add_common(p)
+    p.set_defaults(func=_cmd_check)
     p = sub.add_parser("inspect", help="draw what the reader found in one frame (the fits, every candidate)",
                        description="Measure FILM's frames in order up to frame N (the reader tracks from frame to "
                                    "frame, as extract measures them) and write DIR/inspect.png: that frame with the "

@@ -125,7 +125,15 @@ def _check_range(where: str, key: str, value, rule) -> None:
             raise ConfigError(f"{where} {key}: must be between {lo_s} and {hi_s} {unit}, got {value!r}")
 
 
+# What ``dropfilm init`` writes for a value it cannot guess (dropfilm.newfilm): a string, which no
+# number key accepts; it is refused as not filled in, naming the key.
+PLACEHOLDER = "FILL IN"
+
+
 def _check_value(where: str, key: str, value: Any, kind: type, rule: Any) -> Any:
+    if kind is not str and isinstance(value, str) and value.strip().upper().startswith(PLACEHOLDER):
+        raise ConfigError(f"{where} {key}: not filled in yet (dropfilm init left \"{value}\" for a number; "
+                          "see the comment above it for the unit and where to find it)")
     if kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise ConfigError(f"{where} {key}: expected a number, got {type(value).__name__} {value!r}")
