@@ -8,6 +8,7 @@ so the store's expected size (3.0 m, 0.30 m) is 240 x 24 px as drawn.
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import cv2
@@ -17,6 +18,7 @@ import pytest
 from test_locate_scene import Scene, draw, to_uint
 from dropfilm.cli import main
 from dropfilm.extract import extract_film
+from dropfilm.trajectory import read_trajectory_csv
 
 FILM_TOML = """[store]
 length_m = 3.0
@@ -138,9 +140,16 @@ def test_cli_extract(tmp_path, capsys):
     assert main(["extract", str(tmp_path / "film"), "-o", str(tmp_path / "t.csv"), "-q",
                  "--overlays", str(tmp_path / "qa")]) == 0
     assert "3 usable" in capsys.readouterr().out
-    qa = sorted((tmp_path / "qa").iterdir())
+    qa = sorted(p for p in (tmp_path / "qa").iterdir() if p.name != "detections.json")
     assert [p.suffix for p in qa] == [".jpg"] * 3
     assert all(cv2.imread(str(p)) is not None for p in qa)        # real images, decodable
+    # beside them the reader's geometry of each frame (docs/formats.md), as the trajectory measured it
+    det = json.loads((tmp_path / "qa" / "detections.json").read_text())
+    traj = read_trajectory_csv(tmp_path / "t.csv")
+    assert [r["frame"] for r in det["frames"]] == [int(f) for f in traj.frame]
+    for r, l in zip(det["frames"], traj.length_px):
+        assert r["store"] is not None and r["roundel"] is not None and len(r["roundel"]["radii"]) >= 1
+        assert abs(r["store"]["length"] - l) < 1.0          # the frame's own fit; the film's refit moves it < 1 px
     assert main(["extract", str(tmp_path / "nope"), "-o", str(tmp_path / "t.csv")]) == 2
 
 

@@ -73,8 +73,8 @@ def test_run_two_films_pooled(pooled_run):
     np.testing.assert_array_equal(sel["frame"], trajs[0].frame[trajs[0].usable])
     np.testing.assert_allclose(sel["z_m_measured"], trajs[0].z_m[trajs[0].usable], rtol=1e-12)
     plots = {p.stem for p in (out / "plots").glob("*.png")}
-    assert plots == {"trajectory", "cl_alpha", "cm_alpha", "clmax", "contact_sheet_drop_a",
-                     "contact_sheet_drop_b"}
+    assert plots == {"trajectory", "cl_alpha", "cm_alpha", "clmax", "detections_drop_a",
+                     "detections_drop_b"}
     page = (out / "report.html").read_text()
     assert page.count("<img ") == len(plots)
     # the one-screen summary
@@ -106,7 +106,7 @@ def test_run_one_film_layout(tmp_path_factory, tmp_path, capsys):
         assert (out / f).is_file(), f
     assert not (out / "diagnosis.json").exists() and not (out / "drop_c").exists()
     assert {p.stem for p in (out / "plots").glob("*.png")} == {"trajectory", "cl_alpha", "cm_alpha", "clmax",
-                                                               "contact_sheet"}
+                                                               "detections"}
     assert "drag" not in (out / "report.html").read_text()
     assert not list(out.rglob("*.part"))
 

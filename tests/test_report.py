@@ -112,3 +112,24 @@ def test_report_opens_in_headless_chromium(run_out, tmp_path):
     img = cv2.imread(str(shot))
     assert img is not None and img.shape[:2] == (2400, 1280)
     assert img.std() > 10                                                # not a blank page
+
+
+def test_coefficients_not_determined_are_marked(run_out):
+    """The report and the run's summary mark exactly the coefficients whose standard error exceeds
+    their value, and the report prints the determination sentence under the coefficients."""
+    from dropfilm.pipeline import summary_text
+    report_command(run_out)
+    page = (run_out / "report.html").read_text()
+    ident = json.loads((run_out / "identification.json").read_text())
+    c, s = ident["coefficients"], ident["std_errors"]
+    undetermined = {k for k in c if s[k] > abs(c[k])}
+    assert undetermined and set(ident["determination"]["not_determined"]) == undetermined   # (these drops: a4, a5, b4)
+    table = re.search(r'<table class="coef">(.*?)</table>', page, re.S).group(1)
+    for row in re.findall(r"<tr>(.*?)</tr>", table):
+        name = re.search(r"<td>(.*?)</td>", row)
+        if name:
+            assert ("not determined by these drops" in row) == (name.group(1) in undetermined), row
+    assert html.escape(ident["determination"]["text"]) in page
+    text = summary_text(run_out, [], ident, None)
+    marked = set(re.findall(r"(\w+) = +\S+ \+- \S+ *\*", text))
+    assert marked == undetermined and "* not determined by these drops" in text

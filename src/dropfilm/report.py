@@ -10,8 +10,9 @@ so the page is one file). Every text that comes from a file name, a film.toml or
 a record is escaped with :func:`html.escape`.
 
 A small script in the page sets ``document.title`` to ``figures-loaded:K/N``
-(K of the N images decoded) once the page has loaded, so that a headless browser
-can check that every figure shows.
+(K of the N images decoded) once the page has loaded, and the body's
+``data-scroll-width`` to the laid-out page's width, so that a headless browser
+can check that every figure shows and that nothing overflows the window.
 """
 
 from __future__ import annotations
@@ -422,6 +423,62 @@ def _identification_section(ident: dict | None) -> str:
     return txt + t + "<h3>Re-simulation against the measurements</h3>" + t2
 
 
+def _clauses(text: str) -> list[str]:
+    """A text's clauses: split at "; " and at sentence ends, not inside parentheses."""
+    out, depth, cur = [], 0, ""
+    i = 0
+    while i < len(text):
+        ch = text[i]
+        depth += (ch == "(") - (ch == ")")
+        if depth == 0 and (text.startswith("; ", i) or (text.startswith(". ", i) and i > 0 and not text[i - 1].isdigit())):
+            out.append(cur + (ch if ch == "." else ""))
+            cur, i = "", i + 2
+            continue
+        cur += ch
+        i += 1
+    if cur.strip():
+        out.append(cur)
+    return [c.strip() for c in out if c.strip()]
+
+
+def _key(clause: str) -> str:
+    """A clause compared with the others: lower case, without a leading "located but unexplained:" and
+    its end's punctuation."""
+    c = clause.strip().rstrip(".;").lower()
+    for head in ("located but unexplained: ", "left unexplained: "):
+        if c.startswith(head):
+            c = c[len(head):]
+    return c
+
+
+class _SaidOnce:
+    """The diagnosis's texts, each clause said once: a clause already said is left out of the later
+    texts (the diagnosis composes its finding and its unexplained notes from the mismatches' texts).
+    The texts are taken in the order mismatches, unexplained notes, finding, so that each clause stays
+    where it belongs (a located mismatch in its table, why it is unexplained in that list), and the
+    finding keeps what it adds; the page shows them as mismatches, finding, unexplained."""
+
+    def __init__(self) -> None:
+        self.said: set[str] = set()
+
+    def __call__(self, text) -> str:
+        kept = []
+        for c in _clauses(str(text or "")):
+            k = _key(c)
+            if k and k not in self.said:
+                self.said.add(k)
+                kept.append(c.rstrip(";"))
+        out = ""
+        for c in kept:
+            if not out:
+                out = c
+            elif out.endswith("."):
+                out += " " + c[:1].upper() + c[1:]
+            else:
+                out += "; " + c
+        return out[:1].upper() + out[1:] if out else ""
+
+
 def _diagnosis_section(diag: dict | None) -> str:
     if not diag:
         return "<p>No diagnosis in this run.</p>"
@@ -431,16 +488,24 @@ def _diagnosis_section(diag: dict | None) -> str:
         r = d.get("rms") or {}
         return (f"x {_num(r.get('x_m'), 3)} m, z {_num(r.get('z_m'), 3)} m, theta {_num(r.get('theta_deg'), 3)} deg; "
                 f"AICc {_num(d.get('aicc'), 6)}")
+    say = _SaidOnce()
     parts = [f"<p>Baseline (the seed's model): {rms_text(base)}.<br>Final: {rms_text(final)}.</p>"]
-    if diag.get("finding"):
-        parts.append(f"<p>Finding: {_e(diag['finding'])}</p>")
-    sel = diag.get("selected") or []
-    parts.append(f"<p>Selected: <b>{_e(', '.join(sel)) if sel else 'nothing'}</b>.</p>")
     mm = diag.get("mismatches") or []
     if mm:
         parts.append("<h3>Where the re-simulation misses</h3>")
         parts.append(_table(("channel", "frames", "what"), [(_e(m.get("channel")), _e(m.get("frames")),
-                                                              _e(m.get("text"))) for m in mm]))
+                                                              _e(say(m.get("text")))) for m in mm]))
+    unexplained = [(u, say(u.get("text"))) for u in diag.get("unexplained") or [] if isinstance(u, dict)]
+    unexplained = [(u, t) for u, t in unexplained if t]
+    finding = say(diag.get("finding"))
+    if finding:
+        parts.append(f'<p class="finding">Finding: {_e(finding)}</p>')
+    sel = diag.get("selected") or []
+    parts.append(f"<p>Selected: <b>{_e(', '.join(sel)) if sel else 'nothing'}</b>.</p>")
+    if unexplained:
+        parts.append('<h3>Left unexplained</h3><ul class="unexplained">' + "".join(
+            f"<li>{_e(u.get('channel'))}, frames {_e(u.get('frames'))}: {_e(t)}</li>" for u, t in unexplained)
+            + "</ul>")
     cands = diag.get("candidates") or []
     if cands:
         rows = [(_e(c.get("id")), _e(c.get("name")), _e(c.get("explanation")),
@@ -489,6 +554,8 @@ window.addEventListener('load', function () {
   var imgs = Array.prototype.slice.call(document.images);
   var ok = imgs.filter(function (i) { return i.complete && i.naturalWidth > 0; }).length;
   document.title = 'figures-loaded:' + ok + '/' + imgs.length;
+  // the page's laid-out width, for a browser test that nothing overflows the window
+  document.body.setAttribute('data-scroll-width', document.documentElement.scrollWidth);
 });
 """
 
