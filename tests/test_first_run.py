@@ -87,6 +87,28 @@ def test_the_report_says_it_under_the_coefficients_and_draws_the_envelope(first_
     assert "only where the maximum lies inside the flown envelope" in page
     for key in ("cl_alpha", "cm_alpha", "clmax"):
         assert cv2.imread(str(out / "plots" / f"{key}.png")) is not None
+    # the figures as the report draws them from these records: each alpha-dot curve solid only inside the
+    # flown envelope, the rest grey; and C_Lmax not drawn, since dC_L/dalpha (Eq. 9) is positive at every
+    # flown point: C_L has no maximum there
+    from dropfilm import plots
+    from dropfilm.report import _model
+    with open(out / "per_frame.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    alpha = np.array([float(r["alpha_deg"]) for r in rows])
+    adot = np.array([float(r["alpha_dot_rad_s"]) for r in rows])
+    model, env = _model(ident), plots.Envelope(alpha, adot)
+    for kind in ("CL", "CM"):
+        ax = plots.coefficient_figure(model, kind, alpha, adot).axes[0]
+        levels = plots.alpha_dot_levels(adot)
+        for line, lev in zip(ax.lines[:len(levels)], levels):
+            assert np.all(env.contains(line.get_xdata(), lev))
+        assert [c.get_label() for c in ax.collections].count(plots.EXTRAPOLATION_LABEL) == 1
+    c = ident["coefficients"]
+    slope = c["a1"] + 3 * c["a3"] * alpha**2 + 2 * c["a5"] * alpha * adot
+    assert np.all(slope > 0)
+    fig = plots.clmax_figure(model, envelope=env)
+    assert np.all(np.isnan(fig.axes[0].lines[0].get_ydata()))
+    assert any("do not determine C_Lmax" in t.get_text() for t in fig.axes[0].texts)
 
 
 def _expected_sheet_frames(out: Path, film: str, noise: dict) -> list[int]:

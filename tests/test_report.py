@@ -118,7 +118,8 @@ def test_coefficients_not_determined_are_marked(run_out):
     """The report and the run's summary mark exactly the coefficients whose standard error exceeds
     their value, and the report prints the determination sentence under the coefficients."""
     from dropfilm.pipeline import summary_text
-    report_command(run_out)
+    if not (run_out / "report.html").is_file():      # (written by the tests above in this module's folder)
+        report_command(run_out)
     page = (run_out / "report.html").read_text()
     ident = json.loads((run_out / "identification.json").read_text())
     c, s = ident["coefficients"], ident["std_errors"]

@@ -270,7 +270,7 @@ def _detection_sheet(run: RunRecords, f: FilmRecords, noise: dict | None, pdir: 
     path = pdir / ("detections.png" if single else f"detections_{_slug(f.name)}.png")
     atomic_write_bytes(path, buf.tobytes())
     n_res = min(sheet.N_WORST, len(residuals))
-    why = (f"crops of the store (2x) and of its tail, nose and the roundel (4x, each frame pixel a block) with "
+    why = (f"crops of the store (2x), its tail and nose (4x) and the roundel (2-4x; each frame pixel a block) with "
            f"the reader's fits drawn, for the {n_res} frames with the largest re-simulation residuals "
            f"(largest first) and the first and last frames (frames {', '.join(map(str, shown))}); each labelled "
            "with its frame, usable or its reason, its residuals in sigmas and its standard errors.")

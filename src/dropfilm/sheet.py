@@ -9,7 +9,7 @@ frames on disk. Each tile (:func:`draw_tile`) holds
 - the whole store at :data:`STORE_ZOOM` (its fitted silhouette, the axis, the tail as a square and the
   nose as a circle, the c.g. as a cross: :func:`dropfilm.inspect._draw_found`, the drawing ``inspect``
   makes), and beside it the tail and the nose at :data:`END_ZOOM`, pixels as blocks;
-- the roundel at :data:`END_ZOOM` with its fitted rings and centre;
+- the roundel at up to :data:`END_ZOOM` (2x at least) with its fitted rings and centre;
 - a label: frame, file, usable or its reason, the residuals in sigmas and the frame's standard errors
   from trajectory.csv (tail, axis, length, roundel).
 
@@ -40,6 +40,8 @@ END_HALF_PX = 14          # frame px either side of an end in its crop
 STORE_MARGIN_PX = 12      # frame px around the store's silhouette in its crop
 MAX_STORE_CROP_PX = 280   # the store crop's longest side at most (frame px), about its middle
 ROUNDEL_MARGIN_PX = 8
+ROUNDEL_CROP_PX = 320     # the roundel crop's target width on the sheet (its zoom 2-4x): the tile stays
+                          # under the report's 1200 px column with the store crop at its widest
 FINAL_TAIL_COLOUR = (0, 220, 0)
 CHANNEL_SYMBOL = {"x_m": "x", "z_m": "z", "theta_deg": "theta"}
 
@@ -173,7 +175,9 @@ def draw_tile(image: np.ndarray, rec: dict | None, row: dict, cfg, residual, ran
     if res is not None and res.roundel is not None:
         r = res.roundel
         half = (max(res.roundel.radii) if res.roundel.radii else 16.0) + ROUNDEL_MARGIN_PX
-        crops.append(_crop(mf, res, cfg, (r.u, r.v), half, half, END_ZOOM, f"roundel {END_ZOOM}x"))
+        # 4x up to a roundel ROUNDEL_CROP_PX wide on the sheet, 2x at least (a large roundel on a big scan)
+        z = int(np.clip(round(ROUNDEL_CROP_PX / (2 * half + 1)), 2, END_ZOOM))
+        crops.append(_crop(mf, res, cfg, (r.u, r.v), half, half, z, f"roundel {z}x"))
     elif row.get("roundel_u_px") is not None and insp._finite(row.get("roundel_u_px"), row.get("roundel_v_px")):
         crops.append(_crop(mf, res, cfg, (row["roundel_u_px"], row["roundel_v_px"]), 24, 24, END_ZOOM,
                            "roundel (no fit recorded)"))

@@ -508,11 +508,13 @@ def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start
     prob = _safe_start(model, theta, free, fix)
 
     n_sim = 0
+    continued = 0      # minimisations continued after stopping at the evaluation cap (_minimise)
     kept = None
     rows = np.cumsum([0] + [3 * len(dr) for dr in drops])     # each drop's rows in r and J
     for passes in range(1, MAX_NOISE_PASSES + 1):
         sol = _minimise(prob)
         n_sim += prob.n_sim
+        continued += sol.continuations
         if passes == 1 and start is None:
             # (a cold start only: a start given is a fit already made, e.g. the diagnosis's refits of
             # its working model with an effect added, whose misfit is the effect's and whose other
@@ -575,7 +577,7 @@ def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start
     noise = {dr.name: {c: float(np.mean(s[k])) for k, c in enumerate(CHANNELS)}
              for dr, s in zip(drops, model.sigma)}
     info = {"success": bool(sol.success), "message": str(sol.message), "integrations": int(n_sim),
-            "minimiser": sol.method_used, "evaluations": int(sol.nfev),
+            "minimiser": sol.method_used, "evaluations": int(sol.nfev), "continued": int(continued),
             "noise_passes": passes, "cost": float(sol.cost), "chi2_per_dof": float(r @ r / max(r.size - free.sum(), 1)),
             "n_residuals": int(r.size), "n_free": int(free.sum()), "rank": int(rank),
             "effects": [e.id for e in effects], "fixed": fix,
@@ -585,8 +587,9 @@ def output_error(drops: Sequence[Drop], *, effects: Sequence[Effect] = (), start
         capped = sol.status == 0
         log.warning("output-error%s: the fit did not converge: %s; its coefficients and standard errors "
                     "are not a minimum of the misfit and should not be used", what,
-                    f"it was still improving after {sol.nfev} evaluations ({MAX_CONTINUATIONS} restarts "
-                    f"from where it stopped)" if capped else str(sol.message))
+                    f"it was still improving after {sol.nfev} evaluations"
+                    + (f" ({sol.continuations} restarts from where it stopped)" if sol.continuations else "")
+                    if capped else str(sol.message))
     ident = Identification(method="output-error", param_names=model.names, estimate=theta, covariance=cov,
                            free=free, films=tuple(d.name for d in drops),
                            frames_used=int(sum(len(d) for d in drops)), resim=resim, per_frame=per_frame,
@@ -636,12 +639,14 @@ def _restart_if_misfit(sol, prob: _Problem, model: _Model, free: np.ndarray, n_s
     return best[0], best[1], n_sim
 
 
-def _minimise(prob: _Problem, max_nfev: int = MAX_EVALUATIONS, continue_capped: bool = True):
+def _minimise(prob: _Problem, max_nfev: int | None = None, continue_capped: bool = True):
     """Levenberg-Marquardt (MINPACK) when nothing is bounded, else trust-region reflective.
 
     A minimisation that stops at ``max_nfev`` (status 0) is continued from where it stopped, up to
     :data:`MAX_CONTINUATIONS` times (``continue_capped``; the restart probes are short on purpose
-    and are not continued). ``sol.nfev`` is then the total and ``sol.continuations`` the count."""
+    and are not continued). ``sol.nfev`` is then the total and ``sol.continuations`` the count.
+    ``max_nfev`` None: :data:`MAX_EVALUATIONS` (read at the call)."""
+    max_nfev = MAX_EVALUATIONS if max_nfev is None else max_nfev
     lo, hi = prob.bounds()
     x0 = np.zeros(prob.free.size)
     bounded = bool(np.any(np.isfinite(lo)) or np.any(np.isfinite(hi)))
