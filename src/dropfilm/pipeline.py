@@ -302,7 +302,7 @@ def extract_stage(films: Sequence[Path], out: Path, *, progress: bool, reuse: bo
     the trajectories are the same bytes as in this process.
     """
     from dropfilm.batch import fingerprint, sha256_file
-    from dropfilm.extract import OVERLAY_GLOB
+    from dropfilm.extract import DETECTIONS_NAME, OVERLAY_GLOB
     from dropfilm.report import OVERLAY_SUFFIXES
     check_workers(workers)
     names = film_names(films)
@@ -336,7 +336,8 @@ def extract_stage(films: Sequence[Path], out: Path, *, progress: bool, reuse: bo
         src = staged[i]
         (out / fo.trajectory).parent.mkdir(parents=True, exist_ok=True)
         os.replace(src / TRAJECTORY_NAME, out / fo.trajectory)
-        new = sorted(p.name for p in (src / "overlays").glob(OVERLAY_GLOB)) if (src / "overlays").is_dir() else []
+        # the overlays and the reader's detections.json beside them
+        new = sorted(p.name for p in (src / "overlays").iterdir() if p.is_file()) if (src / "overlays").is_dir() else []
         overlays = out / fo.overlays
         if new:
             overlays.mkdir(parents=True, exist_ok=True)
@@ -346,6 +347,8 @@ def extract_stage(films: Sequence[Path], out: Path, *, progress: bool, reuse: bo
             for old in overlays.glob("overlay_*"):            # an earlier extraction's (PNG in older versions)
                 if old.suffix.lower() in OVERLAY_SUFFIXES and old.name not in new:
                     old.unlink(missing_ok=True)
+            if DETECTIONS_NAME not in new:
+                (overlays / DETECTIONS_NAME).unlink(missing_ok=True)
         for rel in _inspect_paths(fo):                        # the failure drawing: this extraction's or none
             made = src / Path(rel).name
             if made.is_file():
