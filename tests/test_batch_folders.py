@@ -47,18 +47,28 @@ def test_frames_without_film_toml_are_reported_with_a_count_at_the_end(tmp_path)
     assert [r["film"] for r in read_batch_csv(tmp_path / "out" / "batch.csv")] == ["good"]
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root reads a folder of mode 000")
-def test_an_unreadable_folder_is_reported(tmp_path):
+def test_an_unreadable_folder_is_reported(tmp_path, monkeypatch):
     root = tmp_path / "root"
     make_film(root / "good", 3, seed=1)
     from dropfilm.batch import find_film_folders
     locked = root / "locked"
     locked.mkdir()
     locked.chmod(0)
+    if os.geteuid() == 0:
+        # root lists a folder of mode 000 (CI runs as root): the listing's refusal is what an unprivileged
+        # user meets, EACCES from the directory scan that os.walk makes
+        real = os.scandir
+
+        def scandir(path="."):
+            if os.path.abspath(os.fspath(path)) == str(locked):
+                raise PermissionError(13, "Permission denied", os.fspath(path))
+            return real(path)
+        monkeypatch.setattr(os, "scandir", scandir)
     try:
         films, skipped = find_film_folders(root)
         assert films == [root / "good"]
         assert [(p, r.split(" (")[0]) for p, r in skipped] == [(locked, "unreadable")]
+        assert "Permission denied" in skipped[0][1]
     finally:
         locked.chmod(0o700)
 
