@@ -466,8 +466,9 @@ class FilmReader:
                                            exclude_above=exclude_above, exclude_circle=circle)
         d_over_l = self._d_over_l()
         best, best_value, cands, best_i = None, 0.0, [], -1
-        for score, pose in poses:
-            fit = self._verify(gray, pose, is_prior)
+        # (each candidate's fit on search_map's threads: the edge fits' compiled core releases the GIL)
+        fits = roundel_mod.search_map(lambda sp: self._verify(gray, sp[1], is_prior), poses)
+        for (score, pose), fit in zip(poses, fits):
             if not fit:
                 cands.append(search_mod.candidate_of(score, pose, reason=f"fit-failed:{fit.reason}"))
                 continue
