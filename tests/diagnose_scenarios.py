@@ -66,8 +66,10 @@ def _true_times(t_nom: np.ndarray, rate_hz: float, drift: float) -> np.ndarray:
 
 
 def make_scenario(name: str, seed: int, params: dict | None = None, n_frames: int = N_FRAMES,
-                  thetas_deg=None) -> Scenario:
-    """Noisy measured drops with the effect ``name`` concealed (``params`` override the truth)."""
+                  thetas_deg=None, sigma_pos_m: float = SIGMA_POS_M,
+                  sigma_theta_deg: float = SIGMA_THETA_DEG) -> Scenario:
+    """Noisy measured drops with the effect ``name`` concealed (``params`` override the truth;
+    ``sigma_pos_m``, ``sigma_theta_deg`` the white noise added, default 1 mm and 0.05 deg)."""
     truth = dict(SCENARIOS[name])
     if thetas_deg is None:
         thetas_deg = SCENARIO_THETAS.get(name, THETAS_DEG)
@@ -109,9 +111,9 @@ def make_scenario(name: str, seed: int, params: dict | None = None, n_frames: in
             x = U * t_sim + px + dx * np.cos(phi) + dz * np.sin(phi)
             z = pz - dx * np.sin(phi) + dz * np.cos(phi)
             th = th - np.degrees(phi)
-        xm = x + rng.normal(0, SIGMA_POS_M, n_frames)
-        zm = z + rng.normal(0, SIGMA_POS_M, n_frames)
-        tm = th + rng.normal(0, SIGMA_THETA_DEG, n_frames)
+        xm = x + rng.normal(0, sigma_pos_m, n_frames)
+        zm = z + rng.normal(0, sigma_pos_m, n_frames)
+        tm = th + rng.normal(0, sigma_theta_deg, n_frames)
         x_off = xm[0] - U * t_nom[0]
         drops.append(Drop(name=f"drop{k + 1}", cfg=CONFIG, frame=fr, t_s=t_nom, x_m=xm - x_off, z_m=zm - zm[0],
                           theta_deg=tm))

@@ -100,7 +100,8 @@ LENGTH_WORDS = ("; no trajectory effect changes the apparent length: the store y
 # What would separate an effect from what it is confounded with.
 SEPARATING_MEASUREMENT = {
     "aircraft-motion": "an accelerometer and a pitch-rate gyro (or a ground camera) on the parent aircraft",
-    "frame-rate": "a timing light (time marks) on the camera film",
+    "frame-rate": ("a second drop at another release attitude, the camera's timing marks (a timing light on "
+                   "the film) or the aircraft's own recorder"),
     "ejection": "a measurement of the ejector stroke or a high-speed camera at release",
     "interference": "a second drop further from the aircraft or a wind-tunnel grid survey of the flow field",
     "drag": "a second film at a different airspeed or a wind-tunnel drag measurement",
@@ -575,6 +576,9 @@ class CandidateTest:
     significant: bool
     confounded_with: tuple
     failed: str = ""
+    absorbed: tuple = ()        # (parameter, partner, r, plausible low, high): a plausible size could hide
+    nested_excess: float = math.nan   # -2 ln L of the refit minus that of the model it nests (<= 0: as good)
+
 
     def to_dict(self) -> dict:
         return {"id": self.id, "name": self.name, "explanation": self.explanation,
@@ -585,7 +589,9 @@ class CandidateTest:
                 "rms": {k: _num(v) for k, v in self.rms.items()},
                 "confounded_with": [{"parameter": a, "partner": b, "r": _num(r)}
                                     for a, b, r in self.confounded_with],
-                "failed": self.failed or None}
+                "failed": self.failed or None, "nested_excess": _num(self.nested_excess),
+                "absorbed": [{"parameter": a, "partner": b, "r": _num(r), "plausible": [_num(lo), _num(hi)]}
+                             for a, b, r, lo, hi in self.absorbed]}
 
 
 @dataclass(frozen=True)
@@ -790,6 +796,63 @@ def confounding(fit, effect: Effect, effects_in_model: Sequence[Effect]) -> list
     return out
 
 
+# A plausible size of an effect "could hide" when it lies within this many standard errors of the
+# estimate: its profile (in the quadratic approximation of the fit's covariance) rises by less than
+# 4 in -2 ln L there, which no information criterion could tell from the estimate.
+Z_FLAT = 2.0
+
+
+def absorbed_by_coefficients(fit, effect: Effect, effects_in_model: Sequence[Effect]) -> tuple:
+    """(parameter, partner, r, low, high) for each of ``effect``'s parameters with a plausible range
+    (``effect.plausible``) that the coefficients can absorb on these data.
+
+    Absorbed: the parameter is correlated beyond CONFOUNDED_R with a coefficient (or another effect,
+    or the overall coefficient scale) as :func:`confounding` judges it, or its profile is flat over the
+    plausible range: the far end of the range from the estimate lies within Z_FLAT standard errors
+    (the larger of the white and coloured-residual ones). The partner reported is the coefficient
+    (or the scale) most correlated with the parameter. An effect whose whole plausible range is
+    ruled out by the data (a clean drop on which the camera speed is determined to a fraction of a
+    frame per second) is not absorbed.
+    """
+    if not effect.plausible:
+        return ()
+    std = _significance_std(fit)
+    corr = np.asarray(fit.correlation, float)
+    names = list(fit.param_names)
+    free = np.asarray(fit.free, bool)
+    # (the coefficients' partners only: another effect's parameter is that effect's confounding, judged
+    # when it is tested)
+    conf = {a: (b, r) for a, b, r in confounding(fit, effect, effects_in_model)
+            if b in COEFF_NAMES or b == "scale of all coefficients"}
+    partners = [n for n in COEFF_NAMES if n in names]
+    out = []
+    for full, short in _effect_param_names(fit, effect):
+        base = short.split("@")[0]
+        rng = next(((lo, hi) for n, lo, hi in effect.plausible if n == base), None)
+        if rng is None:
+            continue
+        i = names.index(full)
+        if not free[i] or not (std[i] > 0 and math.isfinite(std[i])):
+            continue
+        v = float(fit.estimate[i])
+        far = max(abs(v - rng[0]), abs(v - rng[1]))
+        flat = far < Z_FLAT * float(std[i])
+        if full in conf:
+            partner, r = conf[full]
+        else:
+            partner, r = "", 0.0
+            for m in partners:
+                j = names.index(m)
+                if free[j] and abs(corr[i, j]) > abs(r):
+                    partner, r = m, float(corr[i, j])
+            rs = _scale_correlation(fit, i)
+            if abs(rs) > abs(r):
+                partner, r = "scale of all coefficients", rs
+        if full in conf or flat:
+            out.append((full, partner, float(r), float(rng[0]), float(rng[1])))
+    return tuple(out)
+
+
 def _separating(eid: str) -> str:
     text = SEPARATING_MEASUREMENT.get(eid, "an independent measurement")
     return text[:1].upper() + text[1:]
@@ -889,45 +952,252 @@ def _coefficients_at_rate(drops: Sequence, k: float) -> dict:
     return {n: float(v) for n, v in zip(COEFF_NAMES, ee.estimate[:13])}
 
 
+def _projection_start(drops: Sequence, fit, current_effects: Sequence[Effect], effect: Effect,
+                      noise: dict) -> tuple[dict, bool] | None:
+    """A start from the located residual: the residual projected on the effect's sensitivities.
+
+    At the model without ``effect`` (``fit``, the effect added at "absent", which
+    reproduces that model exactly), the sensitivities of every drop's x, z and theta
+    to each free parameter are taken by forward differences, and the residual
+    (measured - simulated, in noise-floor units) is regressed on all of them at once:
+    one Gauss-Newton step, in which the coefficients take up what they can and the
+    effect's parameters the rest. Those are the values the effect's fit starts from
+    (clipped to its bounds; a parameter the residual cannot feel at "absent", such as
+    the interference's decay length while its increments are zero, keeps its guess),
+    with the coefficients and release states of the same step. Unlike a fixed guess
+    this start follows the film: a drop released in a pull-up starts with the pitch
+    rate its theta residual shows. Returns (start, whether it fits better than the warm
+    start, the working model with the effect at its guess), or None when ``fit`` carries
+    no per-frame record (a stand-in fitter) or the step cannot be taken.
+    """
+    from dropfilm.aero import cl_regressors, cm_regressors
+    from dropfilm.identify.output import FD_STEP, _Model
+    try:
+        a = np.concatenate([np.asarray(pf["alpha_deg"], float) for pf in fit.per_frame])
+        q = np.concatenate([np.asarray(pf["alpha_dot"], float) for pf in fit.per_frame])
+    except (AttributeError, TypeError, KeyError, ValueError):
+        return None
+    ok = np.isfinite(a) & np.isfinite(q)
+    if not np.any(ok):
+        return None
+    X = np.concatenate([cl_regressors(a[ok], q[ok]), cm_regressors(a[ok], q[ok])], axis=1)
+    effects = ordered(list(current_effects) + [effect])
+    model = _Model(drops, effects, np.sqrt(np.mean(X**2, axis=0)))
+    values = dict(zip(fit.param_names, np.asarray(fit.estimate, float)))
+    theta = np.array([values.get(n, math.nan) for n in model.names], float)
+    mine = [i for i, p in enumerate(model.params) if p.kind == "effect" and effects[p.effect] is effect]
+    for i in mine:
+        theta[i] = effect.null_values[model.params[i].index]
+    if not np.all(np.isfinite(theta)):
+        return None
+    steps = np.array([p.scale * FD_STEP for p in model.params])
+    for i in mine:        # a step into the bounds (drag and the ejector's w0 start at their lower bound)
+        p = model.params[i]
+        if theta[i] + steps[i] > p.upper:
+            steps[i] = -steps[i]
+    members, where = [], []
+    for d in range(len(drops)):
+        members.append((d, theta))
+        where.append((d, -1))
+        for i in range(len(theta)):
+            if model.affects(i, d):
+                tp = theta.copy()
+                tp[i] += steps[i]
+                members.append((d, tp))
+                where.append((d, i))
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        sims = model.simulate(members, split=True)     # (a perturbed member that tumbles: alone)
+    sig = np.array([noise[c] for c in CHANNELS])[:, None]
+    rows, r_all = [], []
+    base = {}
+    for k, (d, i) in enumerate(where):
+        if i < 0:
+            base[d] = np.stack([sims[k][c] for c in CHANNELS])
+    for d, drop in enumerate(drops):
+        meas = np.stack([np.asarray(getattr(drop, c), float) for c in CHANNELS])
+        r_all.append(((meas - base[d]) / sig).ravel())
+        rows.append(np.zeros((base[d].size, len(theta))))
+    for k, (d, i) in enumerate(where):
+        if i >= 0:
+            rows[d][:, i] = ((np.stack([sims[k][c] for c in CHANNELS]) - base[d]) / sig / steps[i]).ravel()
+    J, r = np.concatenate(rows), np.concatenate(r_all)
+    if not np.all(np.isfinite(r)):
+        return None
+    # a parameter whose perturbation does not reach every frame gives no sensitivity: left out of the step
+    usable = np.all(np.isfinite(J), axis=0)
+    J = np.where(usable[None, :], J, 0.0)
+    norm = np.linalg.norm(J, axis=0)
+    felt = usable & (norm > 1e-6 * max(float(norm.max()), 1e-300))
+    for i in mine:      # a parameter that is not key (the pivot: nothing without a pitch rate) keeps its guess
+        if effect.param_names[model.params[i].index] not in effect.key_params:
+            felt[i] = False
+    Js = J[:, felt] / norm[felt]
+    try:
+        sol, *_ = np.linalg.lstsq(Js, r, rcond=1e-8)
+    except np.linalg.LinAlgError:
+        return None
+    delta = np.zeros(len(theta))
+    delta[np.flatnonzero(felt)] = sol / norm[felt]
+    new = theta + delta
+    for i in mine:
+        p = model.params[i]
+        new[i] = float(np.clip(new[i], p.lower, p.upper)) if felt[i] else float(effect.guess[p.index])
+    if not np.all(np.isfinite(new)):
+        return None
+    # Is the step's start better than the warm one (the working model, the effect at its guess)? Each
+    # simulated once, in noise-floor units; a start that does not reach every frame is the worse.
+    warm = theta.copy()
+    for i in mine:
+        warm[i] = float(effect.guess[model.params[i].index])
+    cost = []
+    for th in (new, warm):
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+            sims = model.simulate([(d, th) for d in range(len(drops))])
+        total = 0.0
+        for d, drop in enumerate(drops):
+            meas = np.stack([np.asarray(getattr(drop, c), float) for c in CHANNELS])
+            res = (meas - np.stack([sims[d][c] for c in CHANNELS])) / sig
+            total += float(np.sum(res**2)) if np.all(np.isfinite(res)) else math.inf
+        cost.append(total)
+    return dict(zip(model.names, (float(v) for v in new))), bool(cost[0] < cost[1])
+
+
+# Beyond this excess of -2 ln L over the model it nests (noise-floor weights, each channel
+# at its effective sample size, as in delta AICc), a refit has ended worse than the model it
+# contains, which a minimiser that worked cannot do: the fit failed. One unit is well above
+# the minimiser's stopping tolerance (ftol 1e-6 of a cost of ~N/2) and the noise refinement's
+# re-weighting of a converged fit.
+NESTED_TOLERANCE = 1.0
+
+
+def nested_excess(fit, reference, drops: Sequence, noise: dict) -> float:
+    """-2 ln L of ``fit`` minus that of ``reference`` (the model it nests), as in :func:`_delta_aicc`
+    without the penalty: > 0 where the refit fits worse than the model it contains."""
+    w1, n = _channel_ssr(fit, drops, noise)
+    w0, _ = _channel_ssr(reference, drops, noise)
+    if not all(w0[c] > 0 and w1[c] > 0 for c in CHANNELS):
+        return math.inf
+    frac = effective_fraction(fit, drops, noise)
+    return float(sum(frac[c] * n[c] * math.log(w1[c] / w0[c]) for c in CHANNELS))
+
+
+def _reaches(fit, drops: Sequence, noise: dict) -> bool:
+    cost, n = weighted_ssr(fit, drops, noise)
+    return math.isfinite(cost) and n >= len(CHANNELS) * sum(len(d) for d in drops)
+
+
 def _fit_from_starts(drops, fit_fn, effects, current_fit, effect: Effect, noise: dict, current_effects=()):
-    """Refit with ``effect`` from its guess and each of its ``starts``; returns (best fit, reference).
+    """Refit with ``effect``: a global stage of starts, a local fit from each.
+
+    Returns (best fit, reference, note, the best fit's -2 ln L excess over the reference).
+
+    The first fits: from the working model with the effect at its guess (warm), or from
+    the located residual projected on the effect's sensitivities
+    (:func:`_projection_start`) where that start fits better; from each of the
+    effect's ``starts`` with the coefficients started afresh; and from a start read
+    off the film (:data:`DATA_STARTS`). The lowest weighted sum of squares that
+    reaches every frame is kept.
 
     The reference is the model without ``effect`` to compare it with: ``current_fit``,
     or, when the best fit came from a fresh start, the current model refitted from
     that fit's coefficients (without the effect) if that is better: a fresh start may
     find a better optimum of the coefficients alone, which is no evidence for the effect.
+
+    A best fit that ends worse than its reference (beyond :data:`NESTED_TOLERANCE`) has
+    failed, which a model containing the reference cannot do where its minimiser worked.
+    It is then retried from the starts not yet fitted (the other of warm and projected,
+    the effect's ``grid`` with fresh coefficients) and last from the reference itself
+    with the effect at "absent". If it still ends worse, ``note`` says so (else it is
+    empty), and the caller reports the candidate as failed, not as evidence either way.
     """
     data = DATA_STARTS[effect.id](effect, drops) if effect.id in DATA_STARTS and not effect.shared else None
-    if not effect.starts and data is None:
-        return fit_fn(drops, effects=effects, start=current_fit), current_fit   # new parameters from effect.guess
-    best, best_cost, best_k = None, math.inf, 0
-    starts = [current_fit] + [_start_with(current_fit, effect, g, drops) for g in effect.starts]
-    if getattr(effect, "nominal_hz", None):
-        for st, g in zip(starts[1:], effect.starts):
+    proj = _projection_start(drops, current_fit, current_effects, effect, noise)
+    first: list = [current_fit]                # (warm-derived starts: no fresh-start reference needed)
+    later: list = []
+    if proj is not None:
+        if proj[1]:
+            first, later = [proj[0]], [current_fit]
+        else:
+            later = [proj[0]]
+    n_warm = len(first)
+    for g in effect.starts:
+        st = _start_with(current_fit, effect, g, drops)
+        if getattr(effect, "nominal_hz", None):
             st.update(_coefficients_at_rate(drops, float(effect.nominal_hz) / float(g[0])))
+        first.append(st)
     if data is not None:
-        starts.append(_start_with_per_drop(current_fit, effect, data, drops))
-    for k, start in enumerate(starts):
-        fit = fit_fn(drops, effects=effects, start=start)
-        cost, n = weighted_ssr(fit, drops, noise)
-        if not math.isfinite(cost) or n < len(CHANNELS) * sum(len(d) for d in drops):
-            cost = math.inf          # a model that does not reach every frame is no fit (its SSR skips them)
-        if cost < best_cost or best is None:
-            best, best_cost, best_k = fit, cost, k
-    reference = current_fit
-    if best_k > 0:
-        values = {n: float(v) for n, v in zip(best.param_names, best.estimate)
-                  if not n.split("@")[0].startswith(effect.id + ".")}
+        first.append(_start_with_per_drop(current_fit, effect, data, drops))
+    grid = [_start_with(current_fit, effect, g, drops) for g in effect.grid]
+    tried = 0
+    errors: list = []
+    best, best_cost, best_fresh = None, math.inf, False
+
+    def fit_all(starts, fresh_from):
+        nonlocal best, best_cost, best_fresh, tried
+        for k, start in enumerate(starts):
+            tried += 1
+            try:
+                fit = fit_fn(drops, effects=effects, start=start)
+            except (RuntimeError, ValueError, np.linalg.LinAlgError, FloatingPointError, InputError) as exc:
+                log.debug("diagnose: %s's refit from a start failed: %s", effect.id, exc)
+                errors.append(exc)
+                continue
+            # (a model that does not reach every frame is no fit: its SSR skips them)
+            cost = weighted_ssr(fit, drops, noise)[0] if _reaches(fit, drops, noise) else math.inf
+            if cost < best_cost or best is None:
+                best, best_cost, best_fresh = fit, cost, k >= fresh_from
+
+    def reference_for(fit, fresh):
+        ref = current_fit
+        if fresh:
+            values = {n: float(v) for n, v in zip(fit.param_names, fit.estimate)
+                      if not n.split("@")[0].startswith(effect.id + ".")}
+            try:
+                alt = fit_fn(drops, effects=list(current_effects), start=values)
+            except (RuntimeError, ValueError, np.linalg.LinAlgError, FloatingPointError, InputError) as exc:
+                log.debug("diagnose: refit of the current model from %s's start failed: %s", effect.id, exc)
+                alt = None
+            if alt is not None and _reaches(alt, drops, noise) and \
+                    weighted_ssr(alt, drops, noise)[0] < weighted_ssr(current_fit, drops, noise)[0]:
+                ref = alt
+        return ref
+
+    def excess_of(fit, ref):
+        return nested_excess(fit, ref, drops, noise) if fit is not None and _reaches(fit, drops, noise) else math.inf
+
+    fit_all(first, n_warm)
+    if best is None:
+        fit_all(later + grid, len(later))
+    if best is None:
+        raise errors[-1] if errors else RuntimeError(f"no start of {effect.id}'s refit could be fitted")
+    reference = reference_for(best, best_fresh)
+    excess = excess_of(best, reference)
+    if not excess <= NESTED_TOLERANCE and (later or grid):
+        # the retry: the global stage's other starts
+        fit_all(later + grid, len(later))
+        reference = reference_for(best, best_fresh)
+        excess = excess_of(best, reference)
+    if not excess <= NESTED_TOLERANCE:
+        # last, from the nested model itself, the effect at "absent" (which reproduces the reference exactly,
+        # so that the minimiser can only go down from there)
+        at_null = {n: float(v) for n, v in zip(reference.param_names, reference.estimate)}
+        at_null.update({k: v for k, v in _start_with(reference, effect, effect.null_values, drops).items()
+                        if k.split("@")[0].startswith(effect.id + ".")})
+        tried += 1
         try:
-            alt = fit_fn(drops, effects=list(current_effects), start=values)
+            fit = fit_fn(drops, effects=effects, start=at_null)
         except (RuntimeError, ValueError, np.linalg.LinAlgError, FloatingPointError, InputError) as exc:
-            log.debug("diagnose: refit of the current model from %s's start failed: %s", effect.id, exc)
-            alt = None
-        reached = alt is not None and all(np.all(np.isfinite(d[c])) for d in residuals_of(alt, drops)
-                                          for c in CHANNELS)
-        if reached and weighted_ssr(alt, drops, noise)[0] < weighted_ssr(current_fit, drops, noise)[0]:
-            reference = alt
-    return best, reference
+            log.debug("diagnose: %s's refit from the nested model failed: %s", effect.id, exc)
+            fit = None
+        e2 = excess_of(fit, reference)
+        if e2 < excess:
+            best, excess = fit, e2
+    note = ""
+    if not excess <= NESTED_TOLERANCE:
+        note = (f"the refit ended worse than the model without {effect.id} from all {tried} starts "
+                + (f"(-2 ln L {excess:+.1f})" if math.isfinite(excess) else "(no start reaches every frame)")
+                + ": the fit failed, which is no evidence either way")
+    return best, reference, note, excess
 
 
 def _test_candidate(drops, fit_fn, current_effects, current_fit, current_aicc, effect, noise, rnd) -> tuple:
@@ -935,7 +1205,8 @@ def _test_candidate(drops, fit_fn, current_effects, current_fit, current_aicc, e
     effects = ordered(list(current_effects) + [effect])
     units = dict(zip(effect.param_names, effect.units))
     try:
-        fit, reference = _fit_from_starts(drops, fit_fn, effects, current_fit, effect, noise, current_effects)
+        fit, reference, failed, excess = _fit_from_starts(drops, fit_fn, effects, current_fit, effect, noise,
+                                                          current_effects)
     except (RuntimeError, ValueError, np.linalg.LinAlgError, FloatingPointError) as exc:
         log.warning("diagnose: refit with %s failed: %s", effect.id, exc)
         return CandidateTest(id=effect.id, name=effect.name, explanation=effect.explanation, round=rnd,
@@ -958,12 +1229,13 @@ def _test_candidate(drops, fit_fn, current_effects, current_fit, current_aicc, e
     z = max(zs) if zs else 0.0
     delta = _delta_aicc(fit, reference, drops, noise)
     conf = tuple(confounding(fit, effect, effects))
-    significant = bool(delta < DELTA_AICC and z > Z_MIN)
+    significant = bool(delta < DELTA_AICC and z > Z_MIN) and not failed
+    absorbed = () if failed else absorbed_by_coefficients(fit, effect, effects)
     test = CandidateTest(id=effect.id, name=effect.name, explanation=effect.explanation, round=rnd,
                          parameters=params, std_errors=errs, units=units, delta_aicc=delta, aicc=a, z=z,
                          rms=channel_rms(fit, drops), significant=significant and not conf,
-                         confounded_with=conf)
-    return test, fit
+                         confounded_with=conf, failed=failed, absorbed=absorbed, nested_excess=excess)
+    return test, (None if failed else fit)
 
 
 def _fmt(v: float, s: float) -> str:
@@ -974,7 +1246,8 @@ def _fmt(v: float, s: float) -> str:
 
 
 def _summary_value(test: CandidateTest) -> str:
-    """"C_D = 0.29 +- 0.02" style text for a candidate's key parameters (means over drops)."""
+    """"C_D = 0.29 +- 0.02" style text for a candidate's key parameters; a parameter of every drop
+    (``name@drop``) as its mean and spread (standard deviation) over the drops, then each drop's."""
     parts = []
     for base in dict.fromkeys(k.split("@")[0] for k in test.parameters):
         keys = [k for k in test.parameters if k.split("@")[0] == base]
@@ -983,7 +1256,11 @@ def _summary_value(test: CandidateTest) -> str:
         if len(keys) == 1:
             parts.append(f"{base} = {_fmt(vals[0], errs[0])}")
         else:
-            parts.append(f"{base} = " + ", ".join(_fmt(v, s) for v, s in zip(vals, errs)) + " (per drop)")
+            spread = float(np.std(vals, ddof=1))
+            mean_err = float(np.sqrt(np.sum(errs**2))) / len(keys)
+            parts.append(f"{base} = {_fmt(float(np.mean(vals)), mean_err)} mean over {len(keys)} drops, spread "
+                         f"{spread:.3g} (" + ", ".join(f"{k.split('@', 1)[1]} {_fmt(v, e)}"
+                                                        for k, v, e in zip(keys, vals, errs)) + ")")
     return "; ".join(parts)
 
 
@@ -1162,6 +1439,21 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
             confounded.append({"ids": ids, "text": (
                 f"{t.id} would improve the fit (delta AICc = {t.delta_aicc:.1f}) but {pairs}: the data cannot "
                 f"separate them; {SEPARATING_MEASUREMENT.get(t.id, 'an independent measurement')} would.")})
+    # An effect the coefficients can absorb at a plausible size (absorbed_by_coefficients: the camera
+    # speed on one drop) is reported confounded even when it is not significant, mismatch or not: a
+    # model that fits within the noise is then no evidence that the effect is absent.
+    for t in decided.values():
+        if not t.absorbed or t.id in selected or any(t.id in c["ids"] for c in confounded):
+            continue
+        partners = list(dict.fromkeys(_partner_label(p) for _, p, _, _, _ in t.absorbed if p))
+        pairs = "; ".join(
+            f"{a.split('.', 1)[1]} = {t.parameters.get(a.split('.', 1)[1], math.nan):.4g} +- "
+            f"{t.std_errors.get(a.split('.', 1)[1], math.nan):.2g}, plausible {lo:.4g} to {hi:.4g}"
+            + (f", correlated with {p} (r = {r:+.3f})" if p else "") for a, p, r, lo, hi in t.absorbed)
+        confounded.append({"ids": [t.id] + partners, "text": (
+            f"{t.name.capitalize()} ({t.id}) could hide in the coefficients: {pairs}. A size of it in that range "
+            f"fits these data about as well as none, the coefficients ({', '.join(partners) or 'all'}) absorbing "
+            f"it, so these data cannot say whether it is there. {_separating(t.id)} would separate them.")})
 
     # An effect in a confounded group is not claimed, even if a later round found it significant.
     selected = [sid for sid in selected if not any(sid in c["ids"] for c in confounded)]
@@ -1233,14 +1525,55 @@ def _finding(base_res, final_res, decided, selected, confounded, base_rms, final
                      f"{_rms_words(base_rms, worst)} -> {_rms_words(t.rms, worst)}, delta AICc = {t.delta_aicc:.0f}.")
     for c in confounded:
         parts.append(c["text"])
-    if not selected and not confounded:
-        parts.append("No candidate effect explains it.")
+    grouped = set(selected) | {i for c in confounded for i in c["ids"]}
+    for t in decided.values():
+        # a candidate that improved the fit by the AICc criterion but is not claimed: say why, so that a
+        # large negative delta AICc beside "not significant" does not read as a contradiction
+        if t.id in grouped or not (math.isfinite(t.delta_aicc) and t.delta_aicc < DELTA_AICC):
+            continue
+        if t.failed:
+            why = "its refit failed (" + t.failed + ")"
+        elif not structured:
+            why = "the model without it already fits every channel to within the noise"
+        elif not t.z > Z_MIN:
+            why = (f"none of its key parameters lies more than {Z_MIN:g} standard errors from \"absent\" "
+                   f"(at most {t.z:.1f}): the improvement is not tied to the effect")
+        else:
+            why = "another candidate explained the mismatch better first"
+        parts.append(f"{t.name.capitalize()} ({t.id}) lowers AICc by {-t.delta_aicc:.0f} but is not claimed: {why}.")
     left = [r for r in final_res if r.structured]
-    if left:
-        parts.append("Left unexplained: " + "; ".join(r.text() for r in left) + ".")
+    located = {r.text() for r in structured}
+    if not selected and not confounded:
+        parts.append("No candidate effect explains it" + (": it is left unexplained." if left else "."))
+    elif left:
+        same = [CHANNEL_WORDS[r.channel] for r in left if r.text() in located]
+        new = [r.text() for r in left if r.text() not in located]
+        if new:
+            parts.append("Left unexplained: " + "; ".join(new) + ".")
+        if same:
+            parts.append(f"Left unexplained as located above: the {' and '.join(same)} residual"
+                         f"{'s' if len(same) > 1 else ''}.")
     if selected or confounded:
         parts.append(f"Overall AICc {base_aicc:.0f} -> {final_aicc:.0f}.")
     return " ".join(parts)
+
+
+def per_drop_summary(parameters: dict, units: dict) -> list[str]:
+    """One line per parameter fitted per drop (``name@drop``, docs/formats.md): its mean and
+    spread (sample standard deviation) over the drops, e.g. "w0_m_s mean 2.01 m/s, spread 0.03 m/s
+    over 3 drops". Shared parameters (bare names) give no line."""
+    groups: dict[str, list[float]] = {}
+    for k, v in parameters.items():
+        if "@" in k and v is not None and math.isfinite(float(v)):
+            groups.setdefault(k.split("@")[0], []).append(float(v))
+    out = []
+    for base, vals in groups.items():
+        u = units.get(base, "")
+        u = "" if u in ("", "-") else " " + u
+        spread = float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0
+        out.append(f"{base} mean {np.mean(vals):.4g}{u}, spread {spread:.3g}{u} over {len(vals)} "
+                   f"drop{'s' if len(vals) > 1 else ''}")
+    return out
 
 
 def diagnose_command(trajectories: Sequence[Path], *, config: Path | None = None, output: Path,
@@ -1256,6 +1589,9 @@ def diagnose_command(trajectories: Sequence[Path], *, config: Path | None = None
     lines = [f"wrote {output}", result.finding]
     if result.selected:
         lines.append("selected: " + ", ".join(result.selected))
+    for eid, est in result.effect_estimates.items():
+        for line in per_drop_summary(est.get("parameters", {}), est.get("units", {})):
+            lines.append(f"  {eid}: {line}")
     for c in result.confounded:
         lines.append("confounded: " + " / ".join(c["ids"]))
     return "\n".join(lines)

@@ -26,6 +26,14 @@ mimic; the decay length of the interference field: at zero increments the fit ca
 length, and from the baseline's coefficients, which have absorbed part of the
 field, it can settle in a false minimum): the diagnosis refits from each, the
 coefficients then started afresh (equation-error), and keeps the best.
+``grid`` is the global stage of an effect without such starts: a few points of a
+coarse grid over its key parameters, fitted the same way (fresh coefficients), so
+that the refit does not depend on the working model's coefficients, which have
+bent to mimic the effect (drag on one drop: the baseline's C_L0 of 3.6 absorbs
+the missing axial force, and a refit started there crawls and stops at its
+start). The diagnosis adds one more start of its own to every effect, the
+located residual projected on the effect's sensitivities
+(:func:`dropfilm.diagnose._projection_start`).
 
 Order of the measurement hooks: the simulated x is inertial (it includes U t
 in *true* time). ``aircraft-motion`` keeps that convention; ``frame-rate``
@@ -62,6 +70,10 @@ class Effect:
     key: tuple[str, ...] | None = None         # parameters whose significance counts
     modelled: bool = True                      # False: listed, but no model to test
     starts: tuple[tuple[float, ...], ...] = ()  # further starting guesses (a nonlinear parameter)
+    grid: tuple[tuple[float, ...], ...] = ()    # the global stage's coarse grid over the key parameters
+    # physically plausible range of a key parameter, (name, low, high): a size of the effect that could
+    # hide in the coefficients on these data is reported confounded even when not significant
+    plausible: tuple[tuple[str, float, float], ...] = ()
 
     def terms(self, p: np.ndarray) -> list:
         """Coefficient terms (callables AeroInput -> (dCL, dCD, dCM)), p of shape (P, k)."""
@@ -293,7 +305,7 @@ def catalog(cfg: FilmConfig, *, reference_cm: Sequence[float] | None = None) -> 
             explanation="The seed abandoned the drag coefficient (Eq. 6b was too noisy to use), so the "
                         "model has no axial force: a real store slows along its path and falls back "
                         "relative to the aircraft, roughly as t^2 in x. (Drag does not push: CD0 >= 0.)",
-            param_names=("CD0",), units=("-",), guess=(0.1,), lower=(0.0,), upper=(2.0,)),
+            param_names=("CD0",), units=("-",), guess=(0.1,), lower=(0.0,), upper=(2.0,), grid=((0.3,),)),
         Interference(
             id="interference", name="aircraft flow field",
             explanation="Near the aircraft the store sits in the wing's downwash and the fuselage's "
@@ -316,7 +328,9 @@ def catalog(cfg: FilmConfig, *, reference_cm: Sequence[float] | None = None) -> 
                         "acceleration and hence every coefficient.",
             param_names=("frame_rate_hz", "drift_hz_per_s"), units=("Hz", "Hz/s"),
             guess=(N, 0.0), lower=(0.8 * N, -0.5 * N), upper=(1.2 * N, 0.5 * N), shared=False,
-            null=(N, 0.0), nominal_hz=N, starts=((0.94 * N, 0.0), (1.06 * N, 0.0))),
+            null=(N, 0.0), nominal_hz=N, starts=((0.94 * N, 0.0), (1.06 * N, 0.0)),
+            # the seed's camera: 56-64 frames/s against a nominal 64, i.e. up to 12.5 % slow
+            plausible=(("frame_rate_hz", 0.875 * N, N),)),
         AircraftMotion(
             id="aircraft-motion", name="aircraft motion",
             explanation="Positions are measured relative to the aircraft; after it sheds the store's "

@@ -410,6 +410,34 @@ def diagnose_stage(out: Path, drops, baseline=None, workers: int | None = None, 
     return diag
 
 
+def diagnosis_headline(diag: dict) -> str:
+    """The summary's one line on the diagnosis (diagnosis.json as a dict).
+
+    "the seed model suffices" only when nothing is left unexplained and nothing is
+    confounded: a mismatch beyond the noise that no effect explains is said as such,
+    with its size, whatever was selected."""
+    sel = list(diag.get("selected") or [])
+    left = list(diag.get("unexplained") or [])
+    conf = list(diag.get("confounded") or [])
+    head = f"diagnosis: selected {', '.join(sel) if sel else 'nothing'}"
+    if left:
+        noise, final = diag.get("noise_floor") or {}, (diag.get("final") or {}).get("rms") or {}
+        sizes = []
+        for u in left:
+            c = u.get("channel")
+            rms, floor = final.get(c), noise.get(c)
+            if c in ("x_m", "z_m") and rms is not None and floor:
+                sizes.append(f"{c[0]} RMS {1e3 * rms:.3g} mm against a noise floor of {1e3 * floor:.2g} mm")
+            elif c == "theta_deg" and rms is not None and floor:
+                sizes.append(f"theta RMS {rms:.3g} deg against a noise floor of {floor:.2g} deg")
+            else:
+                sizes.append(c.replace("_m", "").replace("_deg", "") if c else "?")
+        return head + "; a mismatch beyond the noise is left unexplained (" + "; ".join(sizes) + ")"
+    if conf:
+        return head + "; " + ("" if sel else "not the seed model alone: ") + "confounded, see below"
+    return head + ("" if sel else " (the seed model suffices)")
+
+
 def run_command(films: Sequence[Path], out: Path, progress: bool = True, diagnose: bool = True,
                 method: str = "output-error", reuse: bool = True, workers: int | None = None) -> str:
     """Extract, identify (pooled), diagnose and report; returns the one-screen summary.
@@ -526,8 +554,7 @@ def summary_text(out: Path, films: Sequence[FilmOutput], ident: dict, diag: dict
     if diag is None:
         lines.append("diagnosis: not run")
     else:
-        sel = diag.get("selected") or []
-        lines.append(f"diagnosis: selected {', '.join(sel) if sel else 'nothing (the seed model suffices)'}")
+        lines.append(diagnosis_headline(diag))
         for m in (diag.get("mismatches") or [])[:3]:
             lines.append(_clip(f"  mismatch {m.get('channel')} frames {m.get('frames')}: {m.get('text')}"))
         for c in (diag.get("confounded") or [])[:3]:
