@@ -82,7 +82,7 @@ def truth_table(sc: Scenario, cfg: FilmConfig, seed: int):
     sim = physics.simulate_truth(sc, cfg, t_true, effects)
     if not np.all(np.isfinite(sim.z_m)):
         raise InputError(f"scenario {sc.name}: the store tumbles (|alpha| > 90 deg) within the film")
-    roundel, phi = physics.aircraft_pose(t_true, effects)
+    roundel, phi = physics.aircraft_pose(t_true, effects, cfg.flight.airspeed_m_s)
     U = cfg.flight.airspeed_m_s
     cg = np.array(physics.STORE_RELEASE_CG_M)[None, :] + np.stack([sim.x_m - U * t_true, sim.z_m], -1)
     geo = physics.FrameGeometry(roundel_XZ=roundel, phi=phi, cg_XZ=cg, theta=np.radians(sim.theta_deg),

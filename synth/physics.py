@@ -15,7 +15,12 @@ C_M (Eq. 12b). The concealed physics are implemented here, independently of
 * ``aircraft-motion``: after jettison the parent aircraft's c.g. moves by az t^2 / 2 along
   z (down positive) and the aircraft pitches by pitch_rate t (nose-down positive) about
   its c.g.; the chase camera keeps formation with the pre-release flight path, so the
-  aircraft (and with it the roundel and the reference edge) moves in the image.
+  aircraft (and with it the roundel and the reference edge) moves in the image. With
+  ``manoeuvre_deg_s`` = Omega the aircraft flies a steady pull-up (< 0) or push-over (> 0)
+  through the release: its c.g. on a circle of radius U / Omega, its attitude turning at
+  Omega as well, and the store leaving as a point of that rotating body (pitch rate Omega,
+  velocity Omega x r from the aircraft's c.g.); ``ax_m_s2`` moves the c.g. by ax t^2 / 2
+  along x.
 
 Frames. The *formation frame* (X forward, Z down, metres) moves with the pre-release
 flight path at speed U; its origin is the roundel centre at release. The store's c.g.
@@ -125,15 +130,34 @@ def simulate_truth(sc: Scenario, cfg: FilmConfig, t_true: np.ndarray, effects: d
     ej = effects.get("ejection", {"w0_m_s": 0.0, "q0_deg_s": 0.0})
     y0 = np.array([0.0, 0.0, cfg.flight.airspeed_m_s, ej["w0_m_s"],
                    np.radians(float(sc.data["release"]["theta_deg"])), np.radians(ej["q0_deg_s"])])
+    om = np.radians(effects.get("aircraft-motion", {}).get("manoeuvre_deg_s", 0.0))
+    if om:
+        # released from a body turning at om: the store's c.g., at r from the aircraft's, has the velocity
+        # d/dt R(om t) r = om (-r_z, r_x) on top of the aircraft's, and the body's pitch rate
+        r = np.array(STORE_RELEASE_CG_M) - np.array(AIRCRAFT_CG_M)
+        y0[2] += -om * r[1]
+        y0[3] += om * r[0]
+        y0[5] += om
     return simulate(cfg.store, cfg.flight, _terms(effects), y0, t_true)
 
 
-def aircraft_pose(t_true: np.ndarray, effects: dict) -> tuple[np.ndarray, np.ndarray]:
-    """Roundel position (T, 2) in the formation frame and aircraft pitch phi (T,) in rad."""
+def aircraft_pose(t_true: np.ndarray, effects: dict, airspeed_m_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Roundel position (T, 2) in the formation frame and aircraft pitch phi (T,) in rad
+    (``airspeed_m_s``, U, is needed for a steady manoeuvre only)."""
     am = effects.get("aircraft-motion", {"az_m_s2": 0.0, "pitch_rate_deg_s": 0.0})
-    phi = np.radians(am["pitch_rate_deg_s"]) * t_true
+    om = np.radians(am.get("manoeuvre_deg_s", 0.0))
+    phi = (np.radians(am["pitch_rate_deg_s"]) + om) * t_true
     g = np.array(AIRCRAFT_CG_M)
-    G = g[None, :] + np.stack([np.zeros_like(t_true), 0.5 * am["az_m_s2"] * t_true**2], axis=-1)
+    # the c.g. leaves the pre-release path (the formation frame's, at U) on a circle turning at om
+    # (x = U sin(om t) / om, z = U (1 - cos(om t)) / om), and accelerates by (ax, az)
+    U = float(airspeed_m_s)
+    if om and not U > 0:
+        raise ValueError("aircraft_pose: a steady manoeuvre needs the airspeed")
+    ang = om * t_true
+    arc = (np.stack([U * np.sin(ang) / om - U * t_true, U * (1.0 - np.cos(ang)) / om], axis=-1) if om
+           else np.zeros((t_true.size, 2)))
+    G = g[None, :] + arc + np.stack([0.5 * am.get("ax_m_s2", 0.0) * t_true**2,
+                                     0.5 * am["az_m_s2"] * t_true**2], axis=-1)
     c, s = np.cos(phi), np.sin(phi)
     rot_g = np.stack([c * g[0] - s * g[1], s * g[0] + c * g[1]], axis=-1)
     return G - rot_g, phi

@@ -84,6 +84,12 @@ EFFECT_PARAMS: dict[str, dict[str, float]] = {
     "frame-rate": {"frame_rate_hz": 64.0, "drift_hz_per_s": 0.0},
     "aircraft-motion": {"az_m_s2": 0.0, "pitch_rate_deg_s": 0.0},
 }
+# Parameters a scenario may give, absent from truth.json unless given (so that the scenarios
+# written before them render byte for byte as they did): a steady pull-up (< 0) or push-over
+# (> 0) at this pitch rate, deg/s nose-down positive, and an axial acceleration, m/s^2.
+OPTIONAL_PARAMS: dict[str, dict[str, float]] = {
+    "aircraft-motion": {"manoeuvre_deg_s": 0.0, "ax_m_s2": 0.0},
+}
 
 
 @dataclass(frozen=True)
@@ -129,8 +135,9 @@ def _check(data: dict, ref: dict, where: str) -> None:
             if not isinstance(v, dict):
                 raise InputError(f"{where}.{k}: must be a table of parameters")
             for p, val in v.items():
-                if p not in EFFECT_PARAMS[k]:
-                    raise InputError(f"{where}.{k}.{p}: unknown parameter (known: {', '.join(EFFECT_PARAMS[k])})")
+                known = {**EFFECT_PARAMS[k], **OPTIONAL_PARAMS.get(k, {})}
+                if p not in known:
+                    raise InputError(f"{where}.{k}.{p}: unknown parameter (known: {', '.join(known)})")
                 if isinstance(val, bool) or not isinstance(val, (int, float)):
                     raise InputError(f"{where}.{k}.{p}: expected a number, got {val!r}")
             continue

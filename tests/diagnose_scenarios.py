@@ -34,13 +34,19 @@ SCENARIOS = {
     "ejection": {"w0_m_s": 1.0, "q0_deg_s": 2.0},
     "frame-rate": {"frame_rate_hz": 62.0, "drift_hz_per_s": 0.0},
     "aircraft-motion": {"az_m_s2": -2.0, "pitch_rate_deg_s": 0.0},
+    # released in a steady pull-up / push-over at 2 deg/s, the aircraft's c.g. 0.55 m ahead of and
+    # 0.95 m above the store's (synth's aircraft)
+    "pull-up": {"manoeuvre_deg_s": -2.0, "pivot_x_m": 0.55, "pivot_z_m": -0.95},
+    "push-over": {"manoeuvre_deg_s": 2.0, "pivot_x_m": 0.55, "pivot_z_m": -0.95},
 }
 # Release attitudes per scenario: the store is statically unstable, so the
 # attitudes that keep |alpha| < 30 deg (the polynomials' range) over 40 frames
 # depend on the release state (an ejector's w0 = 1 m/s adds 0.5 deg of alpha).
 SCENARIO_THETAS = {"ejection": (2.0, 2.5, 3.0)}
 KEY = {"drag": "CD0", "interference": "dCL0", "ejection": "w0_m_s", "frame-rate": "frame_rate_hz",
-       "aircraft-motion": "az_m_s2"}
+       "aircraft-motion": "az_m_s2", "pull-up": "manoeuvre_deg_s", "push-over": "manoeuvre_deg_s"}
+# the effect id that explains a scenario (its name, but for the manoeuvres)
+EFFECT_OF = {"pull-up": "aircraft-motion", "push-over": "aircraft-motion"}
 
 
 @dataclass(frozen=True)
@@ -97,6 +103,13 @@ def make_scenario(name: str, seed: int, params: dict | None = None, n_frames: in
             init = InitialState(theta_deg=th0, w_m_s=truth["w0_m_s"], q_rad_s=np.radians(truth["q0_deg_s"]))
         elif name == "frame-rate":
             t_sim = _true_times(t_nom, truth["frame_rate_hz"], truth["drift_hz_per_s"])
+        elif name in ("pull-up", "push-over"):
+            # the store leaves as a point of the aircraft turning at om about its c.g. (at P from the store):
+            # velocity i om (S - C) = i om (-P) in complex x + i z, and the aircraft's pitch rate
+            om = np.radians(truth["manoeuvre_deg_s"])
+            P = complex(truth["pivot_x_m"], truth["pivot_z_m"])
+            v = complex(U, 0.0) + 1j * om * (-P)
+            init = InitialState(theta_deg=th0, u_m_s=v.real, w_m_s=v.imag, q_rad_s=om)
         sim = simulate(CONFIG.store, CONFIG.flight, terms, init, t_sim)
         x, z, th = sim.x_m, sim.z_m, sim.theta_deg
         if name == "frame-rate":
@@ -111,6 +124,14 @@ def make_scenario(name: str, seed: int, params: dict | None = None, n_frames: in
             x = U * t_sim + px + dx * np.cos(phi) + dz * np.sin(phi)
             z = pz - dx * np.sin(phi) + dz * np.cos(phi)
             th = th - np.degrees(phi)
+        if name in ("pull-up", "push-over"):
+            # the aircraft's c.g. flies a circle at U, C = P + U (exp(i om t) - 1) / (i om), turned by om t;
+            # the film shows the store in its axes, relative to the store's release point
+            S = x + 1j * z
+            C = P + U * (np.exp(1j * om * t_sim) - 1.0) / (1j * om)
+            b = np.exp(-1j * om * t_sim) * (S - C) + P
+            x, z = U * t_sim + b.real, b.imag
+            th = th - np.degrees(om * t_sim)
         xm = x + rng.normal(0, sigma_pos_m, n_frames)
         zm = z + rng.normal(0, sigma_pos_m, n_frames)
         tm = th + rng.normal(0, sigma_theta_deg, n_frames)
@@ -137,7 +158,8 @@ def coefficient_errors(coeffs: dict, scenario: Scenario) -> tuple[float, float]:
 def key_estimate(diag, name: str) -> float:
     """The diagnosis's estimate of the scenario's key parameter (mean over drops when per drop)."""
     key = KEY[name]
-    est = diag.effect_estimates.get(name) or next((c.parameters for c in diag.candidates if c.id == name), {})
+    eid = EFFECT_OF.get(name, name)
+    est = diag.effect_estimates.get(eid) or next((c.parameters for c in diag.candidates if c.id == eid), {})
     params = est["parameters"] if "parameters" in est else est
     vals = [v for k, v in params.items() if k.split("@")[0] == key]
     return float(np.mean(vals)) if vals else float("nan")

@@ -99,3 +99,27 @@ def test_nested_excess_is_zero_for_the_same_fit_and_positive_for_a_worse_one(dra
     drag = output_error(drops, effects=[catalog(drops[0].cfg)["drag"]], start={"drag.CD0": 0.3}, quiet=True)
     assert nested_excess(drag, base, drops, noise) < -100
     assert nested_excess(base, drag, drops, noise) > 10
+
+
+@pytest.mark.slow
+def test_a_camera_error_that_could_hide_is_reported_and_one_that_cannot_is_not():
+    # The camera speed rising from 57 to 63 frames/s (mean 60) while film.toml says 64, on one short drop
+    # (20 frames, 1 mm / 0.05 deg): the coefficients absorb it (its standard error is several frames/s,
+    # so all of 56-64 lies within 2 of them): absorbed, with a coefficient as partner. On a clean 40-frame
+    # drop at 0.3 mm / 0.01 deg the same fit pins the speed to a fraction of a frame/s: nothing could hide.
+    import sys
+    sys.path.insert(0, str(Path(__file__).parent))
+    from diagnose_scenarios import make_scenario
+    from dropfilm.aero import COEFF_NAMES
+    from dropfilm.diagnose import absorbed_by_coefficients
+    cam = make_scenario("frame-rate", 1, params={"frame_rate_hz": 60.0, "drift_hz_per_s": 6.0 / (19 / 60.0)},
+                        n_frames=20, thetas_deg=(2.25,))
+    fr = catalog(cam.drops[0].cfg)["frame-rate"]
+    fit = output_error(cam.drops, effects=[fr], quiet=True)
+    absorbed = absorbed_by_coefficients(fit, fr, [fr])
+    assert [a[0] for a in absorbed] == [f"frame-rate.frame_rate_hz@{cam.drops[0].name}"]
+    assert all(a[1] in COEFF_NAMES or a[1] == "scale of all coefficients" for a in absorbed)
+    assert absorbed[0][3:] == (56.0, 64.0)
+    clean = make_scenario("clean", 1, thetas_deg=(2.25,), sigma_pos_m=3e-4, sigma_theta_deg=0.01)
+    fit = output_error(clean.drops, effects=[fr], quiet=True)
+    assert absorbed_by_coefficients(fit, fr, [fr]) == ()

@@ -202,3 +202,59 @@ def test_apparent_mass_alpha_ddot_approximates_the_trajectory_s(cat):
     add = am.alpha_ddot(_S2)
     np.testing.assert_allclose(s2.CM[0] - SEED_TRUTH.cm_of(s2.alpha_deg, s2.alpha_dot)[0], 0.002 * add, atol=1e-10)
     np.testing.assert_allclose(s2.CL[0] - SEED_TRUTH.cl_of(s2.alpha_deg, s2.alpha_dot)[0], 0.01 * add, atol=1e-10)
+
+
+@pytest.mark.parametrize("name", ["pull-up", "push-over"])
+def test_a_steady_manoeuvre_through_the_effect_hooks_is_the_scenarios_flight(cat, name):
+    # tests/diagnose_scenarios.py flies the manoeuvre its own way (complex numbers: the aircraft's c.g. on
+    # a circle at U, the film in its turning axes, the store released as a point of the turning body);
+    # the effect's initial state and measurement, through the same integrator, must give the same film.
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).parent))
+    from diagnose_scenarios import CONFIG, make_scenario
+    from dropfilm.dynamics import simulate as sim_
+    sc = make_scenario(name, 0, thetas_deg=(2.25,), sigma_pos_m=0.0, sigma_theta_deg=0.0)
+    d, truth = sc.drops[0], sc.truth
+    am = catalog(CFG, manoeuvre=True)["aircraft-motion"]
+    assert am.param_names[4:] == ("manoeuvre_deg_s", "ax_m_s2") and "manoeuvre_deg_s" in am.key_params
+    p = np.array([[0.0, 0.0, truth["pivot_x_m"], truth["pivot_z_m"], truth["manoeuvre_deg_s"], 0.0]])
+    y0 = am.initial(np.array([[0.0, 0.0, U, 0.0, np.radians(2.25), 0.0]]), p)
+    s = sim_(CONFIG.store, CONFIG.flight, [SEED_TRUTH], y0, d.t_s)
+    x, z, th = am.measure(d.t_s, d.t_s[None, :], s.x_m, s.z_m, s.theta_deg, p, U)
+    np.testing.assert_allclose(x[0] - x[0, 0], d.x_m, atol=1e-9)
+    np.testing.assert_allclose(z[0] - z[0, 0], d.z_m, atol=1e-9)
+    np.testing.assert_allclose(th[0], d.theta_deg, atol=1e-9)
+    # and the manoeuvre is far above the reader's noise: 2 deg/s moves the store by centimetres in the film
+    flat = am.measure(d.t_s, d.t_s[None, :], s.x_m, s.z_m, s.theta_deg, p * [[1, 1, 1, 1, 0, 1]], U)
+    assert np.max(np.abs(flat[1][0] - z[0])) > 0.02
+
+
+def test_the_renderers_pull_up_is_the_effects_manoeuvre(cat):
+    # synth (written independently) flies the pull-up as a rigid aircraft whose c.g. follows a circle at U,
+    # and releases the store as a point of it; what a perfect reader then measures, reduced to the release
+    # c.g. as dropfilm.reduce does, and the store's state at release must be the effect's.
+    import synth
+    from synth.physics import (AIRCRAFT_CG_M, STORE_RELEASE_CG_M, aircraft_pose, effect_params, film_config,
+                               simulate_truth)
+    sc = synth.load_scenario("pull-up")
+    cfg = film_config(sc)
+    effects = effect_params(sc)
+    om = effects["aircraft-motion"]["manoeuvre_deg_s"]
+    assert om == -2.0
+    s = simulate_truth(sc, cfg, T, effects)
+    r0 = np.array(STORE_RELEASE_CG_M)
+    pivot = np.array(AIRCRAFT_CG_M) - r0
+    p = np.array([[0.0, 0.0, *pivot, om, 0.0]])
+    am = catalog(CFG, manoeuvre=True)["aircraft-motion"]
+    y0 = am.initial(np.array([[0.0, 0.0, U, 0.0, np.radians(2.25), 0.0]]), p)
+    np.testing.assert_allclose([s.u_m_s[0], s.w_m_s[0], s.q_rad_s[0]], y0[0, [2, 3, 5]], atol=1e-12)
+    roundel, phi = aircraft_pose(T, effects, U)
+    S = r0 + np.stack([s.x_m - U * T, s.z_m], -1)
+    c, sn = np.cos(phi), np.sin(phi)
+    d = S - roundel
+    body = np.stack([c * d[:, 0] + sn * d[:, 1], -sn * d[:, 0] + c * d[:, 1]], -1) - r0
+    x, z, th = am.measure(T, T[None, :], s.x_m[None], s.z_m[None], s.theta_deg[None], p, U)
+    np.testing.assert_allclose(x[0] - U * T, body[:, 0], atol=1e-9)
+    np.testing.assert_allclose(z[0], body[:, 1], atol=1e-9)
+    np.testing.assert_allclose(th[0], s.theta_deg - np.degrees(phi), atol=1e-12)

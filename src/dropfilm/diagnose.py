@@ -1433,7 +1433,7 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
             break                     # no mismatch: nothing an effect could be confounded in explaining
         if t.id in selected or any(t.id in c["ids"] for c in confounded):
             continue
-        if t.confounded_with and t.delta_aicc < DELTA_AICC:
+        if t.confounded_with and t.delta_aicc < DELTA_AICC and not t.failed:
             ids = [t.id] + list(dict.fromkeys(_partner_label(p) for _, p, _ in t.confounded_with))
             pairs = ", ".join(f"{a} with {b} (r = {r:+.3f})" for a, b, r in t.confounded_with)
             confounded.append({"ids": ids, "text": (

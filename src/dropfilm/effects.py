@@ -200,35 +200,77 @@ class FrameRate(Effect):
         return x - U * t_true + U * np.asarray(t_nominal, float)[None, :], z, theta_deg
 
 
+def _arc(rate: np.ndarray, t: np.ndarray, U: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where a c.g. flying at U on a path that turns at ``rate`` (rad/s, nose-down positive) is,
+    relative to the straight path it left at t = 0: (U sin(rate t)/rate - U t, U (1 - cos(rate t))/rate),
+    by its series where rate t is small (the closed form loses its digits there)."""
+    w = rate * t
+    small = np.abs(w) < 1e-3
+    safe = np.where(small, 1.0, rate)
+    dx = np.where(small, -U * rate**2 * t**3 / 6.0 * (1.0 - w**2 / 20.0), U * np.sin(w) / safe - U * t)
+    dz = np.where(small, U * rate * t**2 / 2.0 * (1.0 - w**2 / 12.0), U * (1.0 - np.cos(w)) / safe)
+    return dx, dz
+
+
 @dataclass(frozen=True)
 class AircraftMotion(Effect):
-    """The reference aircraft accelerates (az, down positive) and pitches (nose-down positive).
+    """The reference aircraft moves after release: accelerates, pitches, manoeuvres.
 
     The film measures the store relative to the aircraft (roundel and reference
-    edge), so the motion enters the measurement, not the store's dynamics. The
-    aircraft's c.g. moves down by az t^2 / 2 and the aircraft turns nose-down by
-    phi = pitch_rate t about that c.g., the pivot, at (pivot_x, pivot_z) from the
-    store's c.g. at release (aircraft axes, metres; an aircraft carries its stores
-    close under its c.g., but where exactly is not in film.toml, so the pivot is
-    fitted). A point fixed to the aircraft at b (relative to the release c.g.) is
-    then at P + A(t) + R(phi) (b - P), with A = (0, az t^2/2), and the store at s
-    (its position relative to the release point in the pre-release flight
-    frame, (x - U t, z)) is measured at
+    edge), so the aircraft's motion enters the measurement; a steady manoeuvre
+    also sets the store's state at release. Parameters (nose-down and down positive):
+
+    * ``az_m_s2``, ``ax_m_s2``: a constant acceleration of the aircraft's c.g., along
+      z and x of the release axes: it moves by (ax, az) t^2 / 2 from its path;
+    * ``pitch_rate_deg_s``: the aircraft pitches after release, phi = pitch_rate t,
+      about its c.g. (the store's release leaves it pitching, the store not);
+    * ``manoeuvre_deg_s``: a steady pull-up (< 0) or push-over (> 0) at pitch rate
+      Omega, flown before and after release: the c.g. flies a circle at U (radius
+      U / Omega, centripetal acceleration U Omega), the axes turn with the flight
+      path (phi gains Omega t), and the store leaves turning with the aircraft: its
+      pitch rate at release is Omega and its c.g. has the velocity of that point of
+      the rotating aircraft, Omega x r (r from the aircraft's c.g. to the store's);
+    * ``pivot_x_m``, ``pivot_z_m``: the aircraft's c.g., about which it turns, from the
+      store's c.g. at release (aircraft axes, metres; an aircraft carries its stores
+      close under its c.g., but where exactly is not in film.toml, so it is fitted).
+
+    A point fixed to the aircraft at b (relative to the release c.g.) is at
+    P + A(t) + R(phi) (b - P), with A the c.g.'s displacement from the straight
+    pre-release path (the arc's, plus (ax, az) t^2 / 2) and phi = (pitch_rate +
+    Omega) t, and the store at s (its position relative to the release point in the
+    pre-release flight frame, (x - U t, z)) is measured at
 
         b = R(-phi) (s - A) + (I - R(-phi)) P,    theta_film = theta - phi.
 
     The pivot term is about phi |P|: for 1.5 deg/s over 0.6 s and a pivot a metre
-    away, 15 mm, well above the reader's noise; it vanishes with the pitch rate,
-    and then the pivot is not identifiable (it is not a key parameter).
+    away, 15 mm, well above the reader's noise; it vanishes with the turn rate,
+    and then the pivot is not identifiable (it is not a key parameter). An array of
+    four columns (the parameters before ``manoeuvre_deg_s``) means no manoeuvre and
+    no axial acceleration.
     """
 
+    def _cols(self, p):
+        p = np.asarray(p, float)
+        col = (lambda i: p[:, i] if p.shape[1] > i else np.zeros(p.shape[0]))
+        return col(0), col(1), col(2), col(3), col(4), col(5)
+
+    def initial(self, y0, p):
+        az, rate, px, pz, om, ax = self._cols(p)
+        w = np.radians(om)                                   # rad/s, nose-down positive
+        y = np.array(y0, float, copy=True)
+        # the store's c.g. at -P from the aircraft's, turning at w: velocity w (-r_z, r_x) = w (P_z, -P_x)
+        y[:, 2] = y[:, 2] + w * pz
+        y[:, 3] = y[:, 3] - w * px
+        y[:, 5] = y[:, 5] + w
+        return y
+
     def measure(self, t_nominal, t_true, x, z, theta_deg, p, U):
-        az = _col(p, 0)[:, None]
-        phi = np.radians(_col(p, 1))[:, None] * t_true               # aircraft pitch, rad, nose-down
-        px = _col(p, 2)[:, None] if p.shape[1] > 2 else 0.0
-        pz = _col(p, 3)[:, None] if p.shape[1] > 3 else 0.0
-        x_rel = x - U * t_true
-        z_rel = z - 0.5 * az * t_true**2
+        az, rate, px, pz, om, ax = (c[:, None] for c in self._cols(p))
+        w = np.radians(om)
+        phi = (np.radians(rate) + w) * t_true                        # aircraft pitch, rad, nose-down
+        arc_x, arc_z = _arc(w, t_true, U)
+        x_rel = x - U * t_true - arc_x - 0.5 * ax * t_true**2
+        z_rel = z - arc_z - 0.5 * az * t_true**2
         c, s = np.cos(phi), np.sin(phi)
         x_film = c * x_rel + s * z_rel + (1.0 - c) * px - s * pz      # along the turned nose axis
         z_film = -s * x_rel + c * z_rel + s * px + (1.0 - c) * pz     # along the turned "down" axis
@@ -285,12 +327,22 @@ EFFECT_IDS = ("drag", "interference", "ejection", "frame-rate", "aircraft-motion
               "out-of-plane")
 
 
-def catalog(cfg: FilmConfig, *, reference_cm: Sequence[float] | None = None) -> dict[str, Effect]:
+# The steady manoeuvre's parameters of ``aircraft-motion`` (``catalog(manoeuvre=True)``).
+MANOEUVRE_PARAMS = ("manoeuvre_deg_s", "ax_m_s2")
+
+
+def catalog(cfg: FilmConfig, *, reference_cm: Sequence[float] | None = None,
+            manoeuvre: bool = False) -> dict[str, Effect]:
     """The candidate effects for a film, by effect id (docs/formats.md; insertion order = :data:`EFFECT_IDS`).
 
     Parameters
     ----------
     cfg : the film's configuration (nominal camera speed; store and air for apparent mass).
+    manoeuvre : ``aircraft-motion`` with the steady pull-up or push-over and the axial acceleration
+        (six parameters per drop instead of four). Not the default: fitted beside az and the pitch
+        rate, the manoeuvre trades with them (its centripetal U Omega is an az, its turning axes a
+        pitch rate; only the store's rotation at release tells them apart), and on the three-drop
+        pitching-aircraft study az moved from -3.0 to -4.0 (truth -3).
     reference_cm : the 7 C_M coefficients of Eq. 11 used to approximate alpha-double-dot in
         ``apparent-mass`` (the baseline fit's); the seed's Eq. 12b when not given.
     """
@@ -337,11 +389,17 @@ def catalog(cfg: FilmConfig, *, reference_cm: Sequence[float] | None = None) -> 
                         "weight it rises (az < 0) and may pitch about its c.g., which the film shows as "
                         "an extra -az t^2/2 in z, -pitch_rate t in theta and a drift of the store "
                         "that grows with the pitch angle times the distance of the aircraft's c.g. "
-                        "(the pivot, fitted) from the store.",
-            param_names=("az_m_s2", "pitch_rate_deg_s", "pivot_x_m", "pivot_z_m"),
-            units=("m/s^2", "deg/s", "m", "m"), guess=(0.0, 0.0, 0.0, 0.0),
-            lower=(-10.0, -20.0, -5.0, -5.0), upper=(10.0, 20.0, 5.0, 5.0), shared=False,
-            key=("az_m_s2", "pitch_rate_deg_s")),
+                        "(the pivot, fitted) from the store."
+                        + (" A release in a steady pull-up or push-over (manoeuvre_deg_s) curves the "
+                           "aircraft's path at U, turns its axes with it and sends the store off turning "
+                           "with the aircraft; ax_m_s2 is an axial acceleration." if manoeuvre else ""),
+            param_names=("az_m_s2", "pitch_rate_deg_s", "pivot_x_m", "pivot_z_m") + MANOEUVRE_PARAMS[:2 * manoeuvre],
+            units=("m/s^2", "deg/s", "m", "m") + ("deg/s", "m/s^2")[:2 * manoeuvre],
+            guess=(0.0,) * (4 + 2 * manoeuvre),
+            lower=(-10.0, -20.0, -5.0, -5.0) + (-20.0, -10.0)[:2 * manoeuvre],
+            upper=(10.0, 20.0, 5.0, 5.0) + (20.0, 10.0)[:2 * manoeuvre], shared=False,
+            # (ax_m_s2 is fitted but is no key: per drop it shows in x exactly as the store's drag does)
+            key=("az_m_s2", "pitch_rate_deg_s") + ("manoeuvre_deg_s",)[:int(manoeuvre)]),
         ApparentMass(
             id="apparent-mass", name="apparent mass",
             explanation="Accelerating the store also accelerates the air around it: non-circulatory "
