@@ -660,11 +660,11 @@ class Diagnosis:
 FitFunction = Callable[..., object]
 
 
-def _default_fit(drops, *, effects=(), start=None):
+def _default_fit(drops, *, effects=(), start=None, **options):
     from dropfilm.identify import output_error
     # The refits' collinearity and rank notes are in each result; the identification
-    # has already warned once about the same regressors.
-    return output_error(drops, effects=tuple(effects), start=start, quiet=True)
+    # has already warned once about the same regressors. ``options``: output_error's noise options.
+    return output_error(drops, effects=tuple(effects), start=start, quiet=True, **options)
 
 
 def _effect_param_names(fit, effect: Effect) -> list[tuple[str, str]]:
@@ -1086,6 +1086,13 @@ def _reaches(fit, drops: Sequence, noise: dict) -> bool:
     return math.isfinite(cost) and n >= len(CHANNELS) * sum(len(d) for d in drops)
 
 
+def _absent(effect: Effect) -> tuple[float, ...]:
+    """The effect's parameters at "absent": its key parameters at their null values, the others
+    (an interference decay length, the aircraft's pivot: meaningless then) at their guesses."""
+    return tuple(float(n) if name in effect.key_params else float(g)
+                 for name, n, g in zip(effect.param_names, effect.null_values, effect.guess))
+
+
 def _fit_from_starts(drops, fit_fn, effects, current_fit, effect: Effect, noise: dict, current_effects=()):
     """Refit with ``effect``: a global stage of starts, a local fit from each.
 
@@ -1107,7 +1114,7 @@ def _fit_from_starts(drops, fit_fn, effects, current_fit, effect: Effect, noise:
     failed, which a model containing the reference cannot do where its minimiser worked.
     It is then retried from the starts not yet fitted (the other of warm and projected,
     the effect's ``grid`` with fresh coefficients) and last from the reference itself
-    with the effect at "absent". If it still ends worse, ``note`` says so (else it is
+    with the effect at "absent" (:func:`_absent`), the reference's noise held. If it still ends worse, ``note`` says so (else it is
     empty), and the caller reports the candidate as failed, not as evidence either way.
     """
     data = DATA_STARTS[effect.id](effect, drops) if effect.id in DATA_STARTS and not effect.shared else None
@@ -1181,11 +1188,19 @@ def _fit_from_starts(drops, fit_fn, effects, current_fit, effect: Effect, noise:
         # last, from the nested model itself, the effect at "absent" (which reproduces the reference exactly,
         # so that the minimiser can only go down from there)
         at_null = {n: float(v) for n, v in zip(reference.param_names, reference.estimate)}
-        at_null.update({k: v for k, v in _start_with(reference, effect, effect.null_values, drops).items()
+        at_null.update({k: v for k, v in _start_with(reference, effect, _absent(effect), drops).items()
                         if k.split("@")[0].startswith(effect.id + ".")})
         tried += 1
         try:
-            fit = fit_fn(drops, effects=effects, start=at_null)
+            if fit_fn is _default_fit and getattr(reference, "noise", None):
+                # with the reference's noise held (not re-estimated), the refit minimises the cost the
+                # reference minimised, from the reference itself: it can only go down (the refinement
+                # re-weights the channels by the new residuals, which can move the fit off the reference's
+                # optimum in the diagnosis's own weights: apparent-mass on seed 0 of the drag film study,
+                # +21 in -2 ln L refined, -0.01 held)
+                fit = _default_fit(drops, effects=effects, start=at_null, noise=reference, refine_noise=False)
+            else:
+                fit = fit_fn(drops, effects=effects, start=at_null)
         except (RuntimeError, ValueError, np.linalg.LinAlgError, FloatingPointError, InputError) as exc:
             log.debug("diagnose: %s's refit from the nested model failed: %s", effect.id, exc)
             fit = None
