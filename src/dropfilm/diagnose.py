@@ -49,6 +49,7 @@ import math
 import multiprocessing
 import os
 import pickle
+import warnings
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
@@ -1005,8 +1006,11 @@ def _projection_start(drops: Sequence, fit, current_effects: Sequence[Effect], e
                 tp[i] += steps[i]
                 members.append((d, tp))
                 where.append((d, i))
-    with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
-        sims = model.simulate(members, split=True)     # (a perturbed member that tumbles: alone)
+    # (a perturbed member that tumbles or stiffens is integrated alone and gives no sensitivity; the
+    # integrator's numerical warnings about it are not news)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        sims = model.simulate(members, split=True)
     sig = np.array([noise[c] for c in CHANNELS])[:, None]
     rows, r_all = [], []
     base = {}
@@ -1051,7 +1055,8 @@ def _projection_start(drops: Sequence, fit, current_effects: Sequence[Effect], e
         warm[i] = float(effect.guess[model.params[i].index])
     cost = []
     for th in (new, warm):
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"):
+        with np.errstate(over="ignore", invalid="ignore", divide="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
             sims = model.simulate([(d, th) for d in range(len(drops))])
         total = 0.0
         for d, drop in enumerate(drops):
