@@ -42,18 +42,26 @@ pytestmark = pytest.mark.slow
 THETAS = (1.8, 2.25, 2.75)
 
 
+def _render_and_extract(film, k: int, theta: float):
+    """One drop of the campaign: rendered and extracted (in a worker process of the fixture's pool)."""
+    synth.render_film("drag", film, seed=40 + k, overrides={"release": {"theta_deg": theta}})
+    extract_film(film, film / "trajectory.csv")
+    return film
+
+
 @pytest.fixture(scope="module")
 def drag_campaign(tmp_path_factory):
+    """The three drops rendered and extracted, spread over two worker processes (each film's rendering
+    and reading are deterministic and independent: the same files as one after the other)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    from dropfilm.workers import init_film_worker
     root = tmp_path_factory.mktemp("drag-campaign")
-    csvs, truths = [], []
-    for k, th in enumerate(THETAS):
-        film = root / f"drop{k + 1}"
-        synth.render_film("drag", film, seed=40 + k,
-                          overrides={"release": {"theta_deg": th}})
-        extract_film(film, film / "trajectory.csv")
-        csvs.append(film / "trajectory.csv")
-        truths.append(film)
-    return csvs, truths
+    films = [root / f"drop{k + 1}" for k in range(len(THETAS))]
+    with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=init_film_worker) as ex:
+        truths = list(ex.map(_render_and_extract, films, range(len(THETAS)), THETAS))
+    return [f / "trajectory.csv" for f in truths], truths
 
 
 def _visited(films):

@@ -9,17 +9,15 @@ nothing for an effect to explain.
 
 from __future__ import annotations
 
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 from dropfilm.config import Film, FilmConfig, Flight, Store
-from dropfilm.diagnose import CHANNELS, noise_floor
+from dropfilm.diagnose import noise_floor
 
 CFG = FilmConfig(Store(3.0, 199.5, 1.815, 55.6, 0.0707), Flight(110.0, 1.112), Film(64.0, 1))
-FIXTURES = Path(__file__).resolve().parents[1] / "fixtures"
 
 
 def _drops(seed, wander_m, sigma=None, n=40, k=3):
@@ -53,26 +51,3 @@ def test_third_differences_miss_a_slow_wander_the_reader_states():
     # a reader stating less than the third differences do cannot lower the noise
     nf = noise_floor(_drops(1, 0.0, sigma=1e-5))
     assert nf["x_m"] == pytest.approx(2e-4, rel=0.25)
-
-
-@pytest.mark.slow
-def test_the_bundled_clean_films_have_nothing_to_explain(tmp_path):
-    # The bundled 640 x 480 films are clean (no effect) and grainless: their reader's
-    # errors are slow (x error std 0.4-0.7 mm against a third-difference floor of
-    # 0.23 mm), and against third differences alone the diagnosis claimed drag and an
-    # ejector. Against the reader's own errors the model fits to within the noise.
-    from dropfilm.diagnose import diagnose
-    from dropfilm.extract import extract_film
-    from dropfilm.identify import load_drops
-    csvs = []
-    for name in ("clean-a", "clean-b", "clean-c"):
-        out = tmp_path / name / "trajectory.csv"
-        out.parent.mkdir()
-        (out.parent / "film.toml").write_text((FIXTURES / name / "film.toml").read_text())
-        extract_film(FIXTURES / name, out, progress=False)
-        csvs.append(out)
-    dg = diagnose(load_drops(csvs))
-    assert dg.selected == () and dg.confounded == (), dg.finding
-    assert not [m for m in dg.mismatches if m["channel"] in CHANNELS], dg.mismatches
-    assert not any(c.significant for c in dg.candidates)
-    assert "within the measurement noise" in dg.finding

@@ -209,6 +209,20 @@ FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-
 
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (Debian package 'chromium'; "
                                               ".ci/run installs it) - cannot open the report in a browser")
+def test_the_bundled_clean_films_have_nothing_to_explain(first_run):
+    """The bundled 640 x 480 films are clean (no effect) and grainless: their reader's errors are slow
+    (x error std 0.4-0.7 mm against a third-difference floor of 0.23 mm), and against third differences
+    alone the diagnosis claimed drag and an ejector. Against the reader's own errors the model fits to
+    within the noise: the run's diagnosis selects nothing, reports nothing confounded, finds no
+    mismatch in x, z or theta and no significant candidate."""
+    out, _ = first_run
+    dg = json.loads((out / "diagnosis.json").read_text())
+    assert dg["selected"] == [] and dg["confounded"] == [], dg["finding"]
+    assert not [m for m in dg["mismatches"] if m["channel"] in CHANNELS], dg["mismatches"]
+    assert dg["candidates"] and not any(c["significant"] for c in dg["candidates"])
+    assert "within the measurement noise" in dg["finding"]
+
+
 def test_the_report_in_headless_chromium(first_run, tmp_path):
     """Every image decodes, nothing is wider than a 1280 px window, and the top of the page is written
     as report_top.png beside report.html for a person to look at."""

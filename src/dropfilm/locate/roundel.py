@@ -65,18 +65,20 @@ def _edge_image(img: np.ndarray) -> np.ndarray:
     return cv2.magnitude(gx, gy)
 
 
+# BGR -> (luma (Rec. 601, as frames.to_gray), red-green, blue-yellow), the opponent channels at half weight
+_OPPONENT = np.array([[0.114, 0.587, 0.299], [0.0, -0.5, 0.5], [0.5, -0.25, -0.25]], np.float32)
+
+
 def _colour_edge_image(gray_small: np.ndarray, colour_small: np.ndarray) -> np.ndarray:
     """The gradient magnitude of luma and two opponent colour channels together (the square root of the
     colour structure tensor's trace): a ring boundary between two colours of one luma has an edge here.
     ``colour_small``: float BGR in [0, 1], the size of ``gray_small``."""
-    b, g, r = colour_small[..., 0], colour_small[..., 1], colour_small[..., 2]
-    total = None
-    for ch in (gray_small, (r - g) * np.float32(0.5), (b - 0.5 * (r + g)) * np.float32(0.5)):
-        gx = cv2.Sobel(ch, cv2.CV_32F, 1, 0, ksize=3)
-        gy = cv2.Sobel(ch, cv2.CV_32F, 0, 1, ksize=3)
-        sq = gx * gx + gy * gy
-        total = sq if total is None else total + sq
-    return np.sqrt(total)
+    # the three channels' gradients by one Sobel each way of the BGR image, mixed into luma's and the
+    # opponent channels' (linear), their squares summed over the channels
+    gx = cv2.transform(cv2.Sobel(colour_small, cv2.CV_32F, 1, 0, ksize=3), _OPPONENT)
+    gy = cv2.transform(cv2.Sobel(colour_small, cv2.CV_32F, 0, 1, ksize=3), _OPPONENT)
+    sq = cv2.add(cv2.multiply(gx, gx), cv2.multiply(gy, gy))
+    return cv2.sqrt(cv2.transform(sq, np.ones((1, 3), np.float32)))
 
 
 def ring_template(radius_px: float, model: RoundelModel) -> np.ndarray:
