@@ -51,7 +51,7 @@ def test_the_residual_projected_on_drag_starts_near_the_truth(drag_drop):
 def test_drag_on_one_film_is_found_whatever_the_start(drag_drop):
     drops, base = drag_drop
     cat = catalog(drops[0].cfg)
-    dg = diagnose(drops, candidates=[cat["drag"], cat["ejection"]], baseline=base, workers=1)
+    dg = diagnose(drops, candidates=[cat["drag"], cat["ejection"]], baseline=base)
     assert dg.selected == ("drag",), dg.finding
     cd0 = dg.effect_estimates["drag"]["parameters"]["CD0"]
     assert cd0 == pytest.approx(TRUE_CD0, rel=0.2)
