@@ -289,9 +289,8 @@ def test_decoders_run_nicer_than_the_measuring_thread(tmp_path):
 SPEED_FRAMES = 12
 SPEED_BOUND = 2.3     # extraction / plain decode loop, best of 3, on these 12 frames, where the first frame's
                       # whole-frame searches weigh more than on the benchmark's 40. Measured on this kind of 2-core
-                      # machine: 1.80-2.13x with the edge fits in NumPy, 2.60-2.78x with the decode-ahead threads
-                      # off (the regression this guards against); 2.3 lies between the two. With the edge fits
-                      # compiled 1.50-1.56x (1.76-1.83x in NumPy, as without a C compiler).
+                      # machine, idle: 1.76-1.83x (the edge fits compiled); 2.60-2.78x with the decode-ahead threads
+                      # off, the regression this guards against.
 
 
 def test_extraction_keeps_up_with_decoding(tmp_path):
