@@ -16,11 +16,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from dropfilm.aero import SEED_TRUTH
-from dropfilm.config import Film, FilmConfig, Flight, Store
 from dropfilm.dynamics import InitialState, simulate
 from dropfilm.identify import Drop
+from full_tank import CONFIG as FULL_TANK
 
-CONFIG = FilmConfig(Store(3.0, 199.5, 1.815, 55.6, 0.0707), Flight(110.0, 1.112), Film(64.0, 1))
+CONFIG = FULL_TANK
 THETAS_DEG = (1.8, 2.25, 2.75)
 N_FRAMES = 40
 SIGMA_POS_M = 1e-3

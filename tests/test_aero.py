@@ -8,11 +8,11 @@ import pytest
 from dropfilm import G
 from dropfilm.aero import (EQ12B, EQ13, SEED_TRUTH, PolynomialAero, cl_max, cl_regressors, cm_regressors,
                            coefficients_from_derivatives, g_delta2_over_l)
-from dropfilm.config import Film, FilmConfig, Flight, Store
+from dropfilm.config import Film, FilmConfig
 from dropfilm.dynamics import InitialState, simulate
+from full_tank import FLIGHT as FULL_FLIGHT, STORE as FULL_STORE
 
-STORE = Store(3.0, 199.5, 1.815, 55.6, 0.0707)
-FLIGHT = Flight(110.0, 1.112)
+STORE, FLIGHT = FULL_STORE, FULL_FLIGHT
 
 
 @pytest.mark.parametrize("alpha_dot,alpha_deg,clmax", [(0.0, 25.8, 4.68), (-4.6, 18.1, 7.57)])

@@ -17,14 +17,15 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from dropfilm.config import Film, FilmConfig, Flight, Store, config_to_toml, load_config
+from dropfilm.config import config_to_toml, load_config
 from dropfilm.errors import InputError
 from dropfilm.frames import list_frames, read_frame
 from dropfilm.reduce import reduce
 from dropfilm.trajectory import FrameMeasurement, Trajectory, read_trajectory_csv, write_trajectory_csv
+from full_tank import CONFIG as FULL_TANK
 
 SPEC = "test_batch_standin:extract_film"
-CFG = FilmConfig(Store(3.0, 199.5, 1.815, 55.58, 0.0707), Flight(110.0, 1.112), Film(64.0, 1))
+CFG = FULL_TANK
 
 
 @dataclass(frozen=True)

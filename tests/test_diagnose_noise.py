@@ -14,10 +14,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from dropfilm.config import Film, FilmConfig, Flight, Store
 from dropfilm.diagnose import noise_floor
+from full_tank import CONFIG as FULL_TANK
 
-CFG = FilmConfig(Store(3.0, 199.5, 1.815, 55.6, 0.0707), Flight(110.0, 1.112), Film(64.0, 1))
+CFG = FULL_TANK
 
 
 def _drops(seed, wander_m, sigma=None, n=40, k=3):

@@ -11,10 +11,10 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from dropfilm.config import Film, FilmConfig, Flight, Store
 from dropfilm.diagnose import aicc, analyse_residuals, describe_shape, ljung_box_p, noise_floor
+from full_tank import CONFIG as FULL_TANK
 
-CFG = FilmConfig(Store(3.0, 199.5, 1.815, 55.6, 0.0707), Flight(110.0, 1.112), Film(64.0, 1))
+CFG = FULL_TANK
 U = 110.0
 SIG = {"x_m": 1e-3, "z_m": 1e-3, "theta_deg": 0.05}
 

@@ -6,11 +6,10 @@ import numpy as np
 import pytest
 
 from dropfilm.aero import SEED_TRUTH, PolynomialAero
-from dropfilm.config import Flight, Store
 from dropfilm.dynamics import InitialState, SingularAlphaDot, simulate
+from full_tank import FLIGHT as FULL_FLIGHT, STORE as FULL_STORE
 
-STORE = Store(3.0, 199.5, 1.815, 55.6, 0.0707)
-FLIGHT = Flight(110.0, 1.112)
+STORE, FLIGHT = FULL_STORE, FULL_FLIGHT
 TIGHT = dict(rtol=1e-11, atol=1e-11)
 FIELDS = ("x_m", "z_m", "theta_deg", "alpha_deg", "alpha_dot", "CL", "CD", "CM")
 

@@ -11,11 +11,11 @@ import numpy as np
 import pytest
 
 from dropfilm.aero import SEED_TRUTH
-from dropfilm.config import Film, FilmConfig, Flight, Store
 from dropfilm.dynamics import simulate
 from dropfilm.effects import EFFECT_IDS, catalog, ordered
+from full_tank import CONFIG as FULL_TANK
 
-CFG = FilmConfig(Store(3.0, 199.5, 1.815, 55.6, 0.0707), Flight(110.0, 1.112), Film(64.0, 1))
+CFG = FULL_TANK
 T = np.arange(40) / 64.0
 U = CFG.flight.airspeed_m_s
 

@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 
 from dropfilm.aero import SEED_TRUTH
-from dropfilm.config import Film, FilmConfig, Flight, Store
+from dropfilm.config import Film, FilmConfig
 from dropfilm.dynamics import InitialState, simulate
 from dropfilm.reduce import frame_times, project, reduce
 from dropfilm.trajectory import FrameMeasurement
+from full_tank import FLIGHT as FULL_FLIGHT, STORE as FULL_STORE
 
-STORE = Store(3.0, 199.5, 1.815, 55.6, 0.0707)
-FLIGHT = Flight(110.0, 1.112)
+STORE, FLIGHT = FULL_STORE, FULL_FLIGHT
 # Round trip in float64 through pixel coordinates of ~1e3: rounding ~1e-13 m; 1e-9 leaves room.
 ROUND_TRIP_M = 1e-9
 

@@ -17,14 +17,14 @@ import pytest
 
 import synth
 from dropfilm.aero import SEED_TRUTH
-from dropfilm.config import Film, FilmConfig, Flight, Store
+from dropfilm.config import Film, FilmConfig
 from dropfilm.dynamics import InitialState, simulate
 from dropfilm.extract import extract_film
 from dropfilm.reduce import ORIGIN_FRAMES, ORIGIN_MIN_FRAMES, frame_times, project, reduce
 from dropfilm.trajectory import FrameMeasurement, read_trajectory_csv
+from full_tank import FLIGHT as FULL_FLIGHT, STORE as FULL_STORE
 
-STORE = Store(3.0, 199.5, 1.815, 55.6, 0.0707)
-FLIGHT = Flight(110.0, 1.112)
+STORE, FLIGHT = FULL_STORE, FULL_FLIGHT
 U = FLIGHT.airspeed_m_s
 KNOCKED = 6                       # frames 1-6 not measured, as a film whose first frames lost the roundel
 # A trajectory exactly quadratic in t relative to the aircraft is extrapolated exactly; float64 through
