@@ -103,7 +103,7 @@ def test_batch_bad_input(tmp_path):
 
 
 def test_batch_on_dask_cluster_matches_local(tmp_path):
-    distributed = pytest.importorskip("distributed")
+    import distributed
     root = tmp_path / "root"
     _films(root)
     _, n_local = batch_command(root, tmp_path / "local", workers=2, progress=False, extractor=SPEC)

@@ -21,7 +21,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("synth")
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import bench_generalise as bg  # noqa: E402
 

@@ -91,7 +91,7 @@ def test_output_not_writable(tmp_path, film, capsys):
 
 
 def test_unknown_scenario(tmp_path, capsys):
-    pytest.importorskip("synth")
+    import synth  # noqa: F401
     out = tmp_path / "out"
     assert main(["synth", str(out), "--scenario", "no-such-scenario"]) == 2
     assert "no-such-scenario" in _one_error_line(capsys)

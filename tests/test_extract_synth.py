@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-synth = pytest.importorskip("synth")
+import synth
 
 from dropfilm.extract import extract_film  # noqa: E402
 

@@ -161,7 +161,7 @@ def test_the_format_is_read_from_the_bytes_not_the_extension(tmp_path):
 
 
 def test_tiff_opencv_cannot_decode_is_read_as_its_first_page_in_bgr(tmp_path):
-    tifffile = pytest.importorskip("tifffile")
+    import tifffile
     rng = np.random.default_rng(8)
     rgb = rng.random((30, 40, 3)).astype(np.float16)                 # float16: OpenCV cannot decode it
     p = tmp_path / "frame_1.tif"
@@ -176,7 +176,7 @@ def test_tiff_opencv_cannot_decode_is_read_as_its_first_page_in_bgr(tmp_path):
 
 
 def test_tiff_pixels_no_frame_can_have(tmp_path):
-    tifffile = pytest.importorskip("tifffile")
+    import tifffile
     rng = np.random.default_rng(9)
     ga = rng.random((20, 30, 2)).astype(np.float16)                 # grey and alpha
     tifffile.imwrite(tmp_path / "frame_1.tif", ga, photometric="minisblack", planarconfig="contig",

@@ -109,7 +109,7 @@ def test_grey_frames_and_neutral_scenes_stay_in_luma():
     assert p is None or p.gain < colour_mod.MIN_GAIN
 
 
-synth = pytest.importorskip("synth")
+import synth
 
 
 def _read(film, use_colour: bool):

@@ -74,7 +74,7 @@ def test_too_few_frames_no_fusion():
     assert FilmReader._fuse_tails(fits) == {}
 
 
-synth = pytest.importorskip("synth")
+import synth
 
 
 def _read(film):

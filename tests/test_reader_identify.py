@@ -59,7 +59,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-pytest.importorskip("synth")
+import synth  # noqa: F401
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 from bench_reader_identify import campaign, pooled  # noqa: E402
 

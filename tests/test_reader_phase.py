@@ -30,7 +30,7 @@ from dropfilm.frames import iter_frames, list_frames, to_gray
 from dropfilm.locate import store as store_mod
 from dropfilm.locate.track import FilmReader
 
-synth = pytest.importorskip("synth")
+import synth
 
 
 @pytest.fixture(scope="module")

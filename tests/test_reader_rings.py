@@ -21,7 +21,7 @@ import pytest
 
 from dropfilm.extract import extract_film
 
-synth = pytest.importorskip("synth")
+import synth
 
 
 def test_inconsistent_ring_ratios_do_not_gate_the_film(tmp_path):

@@ -65,7 +65,7 @@ def test_truncate_acf_stops_at_first_non_positive_lag():
     assert list(r) == [1.0, 0.6, 0.2, 0.0, 0.0, 0.0]
 
 
-synth = pytest.importorskip("synth")
+import synth
 
 
 def test_mild_film_sigmas_calibrated(tmp_path):

@@ -26,7 +26,7 @@ import pytest
 
 from dropfilm.extract import extract_film
 
-synth = pytest.importorskip("synth")
+import synth
 
 PX_PER_M = 140.0
 X_WANDER_TOL_M = 0.10e-3
