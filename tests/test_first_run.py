@@ -10,7 +10,6 @@ import csv
 import html
 import json
 import re
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -18,6 +17,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+
+from browser import CHROMIUM, FLAGS
 
 ROOT = Path(__file__).resolve().parents[1]
 FILMS = ("clean-a", "clean-b", "clean-c")
@@ -201,14 +202,6 @@ def test_the_diagnosis_is_said_once(first_run):
         assert _text(told).count(m["text"][1:60]) == 1
 
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         "--disable-extensions", "--hide-scrollbars"]
-
-
-@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (Debian package 'chromium'; "
-                                              ".ci/run installs it) - cannot open the report in a browser")
 def test_the_bundled_clean_films_have_nothing_to_explain(first_run):
     """The bundled 640 x 480 films are clean (no effect) and grainless: their reader's errors are slow
     (x error std 0.4-0.7 mm against a third-difference floor of 0.23 mm), and against third differences
@@ -223,6 +216,8 @@ def test_the_bundled_clean_films_have_nothing_to_explain(first_run):
     assert "within the measurement noise" in dg["finding"]
 
 
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (Debian package 'chromium'; "
+                                              ".ci/run installs it) - cannot open the report in a browser")
 def test_the_report_in_headless_chromium(first_run, tmp_path):
     """Every image decodes, nothing is wider than a 1280 px window, and the top of the page is written
     as report_top.png beside report.html for a person to look at."""

@@ -6,7 +6,6 @@ import dataclasses
 import html
 import json
 import re
-import shutil
 import subprocess
 from pathlib import Path
 
@@ -17,6 +16,7 @@ import pytest
 from dropfilm.identify.known_truth import make_drops
 from dropfilm.pipeline import FilmOutput, _write_run_json, identify_stage
 from dropfilm.report import report_command
+from browser import CHROMIUM, FLAGS
 from test_report_support import HOSTILE, hostile_diagnosis, write_run_inputs
 
 HOSTILE_NAME = 'drop<b>&"1'
@@ -86,12 +86,6 @@ def test_report_bad_folder(tmp_path):
         report_command(tmp_path / "nope")
     with pytest.raises(InputError, match="not the output of dropfilm run"):
         report_command(tmp_path)
-
-
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-FLAGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-         "--disable-background-networking", "--disable-component-update", "--disable-sync",
-         "--disable-extensions", "--hide-scrollbars"]
 
 
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (Debian package 'chromium'; "
