@@ -43,6 +43,7 @@ from scipy.special import ndtr
 
 from dropfilm.locate.edges import EdgeFit, column_profiles, fit_edges_shared_shape, fit_erf_edges, median, robust_line
 from dropfilm.locate import roundel as _roundel
+from dropfilm.locate.limbs import Limbs, find_limbs
 from dropfilm.locate.uncertainty import integrated_time, residual_acf, sandwich_variance
 
 
@@ -97,6 +98,7 @@ class StoreFit:
     edge_tau: float = 1.0                    # the variance inflation applied for it (integrated time)
     edge_profiles: EdgeProfiles | None = None  # the long edges' profiles, for the film's refit (refit_edges)
     opposite_limbs: bool = False             # the limbs contrast with opposite signs (measure_store)
+    from_limbs: bool = False                 # fitted from the limbs found as lines (measure_store's retry)
 
 
 @dataclass(frozen=True)
@@ -107,7 +109,7 @@ class StoreFailure:
         return False
 
 
-def _silhouette_edges(gray, cols, centre_rows, sides, search: int, out: int = 6, inn: int = 4):
+def _silhouette_edges(gray, cols, centre_rows, sides, search: int, out: int = 6, inn: int = 4, edge_sign=None):
     """Subpixel silhouette edge rows in the given columns, scanning from the sky inward.
 
     The edge is first placed at the strongest gradient of the right sign within
@@ -115,7 +117,9 @@ def _silhouette_edges(gray, cols, centre_rows, sides, search: int, out: int = 6,
     and only ``inn`` px into the body, with a linear ramp on the body side: a metal body
     of revolution darkens (or brightens) steeply toward its limb, and a flat step model
     would pull the edge toward the shading. ``sides`` (E,): -1 where the sky is above
-    (smaller v), +1 where it is below. All edges are fitted in one batch.
+    (smaller v), +1 where it is below. ``edge_sign`` (E,): the sign of the step scanning from the sky
+    where it is known (the limbs found as lines, :mod:`.limbs`), else None: the body's side darker or
+    lighter than the sky in each profile (and where it is 0). All edges are fitted in one batch.
     """
     prof, first, inside = column_profiles(gray, cols, centre_rows, search)
     below = sides > 0
@@ -123,7 +127,16 @@ def _silhouette_edges(gray, cols, centre_rows, sides, search: int, out: int = 6,
     d = np.diff(prof, axis=1)
     sky = np.median(prof[:, :3], axis=1)
     body_darker = np.median(prof[:, -3:], axis=1) < sky
-    score = np.where(body_darker[:, None], -d, d)
+    sign = np.where(body_darker, -1.0, 1.0)
+    if edge_sign is not None:
+        # the limb's sign where the profiles' own ends mostly say otherwise (a stripe or a highlight
+        # inside the limb); where they mostly agree, each profile's own (a pylon behind a part of the
+        # limb changes its sign there, and the column is then not the silhouette's)
+        for sd in (-1.0, 1.0):
+            m = (sides == sd) & (np.asarray(edge_sign) != 0)
+            if np.any(m) and np.mean(sign[m] == np.asarray(edge_sign)[m]) < LIMB_SIGN_AGREEMENT:
+                sign[m] = np.asarray(edge_sign)[m]
+    score = sign[:, None] * d
     # a highlight stripe inside the body can step more strongly than the silhouette (whose
     # limb may be nearly as bright as the sky): take the local gradient maximum of the right
     # sign, at least a quarter of the strongest, nearest to the predicted edge
@@ -262,8 +275,11 @@ def _take(fit: EdgeFit, m) -> EdgeFit:
                       for k in ("x0", "sigma_x0", "s", "contrast", "noise", "ok", "ramp", "curve", "level")})
 
 
-def _edges_of_store(gray, pose: StorePose, half: int, s_lo: float, s_hi: float, step: int, blur: float = 1.0):
-    """Top/bottom edge points over the columns of s in [s_lo, s_hi] (axis nearly horizontal)."""
+def _edges_of_store(gray, pose: StorePose, half: int, s_lo: float, s_hi: float, step: int, blur: float = 1.0,
+                    limbs: Limbs | None = None):
+    """Top/bottom edge points over the columns of s in [s_lo, s_hi] (axis nearly horizontal), each column's
+    window centred on the pose's radius either side of its axis, or on the limbs found as lines (both
+    found: :func:`dropfilm.locate.limbs.find_limbs`), with the sign of each limb's step."""
     e = pose.e
     t0 = np.array([pose.tail_u, pose.tail_v])
     ua = t0[0] + s_lo * e[0]
@@ -271,13 +287,29 @@ def _edges_of_store(gray, pose: StorePose, half: int, s_lo: float, s_hi: float, 
     cols = np.arange(int(np.ceil(min(ua, ub))), int(np.floor(max(ua, ub))) + 1, step)
     slope = e[1] / e[0]
     v_axis = t0[1] + (cols - t0[0]) * slope
-    off = pose.radius * np.sqrt(1 + slope * slope)
     n = len(cols)
     sides = np.concatenate([np.full(n, -1.0), np.full(n, 1.0)])
-    rows, fit, ok, refit, profiles = _silhouette_edges(gray, np.concatenate([cols, cols]),
-                                             np.concatenate([v_axis - off, v_axis + off]), sides,
+    edge_sign = None
+    off = pose.radius * np.sqrt(1 + slope * slope)
+    centre = np.concatenate([v_axis - off, v_axis + off])
+    if limbs is not None and (limbs.found or limbs.one_sided):
+        # a limb at offset o along n = (-e_v, e_u) lies o / e_u below the axis in a column; scanning from
+        # the sky, the upper limb's step is dI/dv = e_u dI/dn, the lower's -dI/dv. A limb not found is
+        # looked for a diameter from the one found, its sign decided column by column
+        neg = limbs.neg if limbs.neg is not None else limbs.pos - 2.0 * pose.radius
+        pos = limbs.pos if limbs.pos is not None else limbs.neg + 2.0 * pose.radius
+        (o_up, s_up), (o_lo, s_lo_) = sorted([(neg / e[0], limbs.neg_sign), (pos / e[0], limbs.pos_sign)])
+        # (a limb within LIMB_SNAP_PX of where the pose puts it is looked for there: the window's centre
+        # then picks the edges it picked without the lines)
+        o_up = -off if abs(o_up + off) < LIMB_SNAP_PX else o_up
+        o_lo = off if abs(o_lo - off) < LIMB_SNAP_PX else o_lo
+        centre = np.concatenate([v_axis + o_up, v_axis + o_lo])
+        sg = np.sign(e[0])
+        edge_sign = np.concatenate([np.full(n, sg * s_up), np.full(n, -sg * s_lo_)])
+    rows, fit, ok, refit, profiles = _silhouette_edges(gray, np.concatenate([cols, cols]), centre, sides,
                                              max(half, int(np.ceil(3 * blur)) + 2),
-                                             out=max(6, int(np.ceil(3 * blur))), inn=max(4, int(np.ceil(2 * blur))))
+                                             out=max(6, int(np.ceil(3 * blur))), inn=max(4, int(np.ceil(2 * blur))),
+                                             edge_sign=edge_sign)
     top, bot = slice(0, n), slice(n, 2 * n)
 
     def split(rows, fit, ok):
@@ -288,6 +320,24 @@ def _edges_of_store(gray, pose: StorePose, half: int, s_lo: float, s_hi: float, 
         return split(*refit(np.concatenate([use_top, use_bottom])))
 
     return split(rows, fit, ok), refit_sides, replace(profiles, cols=cols.astype(float), step=int(step))
+
+
+LIMB_SEARCH_RANGE = (0.8, 1.25)   # a searched pose's radius (from the reference area) is the body's to about 25 %
+USE_LIMBS = True                  # measure_store retries a failed fit with the limbs found as lines (docs/decisions/limb-lines.md)
+LIMB_SNAP_PX = 2.0                # a limb found this near where the pose puts it is looked for there
+LIMB_SIGN_AGREEMENT = 0.8         # a limb's sign overrides the profiles' own where fewer than this fraction agree
+LIMB_TRACK_TOLERANCE = 0.1        # a tracked pose's radius is the store's to a few per cent
+
+
+def _find_limbs(gray, pose: StorePose, radius_known: bool) -> Limbs:
+    """The limbs as lines parallel to the pose's axis (:func:`dropfilm.locate.limbs.find_limbs`), looked for
+    about the pose's radius, and about its axis within the error a tracked or searched pose has."""
+    r = pose.radius
+    if radius_known:
+        return find_limbs(gray, pose, r * (1 - LIMB_TRACK_TOLERANCE), r * (1 + LIMB_TRACK_TOLERANCE),
+                          max(2.0, LIMB_TRACK_TOLERANCE * r))
+    lo, hi = LIMB_SEARCH_RANGE
+    return find_limbs(gray, pose, lo * r, hi * r, 0.15 * r + 1.0)
 
 
 MIN_EDGE_CONTRAST = 0.4   # an edge point's contrast, at least this fraction of the stronger side's median
@@ -328,7 +378,8 @@ def cylinder_width(widths: np.ndarray, tol: float, expected: float, min_count: i
 
 def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half: int = 5, step: int | None = None,
                   fixed_caps: bool = False, blur: float = 1.0, coarse_ends: bool = False,
-                  opposite_limbs: bool | None = False, cap_kinds: tuple[str, str] | None = None):
+                  opposite_limbs: bool | None = False, cap_kinds: tuple[str, str] | None = None,
+                  radius_known: bool | None = None):
     """Refine a store pose (predicted or found) in a grey frame region: StoreFit or StoreFailure.
 
     ``fixed_caps``: the pose's cap semi-axes are known (a rigid body seen in earlier frames);
@@ -340,7 +391,29 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
     ``opposite_limbs``: the store's limbs contrast with opposite signs (lighter than the sky along one,
     darker along the other: lit so); None: decide from the frame (a searched store), kept in the fit.
     ``cap_kinds``: the (tail, nose) cap shapes the film has decided (:func:`_cap_vertex`), or None.
+    ``radius_known``: the pose's radius is the store's (measured in earlier frames: the limbs are looked
+    for within LIMB_TRACK_TOLERANCE of it), not a search's guess (within LIMB_SEARCH_RANGE); default: known
+    unless ``coarse_ends``.
     """
+    kw = dict(flying_left=flying_left, half=half, step=step, fixed_caps=fixed_caps, blur=blur,
+              coarse_ends=coarse_ends, opposite_limbs=opposite_limbs, cap_kinds=cap_kinds)
+    fit = _measure_store(gray, pose, limbs=None, **kw)
+    if fit or fit.reason != "no-store" or not USE_LIMBS:
+        return fit
+    # no fit: the edges looked for where the limbs lie as lines along the body (stripes,
+    # highlights and a radius the reference area misstates mislead the window centred on the pose's)
+    limbs = _find_limbs(gray, pose, not coarse_ends if radius_known is None else radius_known)
+    if not (limbs.found or limbs.one_sided):
+        return fit
+    fit2 = _measure_store(gray, pose, limbs=limbs, **kw)
+    return replace(fit2, from_limbs=True) if fit2 else fit
+
+
+def _measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half: int, step: int | None,
+                   fixed_caps: bool, blur: float, coarse_ends: bool, opposite_limbs: bool | None,
+                   cap_kinds: tuple[str, str] | None, limbs: Limbs | None):
+    """:func:`measure_store` with the limbs' lines given (or None: each side's window centred on the
+    pose's radius, the step's sign decided column by column)."""
     H, W = gray.shape
     if abs(pose.e[0]) < 0.7:
         return StoreFailure("store-too-steep")
@@ -351,7 +424,7 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
     L = pose.length
     if step is None:
         step = max(1, int(round(L * abs(pose.e[0]) / 400.0)))
-    sides, refit, profiles = _edges_of_store(gray, pose, half, 0.04 * L, 0.96 * L, step, blur)
+    sides, refit, profiles = _edges_of_store(gray, pose, half, 0.04 * L, 0.96 * L, step, blur, limbs)
     (u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b) = sides
     shape = None
     if pose.radius < SHARED_SHAPE_MAX_RADIUS_PX:
@@ -366,7 +439,8 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
             (u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b) = new
             shape = (float(f_t.ramp[0]), float(f_t.curve[0]), float(f_b.ramp[0]), float(f_b.curve[0]))
     ax = _axis_from_edges((u_t, v_t, f_t, ok_t), (u_b, v_b, f_b, ok_b), pose, flying_left, step,
-                          opposite=opposite_limbs)
+                          opposite=opposite_limbs,
+                          own_contrast=limbs.image_sides(pose.e) if limbs is not None else (False, False))
     if isinstance(ax, StoreFailure):
         return ax
     lt, lb, cyl, m, var_m, uref, e, axis_pose, edge_rho, edge_tau, _, _, used_opposite = ax
@@ -408,7 +482,7 @@ def measure_store(gray: np.ndarray, pose: StorePose, *, flying_left: bool, half:
 
 
 def _axis_from_edges(top, bottom, pose: StorePose, flying_left: bool, step: int, span=None,
-                     opposite: bool | None = False):
+                     opposite: bool | None = False, own_contrast: tuple[bool, bool] = (False, False)):
     """The axis from the two long edges' points: the cylinder's columns, a robust line per edge,
     their mid-line. Returns (lt, lb, cyl, slope, var_slope, uref, e, axis_pose, edge_rho, edge_tau,
     cyl_bottom, lb_full) or a StoreFailure; ``axis_pose``'s origin is the foot of ``pose``'s tail point.
@@ -441,10 +515,14 @@ def _axis_from_edges(top, bottom, pose: StorePose, flying_left: bool, step: int,
         return StoreFailure("no-store")
     # an edge of a small fraction of the silhouette's contrast is not the silhouette's: where the
     # store still hangs under the pylon, the top edge's background is the pylon, of nearly the
-    # store's colour (in a colour projection that separates the store from the sky, nearly its level)
+    # store's colour (in a colour projection that separates the store from the sky, nearly its level).
+    # A limb found as a line along the body (``own_contrast``: top, bottom) is judged against its own
+    # contrast: one limb of a store lit from one side can have a fifth of the other's
     ct, cb = np.abs(f_t.contrast), np.abs(f_b.contrast)
-    ref = max(float(median(ct[both])), float(median(cb[both])))
-    both &= (ct >= MIN_EDGE_CONTRAST * ref) & (cb >= MIN_EDGE_CONTRAST * ref)
+    ref_t, ref_b = float(median(ct[both])), float(median(cb[both]))
+    own_t, own_b = own_contrast
+    ref_t, ref_b = (ref_t if own_t else max(ref_t, ref_b)), (ref_b if own_b else max(ref_t, ref_b))
+    both &= (ct >= MIN_EDGE_CONTRAST * ref_t) & (cb >= MIN_EDGE_CONTRAST * ref_b)
     if np.count_nonzero(both) < 20:
         return StoreFailure("no-store")
     width = v_b - v_t
@@ -1412,14 +1490,16 @@ def locate_store(gray: np.ndarray, guess: StorePose, *, flying_left: bool, round
     """Refine from a rough pose (search result) until it settles: StoreFit or StoreFailure."""
     pose = guess
     fit: StoreFit | StoreFailure = StoreFailure("no-store")
+    from_limbs = False        # (a round started from a fit that needed the limbs' lines inherits its doubt)
     for k in range(rounds):
         fit = measure_store(gray, pose, flying_left=flying_left, half=8 if k == 0 else 5,
                             opposite_limbs=opposite_limbs,
                             blur=fit.blur if fit else 1.0, coarse_ends=k == 0)
         if not fit:
             return fit
+        from_limbs |= fit.from_limbs
         moved = np.hypot(fit.pose.tail_u - pose.tail_u, fit.pose.tail_v - pose.tail_v)
         pose = fit.pose
         if moved < 0.05 and k > 0:
             break
-    return fit
+    return replace(fit, from_limbs=from_limbs) if from_limbs else fit

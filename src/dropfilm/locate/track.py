@@ -49,6 +49,7 @@ MIN_STORE_PX = 8.0           # a store expected shorter than this (from the roun
 MIN_SEARCH_VALUE = 0.1       # a searched store is accepted at this fit quality times proportion agreement, at least
 VERIFY_LENGTHS = (1.0, 1.12, 1.25, 0.88)   # a searched pose's length is tried at these factors (_verify)
 GOOD_FIT_QUALITY = 0.3       # ... until a fit of this quality holds
+LIMB_FIT_DISCOUNT = 0.5      # a searched fit from the limbs' lines (store.measure_store's retry) counts for this
 VERIFY_ROUNDS = 3            # a candidate is judged on its fit refined to rest (one round took a part of a store)
 CONFIDENT_VALUE = 0.3        # a search at the prior's size is trusted at this value ...
 PRIOR_LENGTH_TOLERANCE = 0.1  # ... with its fitted length within this fraction of the prior's
@@ -134,6 +135,8 @@ class FilmReader:
         self.opposite_limbs = False  # the store's limbs contrast with opposite signs (decided on its first fit)
         self.cap_kinds: tuple[str, str] | None = None   # (tail, nose) ellipse or ogive, once CAP_KINDS_AFTER frames say
         self.rings_disagreement: str | None = None   # film.toml's rings against the film's ("" agreeing)
+        self._roundel_rows: int | None = None   # the roundel is searched in the frame's rows above this (measure)
+        self.roundel_under_store = 0   # frames whose first roundel lay on or below the store (searched again above it)
 
     def lose_track(self) -> None:
         """Forget the last frame's roundel and fuselage edge: the next frame's are searched afresh. The
@@ -147,6 +150,12 @@ class FilmReader:
     def _roundel(self, gray: np.ndarray, colour: np.ndarray | None = None):
         r = self.roundel
         rings = dict(colour=colour, weights=self.ring_weights) if colour is not None else {}
+        if self._roundel_rows is not None:
+            # the roundel searched afresh above the store (the one found lay on or below it: measure)
+            rows = self._roundel_rows
+            fit, fractions = roundel_mod.locate_roundel(gray[:rows], template=self.template,
+                                                        colour=None if colour is None else colour[:rows])
+            return self._keep_found_roundel(gray, colour, fit, fractions)
         if r is not None and self.roundel_patch is not None:
             # the view's jitter from phase correlation of the roundel's neighbourhood, then the fit
             (u0, v0, u1, v1), prev = self.roundel_patch
@@ -169,6 +178,10 @@ class FilmReader:
         fit, fractions = self._hinted_roundel(gray, colour) if self._hint_frame else (None, None)
         if not fit:
             fit, fractions = roundel_mod.locate_roundel(gray, template=self.template, colour=colour)
+        return self._keep_found_roundel(gray, colour, fit, fractions)
+
+    def _keep_found_roundel(self, gray, colour, fit, fractions):
+        """A roundel found by a search: refitted, its ring ratios and colours kept for the film."""
         if fit:
             # refit with a window matched to the blur, then keep the measured ring ratios and how each ring
             # is seen (luma or its colour projection)
@@ -472,7 +485,7 @@ class FilmReader:
             if not fit:
                 cands.append(search_mod.candidate_of(score, pose, reason=f"fit-failed:{fit.reason}"))
                 continue
-            value = fit.quality * search_mod.ratio_agreement(fit.pose, d_over_l)
+            value = _ranked(fit) * search_mod.ratio_agreement(fit.pose, d_over_l)
             cands.append(search_mod.candidate_of(value, fit.pose, reason="weaker"))
             if value > best_value:
                 best, best_value, best_i = fit, value, len(cands) - 1
@@ -501,11 +514,11 @@ class FilmReader:
                             nose_a=pose.nose_a * k)
             fit = store_mod.locate_store(gray, start, flying_left=self.flying_left, opposite_limbs=None,
                                          rounds=VERIFY_ROUNDS)
-            if fit and (best is None or not best or fit.quality > best.quality):
+            if fit and (best is None or not best or _ranked(fit) > _ranked(best)):
                 best = fit
             elif best is None:
                 best = fit
-            if best and best.quality >= GOOD_FIT_QUALITY:
+            if best and best.quality >= GOOD_FIT_QUALITY and not best.from_limbs:
                 break
         return best
 
@@ -528,6 +541,7 @@ class FilmReader:
         """Measure one grey float frame (H, W) in [0, 1]; ``colour``: the decoded colour frame (BGR, any
         dtype) of a colour film, in which the store is read where that beats luma (:mod:`.colour`)."""
         prev = self.roundel
+        saved = {name: getattr(self, name) for name in _MEASURE_STATE}
         self.candidates = []
         self._hint_frame = (self.cfg.hint is not None and self.cfg.hint.roundel_px is not None
                             and frame == self.cfg.hint.frame)
@@ -555,6 +569,21 @@ class FilmReader:
         self.edge = efit
         sfit = self._store(gray, frame, np.array([rfit.u, rfit.v]), rfit.diameter, (efit.v_mid, efit.slope),
                            colour)
+        if sfit and self._roundel_rows is None and _under_store(rfit, sfit.pose):
+            # the roundel is painted on the aircraft, above the store: a ring-like mark found on or below the
+            # store (a stencil, a band's edge, a cloud) is not it; the frame is measured again with the roundel
+            # searched above the store's upper limb, the state this attempt changed put back
+            self.roundel_under_store += 1
+            (log.warning if self.roundel_under_store == 1 else log.info)(
+                "frame %d: the roundel found at (%.0f, %.0f) lies on or below the store; the roundel is painted "
+                "on the aircraft, above the store: searching above it", frame, rfit.u, rfit.v)
+            for name, value in saved.items():
+                setattr(self, name, value)
+            self._roundel_rows = int(max(_store_top(sfit.pose), 0))
+            try:
+                return self.measure(frame, gray, file, colour)
+            finally:
+                self._roundel_rows = None
         psi = efit.angle_deg + (180.0 if self.flying_left else 0.0)
         base = dict(frame=frame, file=file, roundel_u_px=rfit.u, roundel_v_px=rfit.v,
                     roundel_diam_px=rfit.diameter, aircraft_axis_deg=psi, sigma_roundel_px=rfit.sigma)
@@ -780,6 +809,34 @@ class FilmReader:
             out[f] = (float(t[0]), float(t[1]), float(np.sqrt(0.5 * (var_along + fit.var_across))),
                       float(np.sqrt(var_along)))
         return out
+
+
+# what one attempt at a frame changes before its store is found (measure puts it back to search the roundel again)
+_MEASURE_STATE = ("roundel", "roundel_patch", "edge", "fractions", "ring_weights", "template", "cut_template",
+                  "prior_disagreement", "_full_searches", "rings_disagreement")
+
+
+def _store_top(pose: store_mod.StorePose) -> float:
+    """The image row of the store's upper limb where it is highest (at its tail or its nose)."""
+    e = pose.e
+    off = pose.radius / max(abs(e[0]), 1e-6)
+    return float(min(pose.tail_v, pose.tail_v + pose.length * e[1]) - off)
+
+
+def _under_store(rfit, pose: store_mod.StorePose) -> bool:
+    """Whether the roundel's centre lies below the store's upper limb (the limb's line extended)."""
+    e = pose.e
+    v_axis = pose.tail_v + (rfit.u - pose.tail_u) * e[1] / e[0] if abs(e[0]) > 1e-6 else pose.tail_v
+    return bool(rfit.v > v_axis - pose.radius / max(abs(e[0]), 1e-6))
+
+
+def _ranked(fit: store_mod.StoreFit) -> float:
+    """A fit's quality as the search ranks and accepts it: a fit that needed the limbs found as lines (the
+    fit from the pose's radius failed) at LIMB_FIT_DISCOUNT of its own: at release the pylon hides the
+    upper limb and a line inside the body can pass for it, and a reference area that misstates the body's
+    section by half lets a part of the store pass for it (accepted on its own value, such fits were
+    18 px off on test_hint_reads_every_frame_where_the_automatic_search_fails's film)."""
+    return fit.quality * (LIMB_FIT_DISCOUNT if fit.from_limbs else 1.0)
 
 
 def _changes(old, new) -> dict:
