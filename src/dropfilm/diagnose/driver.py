@@ -11,6 +11,7 @@ import os
 import pickle
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
@@ -25,8 +26,8 @@ from dropfilm.diagnose.selection import (_beyond_noise, _delta_aicc,
                                          absorbed_by_coefficients, aicc, channel_rms, confounding,
                                          inadequate_channels, weighted_ssr)
 from dropfilm.diagnose.starts import DATA_STARTS, FitFunction, _default_fit, _fit_from_starts
-from dropfilm.diagnose.text import (LENGTH_WORDS, SEPARATING_MEASUREMENT, _confounded_group, _finding,
-                                    _partner_label, _separating, per_drop_summary)
+from dropfilm.diagnose.text import (LENGTH_WORDS, _absorbed_group, _confounded_group, _finding, _rival_group,
+                                    per_drop_summary)
 from dropfilm.diagnose.thresholds import DELTA_AICC, RIVAL_AICC, Z_MIN
 from dropfilm.effects import Effect, catalog, ordered
 from dropfilm.errors import InputError
@@ -121,6 +122,22 @@ def _refit_candidates(pool, args: list, effects: list) -> tuple[list, object]:
     return [_test_candidate(*a) for a in args], pool
 
 
+@dataclass
+class _Search:
+    """The forward selection's state: the working model and what the rounds have decided."""
+
+    current_effects: list
+    current_fit: object
+    current_aicc: float
+    decided: dict = field(default_factory=dict)       # effect id -> its latest CandidateTest
+    selected: list = field(default_factory=list)
+    confounded: list = field(default_factory=list)    # {"ids": [...], "text": ...}
+    rounds: list = field(default_factory=list)        # per round, the tuple of its CandidateTests
+
+    def grouped(self, eid: str) -> bool:
+        return any(eid in c["ids"] for c in self.confounded)
+
+
 def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit: FitFunction | None = None,
              baseline=None, max_rounds: int = 4, workers: int | None = None) -> Diagnosis:
     """Locate the model's mismatch with the film and test the candidate effects.
@@ -146,161 +163,182 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
     if not drops:
         raise InputError("diagnose: no trajectories given")
     fit_fn = fit or _default_fit
-    noise = noise_floor(drops)
-    for c, v in noise.items():
-        if not (math.isfinite(v) and v > 0):
-            raise InputError(f"{drops[0].source or drops[0].name}: cannot estimate the {c} noise floor "
-                             f"(needs runs of 4 consecutive usable frames with varying values)")
+    noise = _checked_noise_floor(drops)
     base = baseline if baseline is not None else fit_fn(drops, effects=(), start=None)
     wssr, n = weighted_ssr(base, drops, noise)
     base_aicc = aicc(wssr, n, _n_free(base))
     base_mismatched = inadequate_channels(base, drops, noise)
     base_res = _beyond_noise(analyse_residuals(base, drops, noise), base_mismatched)
+    candidates = _modelled_candidates(candidates, drops, base)
+
+    search = _Search(current_effects=[], current_fit=base, current_aicc=base_aicc)
+    _run_rounds(search, drops, fit_fn, noise, base, base_mismatched, candidates, max_rounds, workers)
+    if base_mismatched:              # (no mismatch: nothing an effect could be confounded in explaining)
+        _confounded_in_own_test(search)
+    _absorbed_groups(search)
+    # An effect in a confounded group is not claimed, even if a later round found it significant.
+    search.selected = [sid for sid in search.selected if not search.grouped(sid)]
+    _keep_claimed(search, drops, fit_fn, noise, base, base_aicc)
+    return _record(search, drops, noise, base, base_aicc, base_res, candidates)
+
+
+def _checked_noise_floor(drops: list) -> dict:
+    """:func:`noise_floor`, or InputError where a channel's cannot be estimated."""
+    noise = noise_floor(drops)
+    for c, v in noise.items():
+        if not (math.isfinite(v) and v > 0):
+            raise InputError(f"{drops[0].source or drops[0].name}: cannot estimate the {c} noise floor "
+                             f"(needs runs of 4 consecutive usable frames with varying values)")
+    return noise
+
+
+def _modelled_candidates(candidates, drops: list, base) -> list[Effect]:
+    """The modelled effects among ``candidates``; None: the catalog's for the first drop's film, apparent
+    mass referred to the baseline fit's C_M."""
     if candidates is None:
         cat = catalog(drops[0].cfg, reference_cm=tuple(np.asarray(base.estimate[6:13], float)))
         candidates = [e for e in cat.values() if e.modelled]
-    candidates = [e for e in candidates if e.modelled]
+    return [e for e in candidates if e.modelled]
 
-    current_effects: list[Effect] = []
-    current_fit, current_aicc = base, base_aicc
-    decided: dict[str, CandidateTest] = {}
-    selected: list[str] = []
-    confounded: list[dict] = []
-    rounds = []
+
+def _run_rounds(search: _Search, drops, fit_fn, noise: dict, base, base_mismatched, candidates,
+                max_rounds: int, workers: int | None) -> None:
+    """Forward selection: each round refits every remaining candidate on the working model and the
+    best significant one joins it, until none is significant, none remains or ``max_rounds``."""
     remaining = list(candidates)
-    adequate_baseline = not base_mismatched
     pool = _pool_for(fit_fn, drops, workers, len(remaining))     # the rounds after the first retest fewer
     with pool if pool is not None else contextlib.nullcontext():
         for rnd in range(1, max_rounds + 1):
             if not remaining:
                 break
-            mismatched = base_mismatched if current_fit is base else inadequate_channels(current_fit, drops, noise)
-            args = [(drops, fit_fn, list(current_effects), current_fit, current_aicc, e, noise, rnd) for e in remaining]
+            current = search.current_fit
+            mismatched = base_mismatched if current is base else inadequate_channels(current, drops, noise)
+            args = [(drops, fit_fn, list(search.current_effects), current, search.current_aicc, e, noise, rnd)
+                    for e in remaining]
             results, pool = _refit_candidates(pool, args, remaining)
-            tests = []
-            fits = {}
-            for e, (t, f) in zip(remaining, results):
-                tests.append(t)
-                fits[e.id] = f
-                decided[e.id] = t
+            tests = [t for t, _ in results]
+            fits = {e.id: f for e, (_, f) in zip(remaining, results)}
+            search.decided.update((t.id, t) for t in tests)
             if not mismatched:
                 # nothing beyond the noise to explain: the refits are listed for the record, none significant
                 tests = [dataclasses.replace(t, significant=False) for t in tests]
-                for t in tests:
-                    decided[t.id] = t
-                rounds.append(tuple(tests))
+                search.decided.update((t.id, t) for t in tests)
+                search.rounds.append(tuple(tests))
                 break
-            rounds.append(tuple(tests))
-            # Significant by the criteria, confounded or not: the best one joins the working model.
-            strong = [t for t in tests if t.delta_aicc < DELTA_AICC and t.z > Z_MIN and fits[t.id] is not None]
-            if not strong:
+            search.rounds.append(tuple(tests))
+            remaining = _join_best(search, tests, fits, remaining)
+            if remaining is None:
                 break
-            best = min(strong, key=lambda t: t.delta_aicc)
-            # Rivals: other significant candidates that explain the same mismatch about as well
-            # (delta AICc within RIVAL_AICC of the best): the data cannot say which of them it is.
-            rivals = [t for t in strong if t.id != best.id and t.delta_aicc - best.delta_aicc < RIVAL_AICC]
-            eff = next(e for e in remaining if e.id == best.id)
-            current_effects.append(eff)
-            current_fit, current_aicc = fits[best.id], best.aicc
-            # Later rounds retest only the candidates this round supported at all
-            # (delta AICc < 0): one that cannot beat its own penalty alone is not
-            # expected to once another effect has taken up part of the residual,
-            # and each refit costs a full output-error fit.
-            supported = {t.id for t in tests if math.isfinite(t.delta_aicc) and t.delta_aicc < 0}
-            remaining = [e for e in remaining if e.id != best.id and e.id in supported]
-            for t in rivals:
-                confounded.append({"ids": [best.id, t.id], "text": (
-                    f"{best.id} and {t.id} explain the same mismatch about equally well (delta AICc "
-                    f"{best.delta_aicc:.1f} and {t.delta_aicc:.1f}): these data cannot tell them apart. "
-                    f"{_separating(best.id)} or {_separating(t.id)[:1].lower()}{_separating(t.id)[1:]} would.")})
-                if t.confounded_with:
-                    confounded.append(_confounded_group(t, "would improve the fit"))
-            if best.confounded_with:
-                ids = [best.id] + list(dict.fromkeys(_partner_label(p) for _, p, _ in best.confounded_with))
-                pairs = ", ".join(f"{a} with {b} (r = {r:+.3f})" for a, b, r in best.confounded_with)
-                confounded.append({"ids": ids, "text": (
-                    f"{best.id} improves the fit (delta AICc = {best.delta_aicc:.1f}) but its parameters are "
-                    f"correlated with what the model already fits: {pairs}; these data cannot tell them apart. "
-                    f"{SEPARATING_MEASUREMENT.get(best.id, 'An independent measurement')[:1].upper()}"
-                    f"{SEPARATING_MEASUREMENT.get(best.id, 'an independent measurement')[1:]} would separate them.")})
-            elif not rivals:
-                selected.append(best.id)
-    # Candidates never significant but confounded in their own test (the round in which
-    # they improved the fit most): report the group too.
+
+
+def _join_best(search: _Search, tests: list, fits: dict, remaining: list) -> list | None:
+    """The round's best significant candidate (by the criteria, confounded or not) joins the working
+    model; it is selected unless it is confounded or has rivals. Returns the candidates to retest next
+    round, or None when none was significant."""
+    strong = [t for t in tests if t.delta_aicc < DELTA_AICC and t.z > Z_MIN and fits[t.id] is not None]
+    if not strong:
+        return None
+    best = min(strong, key=lambda t: t.delta_aicc)
+    # Rivals: other significant candidates that explain the same mismatch about as well
+    # (delta AICc within RIVAL_AICC of the best): the data cannot say which of them it is.
+    rivals = [t for t in strong if t.id != best.id and t.delta_aicc - best.delta_aicc < RIVAL_AICC]
+    search.current_effects.append(next(e for e in remaining if e.id == best.id))
+    search.current_fit, search.current_aicc = fits[best.id], best.aicc
+    for t in rivals:
+        search.confounded.append(_rival_group(best, t))
+        if t.confounded_with:
+            search.confounded.append(_confounded_group(t))
+    if best.confounded_with:
+        search.confounded.append(_confounded_group(best, joined=True))
+    elif not rivals:
+        search.selected.append(best.id)
+    # Later rounds retest only the candidates this round supported at all (delta AICc < 0): one that
+    # cannot beat its own penalty alone is not expected to once another effect has taken up part of the
+    # residual, and each refit costs a full output-error fit.
+    supported = {t.id for t in tests if math.isfinite(t.delta_aicc) and t.delta_aicc < 0}
+    return [e for e in remaining if e.id != best.id and e.id in supported]
+
+
+def _confounded_in_own_test(search: _Search) -> None:
+    """Candidates never significant but confounded in their own test (the round in which they improved
+    the fit most): their group is reported too."""
     strongest: dict[str, CandidateTest] = {}
-    for rnd_tests in rounds:
+    for rnd_tests in search.rounds:
         for t in rnd_tests:
             if math.isfinite(t.delta_aicc) and (t.id not in strongest or t.delta_aicc < strongest[t.id].delta_aicc):
                 strongest[t.id] = t
     for t in strongest.values():
-        if adequate_baseline:
-            break                     # no mismatch: nothing an effect could be confounded in explaining
-        if t.id in selected or any(t.id in c["ids"] for c in confounded):
+        if t.id in search.selected or search.grouped(t.id):
             continue
         if t.confounded_with and t.delta_aicc < DELTA_AICC and not t.failed:
-            ids = [t.id] + list(dict.fromkeys(_partner_label(p) for _, p, _ in t.confounded_with))
-            pairs = ", ".join(f"{a} with {b} (r = {r:+.3f})" for a, b, r in t.confounded_with)
-            confounded.append({"ids": ids, "text": (
-                f"{t.id} would improve the fit (delta AICc = {t.delta_aicc:.1f}) but {pairs}: the data cannot "
-                f"separate them; {SEPARATING_MEASUREMENT.get(t.id, 'an independent measurement')} would.")})
-    # An effect the coefficients can absorb at a plausible size (absorbed_by_coefficients: the camera
-    # speed on one drop) is reported confounded even when it is not significant, mismatch or not: a
-    # model that fits within the noise is then no evidence that the effect is absent.
-    for t in decided.values():
-        if not t.absorbed or t.id in selected or any(t.id in c["ids"] for c in confounded):
-            continue
-        partners = list(dict.fromkeys(_partner_label(p) for _, p, _, _, _ in t.absorbed if p))
-        pairs = "; ".join(
-            f"{a.split('.', 1)[1]} = {t.parameters.get(a.split('.', 1)[1], math.nan):.4g} +- "
-            f"{t.std_errors.get(a.split('.', 1)[1], math.nan):.2g}, plausible {lo:.4g} to {hi:.4g}"
-            + (f", correlated with {p} (r = {r:+.3f})" if p else "") for a, p, r, lo, hi in t.absorbed)
-        confounded.append({"ids": [t.id] + partners, "text": (
-            f"{t.name.capitalize()} ({t.id}) could hide in the coefficients: {pairs}. A size of it in that range "
-            f"fits these data about as well as none, the coefficients ({', '.join(partners) or 'all'}) absorbing "
-            f"it, so these data cannot say whether it is there. {_separating(t.id)} would separate them.")})
+            search.confounded.append(_confounded_group(t))
 
-    # An effect in a confounded group is not claimed, even if a later round found it significant.
-    selected = [sid for sid in selected if not any(sid in c["ids"] for c in confounded)]
-    # The final model holds the claimed effects only: a confounded effect helped the search
-    # (its structure was not left for another effect to take) but is not claimed, so it must
-    # not move the coefficients reported.
-    claimed = [e for e in current_effects if e.id in selected]
-    if len(claimed) != len(current_effects):
-        if claimed:
-            refit = fit_fn(drops, effects=ordered(claimed), start=current_fit)
-            current_fit, current_aicc = refit, aicc(*weighted_ssr(refit, drops, noise), _n_free(refit))
-        else:
-            current_fit, current_aicc = base, base_aicc
-        current_effects = claimed
-    final_res = (_beyond_noise(analyse_residuals(current_fit, drops, noise),
-                               inadequate_channels(current_fit, drops, noise)) if current_effects else base_res)
-    final_rms = channel_rms(current_fit, drops)
+
+def _absorbed_groups(search: _Search) -> None:
+    """An effect the coefficients can absorb at a plausible size (absorbed_by_coefficients: the camera
+    speed on one drop) is reported confounded even when it is not significant, mismatch or not: a model
+    that fits within the noise is then no evidence that the effect is absent."""
+    for t in search.decided.values():
+        if t.absorbed and t.id not in search.selected and not search.grouped(t.id):
+            search.confounded.append(_absorbed_group(t))
+
+
+def _keep_claimed(search: _Search, drops, fit_fn, noise: dict, base, base_aicc: float) -> None:
+    """The final model holds the claimed effects only: a confounded effect helped the search (its
+    structure was not left for another effect to take) but is not claimed, so it must not move the
+    coefficients reported."""
+    claimed = [e for e in search.current_effects if e.id in search.selected]
+    if len(claimed) == len(search.current_effects):
+        return
+    if claimed:
+        refit = fit_fn(drops, effects=ordered(claimed), start=search.current_fit)
+        search.current_fit, search.current_aicc = refit, aicc(*weighted_ssr(refit, drops, noise), _n_free(refit))
+    else:
+        search.current_fit, search.current_aicc = base, base_aicc
+    search.current_effects = claimed
+
+
+def _located(res, length_list: list, prefix: str = "", suffix: str = "", shape: bool = False) -> tuple:
+    """The structured residuals of ``res`` and ``length_list`` as diagnosis.json's mismatch records."""
+    out = []
+    for r, words in [(r, "") for r in res] + [(r, suffix) for r in length_list]:
+        if r.structured:
+            d = {"channel": r.channel, "frames": list(r.frames) if r.frames else []}
+            if shape:
+                d["shape"] = r.shape
+            d["text"] = prefix + r.text() + words
+            out.append(d)
+    return tuple(out)
+
+
+def _record(search: _Search, drops, noise: dict, base, base_aicc: float, base_res, candidates) -> Diagnosis:
+    """The :class:`Diagnosis` of a finished search."""
+    fit, effects = search.current_fit, search.current_effects
+    final_res = (_beyond_noise(analyse_residuals(fit, drops, noise), inadequate_channels(fit, drops, noise))
+                 if effects else base_res)
+    final_rms = channel_rms(fit, drops)
     base_rms = channel_rms(base, drops)
     length_res = analyse_length(drops)
     length_list = [length_res] if length_res is not None and length_res.structured else []
-    mismatches = tuple({"channel": r.channel, "frames": list(r.frames) if r.frames else [],
-                        "text": r.text()} for r in list(base_res) + length_list if r.structured)
-    unexplained = tuple({"channel": r.channel, "frames": list(r.frames) if r.frames else [],
-                         "shape": r.shape, "text": "located but unexplained: " + r.text()}
-                        for r in final_res if r.structured)
-    unexplained += tuple({"channel": r.channel, "frames": list(r.frames) if r.frames else [],
-                          "shape": r.shape, "text": "located but unexplained: " + r.text() + LENGTH_WORDS}
-                         for r in length_list)
-    finding = _finding(base_res, final_res, decided, selected, confounded, base_rms, final_rms,
-                       base_aicc, current_aicc)
+    mismatches = _located(base_res, length_list)
+    unexplained = _located(final_res, length_list, prefix="located but unexplained: ", suffix=LENGTH_WORDS,
+                           shape=True)
+    finding = _finding(base_res, final_res, search.decided, search.selected, search.confounded, base_rms,
+                       final_rms, base_aicc, search.current_aicc)
     if length_list:
         finding += " The " + length_list[0].text()[4:] + LENGTH_WORDS + "."
+    decided = search.decided
     estimates = {e.id: {"parameters": decided[e.id].parameters, "std_errors": decided[e.id].std_errors,
-                        "units": decided[e.id].units} for e in current_effects}
+                        "units": decided[e.id].units} for e in effects}
     return Diagnosis(
         noise=noise, baseline_rms=base_rms, baseline_aicc=base_aicc, baseline_residuals=tuple(base_res),
-        mismatches=mismatches, candidates=tuple(decided[e.id] for e in candidates), rounds=tuple(rounds),
-        selected=tuple(selected), confounded=tuple(confounded), unexplained=unexplained,
-        final_rms=final_rms, final_aicc=current_aicc, final_residuals=tuple(final_res),
-        final_effects=tuple(e.id for e in current_effects), finding=finding, length_residual=length_res,
-        baseline_coefficients=dict(base.coefficients), final_coefficients=dict(current_fit.coefficients),
-        final_std_errors=dict(current_fit.std_errors), effect_estimates=estimates,
-        baseline_fit=base, final_fit=current_fit)
+        mismatches=mismatches, candidates=tuple(decided[e.id] for e in candidates), rounds=tuple(search.rounds),
+        selected=tuple(search.selected), confounded=tuple(search.confounded), unexplained=unexplained,
+        final_rms=final_rms, final_aicc=search.current_aicc, final_residuals=tuple(final_res),
+        final_effects=tuple(e.id for e in effects), finding=finding, length_residual=length_res,
+        baseline_coefficients=dict(base.coefficients), final_coefficients=dict(fit.coefficients),
+        final_std_errors=dict(fit.std_errors), effect_estimates=estimates,
+        baseline_fit=base, final_fit=fit)
 
 
 def diagnose_command(trajectories: Sequence[Path], *, config: Path | None = None, output: Path,

@@ -128,8 +128,37 @@ def _projection_start(drops: Sequence, fit, current_effects: Sequence[Effect], e
     start, the working model with the effect at its guess), or None when ``fit`` carries
     no per-frame record (a stand-in fitter) or the step cannot be taken.
     """
+    from dropfilm.identify.output import FD_STEP
+    at_absent = _model_at_absent(drops, fit, current_effects, effect)
+    if at_absent is None:
+        return None
+    model, theta, mine = at_absent
+    steps = np.array([p.scale * FD_STEP for p in model.params])
+    for i in mine:        # a step into the bounds (drag and the ejector's w0 start at their lower bound)
+        p = model.params[i]
+        if theta[i] + steps[i] > p.upper:
+            steps[i] = -steps[i]
+    sig = np.array([noise[c] for c in CHANNELS])[:, None]
+    J, r = _sensitivities(model, drops, theta, steps, sig)
+    if not np.all(np.isfinite(r)):
+        return None
+    new = _gauss_newton_step(model, effect, J, r, theta, mine)
+    if new is None:
+        return None
+    # Is the step's start better than the warm one (the working model, the effect at its guess)? Each
+    # simulated once, in noise-floor units; a start that does not reach every frame is the worse.
+    warm = theta.copy()
+    for i in mine:
+        warm[i] = float(effect.guess[model.params[i].index])
+    cost = [_start_cost(model, drops, th, sig) for th in (new, warm)]
+    return dict(zip(model.names, (float(v) for v in new))), bool(cost[0] < cost[1])
+
+
+def _model_at_absent(drops: Sequence, fit, current_effects: Sequence[Effect], effect: Effect):
+    """The output-error model with ``effect`` added, at ``fit``'s values and the effect at "absent":
+    (model, parameter vector, indices of the effect's parameters), or None (see :func:`_projection_start`)."""
     from dropfilm.aero import cl_regressors, cm_regressors
-    from dropfilm.identify.output import FD_STEP, _Model
+    from dropfilm.identify.output import _Model
     try:
         a = np.concatenate([np.asarray(pf["alpha_deg"], float) for pf in fit.per_frame])
         q = np.concatenate([np.asarray(pf["alpha_dot"], float) for pf in fit.per_frame])
@@ -148,11 +177,12 @@ def _projection_start(drops: Sequence, fit, current_effects: Sequence[Effect], e
         theta[i] = effect.null_values[model.params[i].index]
     if not np.all(np.isfinite(theta)):
         return None
-    steps = np.array([p.scale * FD_STEP for p in model.params])
-    for i in mine:        # a step into the bounds (drag and the ejector's w0 start at their lower bound)
-        p = model.params[i]
-        if theta[i] + steps[i] > p.upper:
-            steps[i] = -steps[i]
+    return model, theta, mine
+
+
+def _sensitivities(model, drops: Sequence, theta: np.ndarray, steps: np.ndarray, sig: np.ndarray):
+    """The forward-difference sensitivities J of every drop's channels to each parameter and the
+    residual r (measured - simulated), both in noise-floor units (``sig``), all drops stacked."""
     members, where = [], []
     for d in range(len(drops)):
         members.append((d, theta))
@@ -168,7 +198,6 @@ def _projection_start(drops: Sequence, fit, current_effects: Sequence[Effect], e
     with np.errstate(over="ignore", invalid="ignore", divide="ignore"), warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         sims = model.simulate(members, split=True)
-    sig = np.array([noise[c] for c in CHANNELS])[:, None]
     rows, r_all = [], []
     base = {}
     for k, (d, i) in enumerate(where):
@@ -181,9 +210,12 @@ def _projection_start(drops: Sequence, fit, current_effects: Sequence[Effect], e
     for k, (d, i) in enumerate(where):
         if i >= 0:
             rows[d][:, i] = ((np.stack([sims[k][c] for c in CHANNELS]) - base[d]) / sig / steps[i]).ravel()
-    J, r = np.concatenate(rows), np.concatenate(r_all)
-    if not np.all(np.isfinite(r)):
-        return None
+    return np.concatenate(rows), np.concatenate(r_all)
+
+
+def _gauss_newton_step(model, effect: Effect, J: np.ndarray, r: np.ndarray, theta: np.ndarray, mine: list):
+    """theta plus the least-squares step of J onto r, the effect's parameters clipped to their bounds
+    (a parameter the residual cannot feel keeps its guess), or None."""
     # a parameter whose perturbation does not reach every frame gives no sensitivity: left out of the step
     usable = np.all(np.isfinite(J), axis=0)
     J = np.where(usable[None, :], J, 0.0)
@@ -205,23 +237,20 @@ def _projection_start(drops: Sequence, fit, current_effects: Sequence[Effect], e
         new[i] = float(np.clip(new[i], p.lower, p.upper)) if felt[i] else float(effect.guess[p.index])
     if not np.all(np.isfinite(new)):
         return None
-    # Is the step's start better than the warm one (the working model, the effect at its guess)? Each
-    # simulated once, in noise-floor units; a start that does not reach every frame is the worse.
-    warm = theta.copy()
-    for i in mine:
-        warm[i] = float(effect.guess[model.params[i].index])
-    cost = []
-    for th in (new, warm):
-        with np.errstate(over="ignore", invalid="ignore", divide="ignore"), warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            sims = model.simulate([(d, th) for d in range(len(drops))])
-        total = 0.0
-        for d, drop in enumerate(drops):
-            meas = np.stack([np.asarray(getattr(drop, c), float) for c in CHANNELS])
-            res = (meas - np.stack([sims[d][c] for c in CHANNELS])) / sig
-            total += float(np.sum(res**2)) if np.all(np.isfinite(res)) else math.inf
-        cost.append(total)
-    return dict(zip(model.names, (float(v) for v in new))), bool(cost[0] < cost[1])
+    return new
+
+
+def _start_cost(model, drops: Sequence, theta: np.ndarray, sig: np.ndarray) -> float:
+    """The sum of squares in noise-floor units of the model at ``theta`` (inf where a frame is not reached)."""
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        sims = model.simulate([(d, theta) for d in range(len(drops))])
+    total = 0.0
+    for d, drop in enumerate(drops):
+        meas = np.stack([np.asarray(getattr(drop, c), float) for c in CHANNELS])
+        res = (meas - np.stack([sims[d][c] for c in CHANNELS])) / sig
+        total += float(np.sum(res**2)) if np.all(np.isfinite(res)) else math.inf
+    return total
 
 
 def _absent(effect: Effect) -> tuple[float, ...]:
@@ -253,12 +282,44 @@ def _fit_from_starts(drops, fit_fn, effects, current_fit, effect: Effect, noise:
     failed, which a model containing the reference cannot do where its minimiser worked.
     It is then retried from the starts not yet fitted (the other of warm and projected,
     the effect's ``grid`` with fresh coefficients) and last from the reference itself
-    with the effect at "absent" (:func:`_absent`), the reference's noise held. If it still ends worse, ``note`` says so (else it is
-    empty), and the caller reports the candidate as failed, not as evidence either way.
+    with the effect at "absent" (:func:`_absent`), the reference's noise held. If it still ends worse,
+    ``note`` says so (else it is empty), and the caller reports the candidate as failed, not as
+    evidence either way.
     """
+    first, n_warm, later, grid = _candidate_starts(drops, current_fit, current_effects, effect, noise)
+    run = _StartFits(drops, fit_fn, effects, current_fit, current_effects, effect, noise)
+    run.fit_all(first, n_warm)
+    if run.best is None:
+        run.fit_all(later + grid, len(later))
+    if run.best is None:
+        raise run.errors[-1] if run.errors else RuntimeError(f"no start of {effect.id}'s refit could be fitted")
+    reference = run.reference_for(run.best, run.best_fresh)
+    excess = run.excess_of(run.best, reference)
+    if not excess <= NESTED_TOLERANCE and (later or grid):
+        # the retry: the global stage's other starts
+        run.fit_all(later + grid, len(later))
+        reference = run.reference_for(run.best, run.best_fresh)
+        excess = run.excess_of(run.best, reference)
+    best = run.best
+    if not excess <= NESTED_TOLERANCE:
+        fit = run.from_nested(reference)
+        e2 = run.excess_of(fit, reference)
+        if e2 < excess:
+            best, excess = fit, e2
+    note = ""
+    if not excess <= NESTED_TOLERANCE:
+        note = (f"the refit ended worse than the model without {effect.id} from all {run.tried} starts "
+                + (f"(-2 ln L {excess:+.1f})" if math.isfinite(excess) else "(no start reaches every frame)")
+                + ": the fit failed, which is no evidence either way")
+    return best, reference, note, excess
+
+
+def _candidate_starts(drops, current_fit, current_effects, effect: Effect, noise: dict):
+    """The global stage's starts (see :func:`_fit_from_starts`): (first, how many of them are warm-derived,
+    later, grid). Warm-derived starts need no fresh-start reference."""
     data = DATA_STARTS[effect.id](effect, drops) if effect.id in DATA_STARTS and not effect.shared else None
     proj = _projection_start(drops, current_fit, current_effects, effect, noise)
-    first: list = [current_fit]                # (warm-derived starts: no fresh-start reference needed)
+    first: list = [current_fit]
     later: list = []
     if proj is not None:
         if proj[1]:
@@ -274,81 +335,78 @@ def _fit_from_starts(drops, fit_fn, effects, current_fit, effect: Effect, noise:
     if data is not None:
         first.append(_start_with_per_drop(current_fit, effect, data, drops))
     grid = [_start_with(current_fit, effect, g, drops) for g in effect.grid]
-    tried = 0
-    errors: list = []
-    best, best_cost, best_fresh = None, math.inf, False
+    return first, n_warm, later, grid
 
-    def fit_all(starts, fresh_from):
-        nonlocal best, best_cost, best_fresh, tried
+
+_FIT_ERRORS = (RuntimeError, ValueError, np.linalg.LinAlgError, FloatingPointError, InputError)
+
+
+class _StartFits:
+    """The local fits of one candidate from its starts: the best so far (lowest weighted sum of squares
+    that reaches every frame), whether it came from a fresh start, and how many fits were tried."""
+
+    def __init__(self, drops, fit_fn, effects, current_fit, current_effects, effect: Effect, noise: dict):
+        self.drops, self.fit_fn, self.effects, self.noise = drops, fit_fn, effects, noise
+        self.current_fit, self.current_effects, self.effect = current_fit, current_effects, effect
+        self.best, self.best_cost, self.best_fresh = None, math.inf, False
+        self.tried = 0
+        self.errors: list = []
+
+    def fit_all(self, starts: list, fresh_from: int) -> None:
+        """A fit from each start; those from index ``fresh_from`` on start the coefficients afresh."""
+        drops, noise = self.drops, self.noise
         for k, start in enumerate(starts):
-            tried += 1
+            self.tried += 1
             try:
-                fit = fit_fn(drops, effects=effects, start=start)
-            except (RuntimeError, ValueError, np.linalg.LinAlgError, FloatingPointError, InputError) as exc:
-                log.debug("diagnose: %s's refit from a start failed: %s", effect.id, exc)
-                errors.append(exc)
+                fit = self.fit_fn(drops, effects=self.effects, start=start)
+            except _FIT_ERRORS as exc:
+                log.debug("diagnose: %s's refit from a start failed: %s", self.effect.id, exc)
+                self.errors.append(exc)
                 continue
             # (a model that does not reach every frame is no fit: its SSR skips them)
             cost = weighted_ssr(fit, drops, noise)[0] if _reaches(fit, drops, noise) else math.inf
-            if cost < best_cost or best is None:
-                best, best_cost, best_fresh = fit, cost, k >= fresh_from
+            if cost < self.best_cost or self.best is None:
+                self.best, self.best_cost, self.best_fresh = fit, cost, k >= fresh_from
 
-    def reference_for(fit, fresh):
-        ref = current_fit
+    def reference_for(self, fit, fresh: bool):
+        """The model without the effect to compare ``fit`` with (see :func:`_fit_from_starts`)."""
+        drops, noise, eid = self.drops, self.noise, self.effect.id
+        ref = self.current_fit
         if fresh:
             values = {n: float(v) for n, v in zip(fit.param_names, fit.estimate)
-                      if not n.split("@")[0].startswith(effect.id + ".")}
+                      if not n.split("@")[0].startswith(eid + ".")}
             try:
-                alt = fit_fn(drops, effects=list(current_effects), start=values)
-            except (RuntimeError, ValueError, np.linalg.LinAlgError, FloatingPointError, InputError) as exc:
-                log.debug("diagnose: refit of the current model from %s's start failed: %s", effect.id, exc)
+                alt = self.fit_fn(drops, effects=list(self.current_effects), start=values)
+            except _FIT_ERRORS as exc:
+                log.debug("diagnose: refit of the current model from %s's start failed: %s", eid, exc)
                 alt = None
             if alt is not None and _reaches(alt, drops, noise) and \
-                    weighted_ssr(alt, drops, noise)[0] < weighted_ssr(current_fit, drops, noise)[0]:
+                    weighted_ssr(alt, drops, noise)[0] < weighted_ssr(self.current_fit, drops, noise)[0]:
                 ref = alt
         return ref
 
-    def excess_of(fit, ref):
+    def excess_of(self, fit, ref) -> float:
+        drops, noise = self.drops, self.noise
         return nested_excess(fit, ref, drops, noise) if fit is not None and _reaches(fit, drops, noise) else math.inf
 
-    fit_all(first, n_warm)
-    if best is None:
-        fit_all(later + grid, len(later))
-    if best is None:
-        raise errors[-1] if errors else RuntimeError(f"no start of {effect.id}'s refit could be fitted")
-    reference = reference_for(best, best_fresh)
-    excess = excess_of(best, reference)
-    if not excess <= NESTED_TOLERANCE and (later or grid):
-        # the retry: the global stage's other starts
-        fit_all(later + grid, len(later))
-        reference = reference_for(best, best_fresh)
-        excess = excess_of(best, reference)
-    if not excess <= NESTED_TOLERANCE:
-        # last, from the nested model itself, the effect at "absent" (which reproduces the reference exactly,
-        # so that the minimiser can only go down from there)
+    def from_nested(self, reference):
+        """A fit from the nested model itself, the effect at "absent" (which reproduces the reference
+        exactly, so that the minimiser can only go down from there); None where it fails."""
+        effect = self.effect
         at_null = {n: float(v) for n, v in zip(reference.param_names, reference.estimate)}
-        at_null.update({k: v for k, v in _start_with(reference, effect, _absent(effect), drops).items()
+        at_null.update({k: v for k, v in _start_with(reference, effect, _absent(effect), self.drops).items()
                         if k.split("@")[0].startswith(effect.id + ".")})
-        tried += 1
+        self.tried += 1
         try:
-            if fit_fn is _default_fit and getattr(reference, "noise", None):
+            if self.fit_fn is _default_fit and getattr(reference, "noise", None):
                 # with the reference's noise held (not re-estimated), the refit minimises the cost the
                 # reference minimised, from the reference itself: it can only go down (the refinement
                 # re-weights the channels by the new residuals, which can move the fit off the reference's
                 # optimum in the diagnosis's own weights: apparent-mass on seed 0 of the drag film study,
                 # +21 in -2 ln L refined, -0.01 held)
-                fit = _default_fit(drops, effects=effects, start=at_null, noise=reference, refine_noise=False)
-            else:
-                fit = fit_fn(drops, effects=effects, start=at_null)
-        except (RuntimeError, ValueError, np.linalg.LinAlgError, FloatingPointError, InputError) as exc:
+                return _default_fit(self.drops, effects=self.effects, start=at_null, noise=reference,
+                                    refine_noise=False)
+            return self.fit_fn(self.drops, effects=self.effects, start=at_null)
+        except _FIT_ERRORS as exc:
             log.debug("diagnose: %s's refit from the nested model failed: %s", effect.id, exc)
-            fit = None
-        e2 = excess_of(fit, reference)
-        if e2 < excess:
-            best, excess = fit, e2
-    note = ""
-    if not excess <= NESTED_TOLERANCE:
-        note = (f"the refit ended worse than the model without {effect.id} from all {tried} starts "
-                + (f"(-2 ln L {excess:+.1f})" if math.isfinite(excess) else "(no start reaches every frame)")
-                + ": the fit failed, which is no evidence either way")
-    return best, reference, note, excess
+            return None

@@ -47,12 +47,42 @@ def _separating(eid: str) -> str:
     return text[:1].upper() + text[1:]
 
 
-def _confounded_group(t, verb: str) -> dict:
+def _confounded_group(t: CandidateTest, joined: bool = False) -> dict:
+    """The confounded group of a candidate whose key parameters the data cannot separate from their
+    partners (``t.confounded_with``): its ids and the sentence that says so. ``joined``: the candidate
+    joined the working model (it improves the fit); else it would have improved it."""
     ids = [t.id] + list(dict.fromkeys(_partner_label(p) for _, p, _ in t.confounded_with))
     pairs = ", ".join(f"{a} with {b} (r = {r:+.3f})" for a, b, r in t.confounded_with)
-    return {"ids": ids, "text": (f"{t.id} {verb} (delta AICc = {t.delta_aicc:.1f}) but {pairs}: the data cannot "
-                                 f"separate them; {SEPARATING_MEASUREMENT.get(t.id, 'an independent measurement')} "
-                                 "would.")}
+    if joined:
+        text = (f"{t.id} improves the fit (delta AICc = {t.delta_aicc:.1f}) but its parameters are correlated "
+                f"with what the model already fits: {pairs}; these data cannot tell them apart. "
+                f"{_separating(t.id)} would separate them.")
+    else:
+        text = (f"{t.id} would improve the fit (delta AICc = {t.delta_aicc:.1f}) but {pairs}: the data cannot "
+                f"separate them; {SEPARATING_MEASUREMENT.get(t.id, 'an independent measurement')} would.")
+    return {"ids": ids, "text": text}
+
+
+def _rival_group(best: CandidateTest, t: CandidateTest) -> dict:
+    """Two significant candidates that explain the same mismatch about equally well."""
+    other = _separating(t.id)
+    return {"ids": [best.id, t.id], "text": (
+        f"{best.id} and {t.id} explain the same mismatch about equally well (delta AICc "
+        f"{best.delta_aicc:.1f} and {t.delta_aicc:.1f}): these data cannot tell them apart. "
+        f"{_separating(best.id)} or {other[:1].lower()}{other[1:]} would.")}
+
+
+def _absorbed_group(t: CandidateTest) -> dict:
+    """A candidate the coefficients can absorb at a plausible size (``t.absorbed``)."""
+    partners = list(dict.fromkeys(_partner_label(p) for _, p, _, _, _ in t.absorbed if p))
+    pairs = "; ".join(
+        f"{a.split('.', 1)[1]} = {t.parameters.get(a.split('.', 1)[1], math.nan):.4g} +- "
+        f"{t.std_errors.get(a.split('.', 1)[1], math.nan):.2g}, plausible {lo:.4g} to {hi:.4g}"
+        + (f", correlated with {p} (r = {r:+.3f})" if p else "") for a, p, r, lo, hi in t.absorbed)
+    return {"ids": [t.id] + partners, "text": (
+        f"{t.name.capitalize()} ({t.id}) could hide in the coefficients: {pairs}. A size of it in that range "
+        f"fits these data about as well as none, the coefficients ({', '.join(partners) or 'all'}) absorbing "
+        f"it, so these data cannot say whether it is there. {_separating(t.id)} would separate them.")}
 
 
 def _partner_label(partner: str) -> str:
