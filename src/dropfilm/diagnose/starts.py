@@ -128,7 +128,7 @@ def _projection_start(drops: Sequence, fit, current_effects: Sequence[Effect], e
     start, the working model with the effect at its guess), or None when ``fit`` carries
     no per-frame record (a stand-in fitter) or the step cannot be taken.
     """
-    from dropfilm.identify.output import FD_STEP
+    from dropfilm.identify.model import FD_STEP
     at_absent = _model_at_absent(drops, fit, current_effects, effect)
     if at_absent is None:
         return None
@@ -158,7 +158,7 @@ def _model_at_absent(drops: Sequence, fit, current_effects: Sequence[Effect], ef
     """The output-error model with ``effect`` added, at ``fit``'s values and the effect at "absent":
     (model, parameter vector, indices of the effect's parameters), or None (see :func:`_projection_start`)."""
     from dropfilm.aero import cl_regressors, cm_regressors
-    from dropfilm.identify.output import _Model
+    from dropfilm.identify.model import _Model
     try:
         a = np.concatenate([np.asarray(pf["alpha_deg"], float) for pf in fit.per_frame])
         q = np.concatenate([np.asarray(pf["alpha_dot"], float) for pf in fit.per_frame])

@@ -31,7 +31,7 @@ from dropfilm.aero import (COEFF_NAMES, PolynomialAero, cl_regressors, cm_regres
                            g_delta2_over_l)
 from dropfilm.dynamics import InitialState, simulate
 from dropfilm.identify.drops import Drop, check_drops
-from dropfilm.identify.result import CHANNELS, Identification, collinearity, resim_check
+from dropfilm.identify.result import CHANNELS, Identification, collinearity, fitted, resim_check
 from dropfilm.smooth import PolynomialSmooth, fit_polynomial
 
 log = logging.getLogger(__name__)
@@ -159,15 +159,9 @@ def equation_error(drops: Sequence[Drop], *, cl0: float | None = None, criterion
             "cl0_fixed": cl0, "smoothing_criterion": criterion,
             "smoothing_degrees": {d.name: {k: s[k].degree for k in ("xi", "zeta", "theta")}
                                   for d, s in zip(drops, smooths)}}
-    ident = Identification(method="equation-error", param_names=COEFF_NAMES, estimate=estimate,
-                           covariance=cov_c, free=free, films=tuple(d.name for d in drops),
-                           frames_used=int(sum(len(d) for d in drops)), resim=resim, per_frame=per_frame,
-                           noise=noise, collinearity=coll, info=info, covariance_alt=cov_w,
-                           alt_label="std_errors_white")
-    note = ident.determination["text"]
-    if note and not quiet:
-        log.warning("equation-error: %s", note)
-    return ident
+    return fitted(drops, log, quiet, method="equation-error", param_names=COEFF_NAMES, estimate=estimate,
+                  covariance=cov_c, free=free, resim=resim, per_frame=per_frame, noise=noise, collinearity=coll,
+                  info=info, covariance_alt=cov_w, alt_label="std_errors_white")
 
 
 def release_state(drop: Drop, smooths: dict[str, PolynomialSmooth]) -> InitialState:

@@ -449,4 +449,16 @@ class Identification:
         return buf.getvalue()
 
 
+def fitted(drops, log, quiet: bool, **fields) -> Identification:
+    """The :class:`Identification` of a fit over ``drops`` (its films and frames counted from them).
+    Unless ``quiet``, what the drops leave undetermined (``determination``) is warned about once, on
+    the fitting module's ``log``, under the method's name."""
+    ident = Identification(films=tuple(d.name for d in drops), frames_used=int(sum(len(d) for d in drops)),
+                           **fields)
+    note = ident.determination["text"]
+    if note and not quiet:
+        log.warning("%s: %s", ident.method, note)
+    return ident
+
+
 __all__ = ["CHANNELS", "CL_NAMES", "CM_NAMES", "NOT_DETERMINED", "NOT_DETERMINED_MARK", "Identification", "ResimCheck", "collinearity", "resim_check"]
