@@ -217,17 +217,19 @@ def _col(ms, name):
     return np.array([getattr(m, name) for m in ms], float)
 
 
+READER_COLUMNS = ("roundel_u_px", "roundel_v_px", "roundel_diam_px", "aircraft_axis_deg", "tail_u_px",
+                  "tail_v_px", "axis_deg", "length_px", "sigma_roundel_px", "sigma_tail_px", "sigma_axis_deg",
+                  "sigma_length_px", "quality", "sigma_tail_along_px", "sigma_tail_across_px", "corr_tail_axis",
+                  "sigma_aircraft_axis_deg")
+
+
 def reduce(measurements: Sequence[FrameMeasurement], cfg: FilmConfig, name: str = "") -> Trajectory:
     """Reduce a film's measurements (frame order) to a :class:`Trajectory` (Eqs. 1-4, gate)."""
     ms = sorted(measurements, key=lambda m: m.frame)
     n = len(ms)
     frame = np.array([m.frame for m in ms], int)
     reason = np.array([m.reason for m in ms], dtype=object)
-    c = {f: _col(ms, f) for f in ("roundel_u_px", "roundel_v_px", "roundel_diam_px", "aircraft_axis_deg",
-                                  "tail_u_px", "tail_v_px", "axis_deg", "length_px", "sigma_roundel_px",
-                                  "sigma_tail_px", "sigma_axis_deg", "sigma_length_px", "quality",
-                                  "sigma_tail_along_px", "sigma_tail_across_px", "corr_tail_axis",
-                                  "sigma_aircraft_axis_deg")}
+    c = {f: _col(ms, f) for f in READER_COLUMNS}
     default_psi = 0.0 if cfg.film.flight_direction == "right" else 180.0
     psi = np.where(np.isfinite(c["aircraft_axis_deg"]), c["aircraft_axis_deg"], default_psi)
     ex, ez = aircraft_axes(psi, cfg.film.flight_direction)
@@ -236,94 +238,31 @@ def reduce(measurements: Sequence[FrameMeasurement], cfg: FilmConfig, name: str 
     zt = np.sum(r * ez, axis=-1)
     th = np.radians(c["axis_deg"])
     lhat = c["length_px"]
-    dhat = cfg.store.cg_from_tail_m * lhat / cfg.store.length_m          # Eq. 1c
-    xh = xt + dhat * np.cos(th)                                            # Eq. 1a
-    zh = zt + dhat * np.sin(th)                                            # Eq. 1b
-
-    measured = np.array([m.reason == "" for m in ms]) & np.isfinite(xh) & np.isfinite(zh) & (lhat > 0)
+    # measured: the reader gave the tail, the axis and a length, so that Eq. 1 has a c.g.
+    measured = (np.array([m.reason == "" for m in ms]) & np.isfinite(xt) & np.isfinite(zt) & np.isfinite(th)
+                & np.isfinite(lhat) & (lhat > 0))
     reason = np.where((reason == "") & ~measured, "not-measured", reason)
     t = frame_times(frame, cfg)
     usable = measured.copy()
-    x = np.full(n, np.nan)
-    z = np.full(n, np.nan)
     scale = np.full(n, np.nan)
     yaw = np.full(n, np.nan)
+    length, zoom = lhat, np.ones(n)            # the store's length at the frame for Eq. 1c, and its zoom
     if measured.any():
         i0 = int(np.argmax(measured))
-        D = c["roundel_diam_px"]
-        zoom = np.ones(n)
-        if np.isfinite(D[i0]) and D[i0] > 0:
-            # the zoom ratio from the film's roundel diameter at the frame (a local line through the
-            # neighbouring frames', as the store's length): one frame's diameter error (1.5e-4 of it)
-            # would scale that frame's whole position, 0.3 mm at 2 m below the aircraft, the most at
-            # the frames that set C_L
-            # (a frame whose diameter departs from the line by more than ZOOM_GATE of its standard error
-            # keeps its own: a zoom that is not smooth in time over +-FILM_LENGTH_HALF_FRAMES frames; the
-            # diameter's error is taken as DIAMETER_PER_CENTRE_SIGMA times the centre's; a frame without
-            # one keeps its own too)
-            have = measured & np.isfinite(D) & (D > 0)
-            sD = DIAMETER_PER_CENTRE_SIGMA * c["sigma_roundel_px"]
-            Dfilm = film_polynomial(frame, D, sD, have)
-            Dfilm = np.where(np.isfinite(sD) & (np.abs(D - Dfilm) <= ZOOM_GATE * sD), Dfilm, D)   # (NaN line: own)
-            zoom = np.where(np.isfinite(D) & (D > 0), Dfilm / Dfilm[i0], np.nan)
-            bad_zoom = measured & ~np.isfinite(zoom)
-            usable &= ~bad_zoom
-            reason = np.where(bad_zoom & (reason == ""), "no-roundel-size", reason)
-        corrected = lhat / zoom
-        # the gate and the yaw against the first frame's length, as the seed (the gate's half-width too).
-        # When the release frame is not measured that is the first measured frame's (i0, which the zoom
-        # correction cannot fail: its own ratio is 1), not a length extrapolated to release: the store
-        # leaves without yaw and its apparent length goes as cos(yaw), flat near zero yaw (0.5 % is
-        # 5.7 deg), so a few frames after release it is still the release length within a small part of
-        # the gate, while an extrapolation would carry the lengths' cap errors (0.05-0.1 px) amplified
-        # ~7x (frames 7-14), 0.5 px of the default gate's 0.84 px at 56 px/m
-        lref = lhat[i0]
-        tol = length_tolerance_px(cfg, lref)
-        with np.errstate(invalid="ignore"):
-            gate = np.abs(corrected - lref) <= tol
-        gated = usable & ~gate
-        reason = np.where(gated & (reason == ""), "length-gate", reason)
-        usable &= gate
-        # the scale and d-hat from the film's length (the store is rigid): the reference length is
-        # the mean over the first REFERENCE_FRAMES usable frames (the store released without yaw),
-        # not the first frame's alone, whose cap errors would scale the whole trajectory; and
-        # d-hat (Eq. 1c) from the film's length at the frame (film_polynomial), not the frame's
-        # own, which would put 60 % of the nose's error into the c.g. (the tail is already fused
-        # with the nose along the axis: FilmReader.finish)
-        with np.errstate(invalid="ignore"):
-            yaw = np.degrees(np.arccos(np.clip(corrected / lref, -1.0, 1.0)))
-        sl = np.where(np.isfinite(c["sigma_length_px"]), c["sigma_length_px"], 0.0)
-        first = np.flatnonzero(usable)[:REFERENCE_FRAMES]
-        # only frames agreeing with the first within their noise: a yaw setting in is left out
-        first = first[np.abs(corrected[first] - lref) <= np.maximum(REFERENCE_GATE * np.hypot(sl[first], sl[i0]), REFERENCE_FLOOR * lref)]
-        if len(first):
-            w = np.where(sl[first] > 0, 1.0 / np.maximum(sl[first], 1e-6) ** 2, 1.0)
-            lref = float(np.sum(w * corrected[first]) / np.sum(w))
-        lfilm = film_polynomial(frame, corrected, c["sigma_length_px"], usable)
-        lfilm = np.where(np.isfinite(lfilm), lfilm, corrected)
-        dhat = cfg.store.cg_from_tail_m * lfilm * zoom / cfg.store.length_m     # Eq. 1c
-        xh = xt + dhat * np.cos(th)                                            # Eq. 1a
-        zh = zt + dhat * np.sin(th)                                            # Eq. 1b
+        zoom, usable, reason = _zoom(frame, c, measured, usable, reason, i0)
+        usable, reason, lref, yaw, length = _film_length(cfg, frame, lhat, zoom, c["sigma_length_px"], usable,
+                                                         reason, i0)
         scale = cfg.store.length_m / (lref * zoom)
+    dhat = cfg.store.cg_from_tail_m * length * zoom / cfg.store.length_m      # Eq. 1c
+    xh = xt + dhat * np.cos(th)                                            # Eq. 1a
+    zh = zt + dhat * np.sin(th)                                            # Eq. 1b
+    x = np.full(n, np.nan)
+    z = np.full(n, np.nan)
+    if measured.any():
         U = cfg.flight.airspeed_m_s
         x = U * t + scale * xh - scale[i0] * xh[i0]                            # Eq. 2a
         z = scale * zh - scale[i0] * zh[i0]                                    # Eq. 2b
-    theta_deg = c["axis_deg"]                                                  # Eq. 2b
-    sr = np.nan_to_num(c["sigma_roundel_px"])
-    stl = np.nan_to_num(c["sigma_tail_px"])
-    sth = np.radians(np.nan_to_num(c["sigma_axis_deg"]))
-    # without the tail's errors resolved along and across the axis (another reader's measurements):
-    # the tail's per-coordinate sigma in both channels, the axis's lever at d-hat, independent
-    sx = scale * np.sqrt(sr**2 + stl**2 + (dhat * np.sin(th) * sth) ** 2)
-    sz = scale * np.sqrt(sr**2 + stl**2 + (dhat * np.cos(th) * sth) ** 2)
-    cov = cg_covariance(xh, zh, th, dhat, c, +1.0 if cfg.film.flight_direction == "right" else -1.0)
-    resolved = np.all(np.isfinite(cov.reshape(n, 9)), axis=1)
-    sd = np.sqrt(np.abs(np.diagonal(cov, axis1=1, axis2=2)))
-    sx = np.where(resolved, scale * sd[:, 0], sx)
-    sz = np.where(resolved, scale * sd[:, 1], sz)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        corr = {k: np.where(resolved, cov[:, i, j] / (sd[:, i] * sd[:, j]), np.nan)
-                for k, (i, j) in (("corr_x_z", (0, 1)), ("corr_x_theta", (0, 2)), ("corr_z_theta", (1, 2)))}
+    sx, sz, corr = _cg_errors(c, scale, xh, zh, th, dhat, cfg)
     origin = None
     if measured.any() and t[i0] > 0:
         # no frame at or before release measured: Eq. 2's origin s_0 x-hat_0, s_0 z-hat_0 extrapolated to
@@ -338,7 +277,7 @@ def reduce(measurements: Sequence[FrameMeasurement], cfg: FilmConfig, name: str 
         roundel_u_px=c["roundel_u_px"], roundel_v_px=c["roundel_v_px"],
         tail_u_px=c["tail_u_px"], tail_v_px=c["tail_v_px"], axis_deg=c["axis_deg"],
         length_px=lhat, x_m=np.where(measured, x, np.nan), z_m=np.where(measured, z, np.nan),
-        theta_deg=np.where(measured, theta_deg, np.nan),
+        theta_deg=np.where(measured, c["axis_deg"], np.nan),                  # Eq. 2b
         file=np.array([m.file for m in ms], dtype=object), roundel_diam_px=c["roundel_diam_px"],
         aircraft_axis_deg=c["aircraft_axis_deg"], sigma_roundel_px=c["sigma_roundel_px"],
         sigma_tail_px=c["sigma_tail_px"], sigma_axis_deg=c["sigma_axis_deg"],
@@ -347,6 +286,88 @@ def reduce(measurements: Sequence[FrameMeasurement], cfg: FilmConfig, name: str 
         sigma_tail_along_px=c["sigma_tail_along_px"], sigma_tail_across_px=c["sigma_tail_across_px"],
         corr_tail_axis=c["corr_tail_axis"], sigma_aircraft_axis_deg=c["sigma_aircraft_axis_deg"],
         name=name, origin=origin, **corr)
+
+
+def _zoom(frame, c: dict, measured, usable, reason, i0: int):
+    """The zoom ratio of every frame against frame ``i0``, from the film's roundel diameter at the frame
+    (a polynomial over the film, :func:`film_polynomial`, as the store's length): one frame's diameter
+    error (1.5e-4 of it) would scale that frame's whole position, 0.3 mm at 2 m below the aircraft, the
+    most at the frames that set C_L. A frame whose diameter departs from the film's by more than
+    ZOOM_GATE of its standard error keeps its own (a zoom that is not smooth in time over
+    +-FILM_LENGTH_HALF_FRAMES frames; the diameter's error is taken as DIAMETER_PER_CENTRE_SIGMA times
+    the centre's; a frame without one keeps its own too). Returns (zoom, usable, reason): a frame
+    without a zoom is not usable ("no-roundel-size")."""
+    D = c["roundel_diam_px"]
+    zoom = np.ones(len(frame))
+    if not (np.isfinite(D[i0]) and D[i0] > 0):
+        return zoom, usable, reason
+    have = measured & np.isfinite(D) & (D > 0)
+    sD = DIAMETER_PER_CENTRE_SIGMA * c["sigma_roundel_px"]
+    Dfilm = film_polynomial(frame, D, sD, have)
+    Dfilm = np.where(np.isfinite(sD) & (np.abs(D - Dfilm) <= ZOOM_GATE * sD), Dfilm, D)   # (NaN line: own)
+    zoom = np.where(np.isfinite(D) & (D > 0), Dfilm / Dfilm[i0], np.nan)
+    bad_zoom = measured & ~np.isfinite(zoom)
+    usable = usable & ~bad_zoom
+    reason = np.where(bad_zoom & (reason == ""), "no-roundel-size", reason)
+    return zoom, usable, reason
+
+
+def _film_length(cfg: FilmConfig, frame, lhat, zoom, sigma_length, usable, reason, i0: int):
+    """The length gate, the yaw, the reference length and the film's length at each frame, from the
+    zoom-corrected lengths. Returns (usable, reason, reference length, yaw, film length).
+
+    The gate and the yaw are against the first measured frame's length (``i0``, whose zoom ratio is 1),
+    as the seed's (the gate's half-width too), not a length extrapolated to release: the store leaves
+    without yaw and its apparent length goes as cos(yaw), flat near zero yaw (0.5 % is 5.7 deg), so a
+    few frames after release it is still the release length within a small part of the gate, while an
+    extrapolation would carry the lengths' cap errors (0.05-0.1 px) amplified ~7x (frames 7-14), 0.5 px
+    of the default gate's 0.84 px at 56 px/m. The scale's reference length is the mean over the first
+    REFERENCE_FRAMES usable frames (the store released without yaw), not the first frame's alone, whose
+    cap errors would scale the whole trajectory; and d-hat (Eq. 1c) comes from the film's length at the
+    frame (film_polynomial), not the frame's own, which would put 60 % of the nose's error into the c.g.
+    (the tail is already fused with the nose along the axis: FilmReader.finish)."""
+    corrected = lhat / zoom
+    lref = lhat[i0]
+    tol = length_tolerance_px(cfg, lref)
+    with np.errstate(invalid="ignore"):
+        gate = np.abs(corrected - lref) <= tol
+    gated = usable & ~gate
+    reason = np.where(gated & (reason == ""), "length-gate", reason)
+    usable = usable & gate
+    with np.errstate(invalid="ignore"):
+        yaw = np.degrees(np.arccos(np.clip(corrected / lref, -1.0, 1.0)))
+    sl = np.where(np.isfinite(sigma_length), sigma_length, 0.0)
+    first = np.flatnonzero(usable)[:REFERENCE_FRAMES]
+    # only frames agreeing with the first within their noise: a yaw setting in is left out
+    first = first[np.abs(corrected[first] - lref)
+                  <= np.maximum(REFERENCE_GATE * np.hypot(sl[first], sl[i0]), REFERENCE_FLOOR * lref)]
+    if len(first):
+        w = np.where(sl[first] > 0, 1.0 / np.maximum(sl[first], 1e-6) ** 2, 1.0)
+        lref = float(np.sum(w * corrected[first]) / np.sum(w))
+    lfilm = film_polynomial(frame, corrected, sigma_length, usable)
+    lfilm = np.where(np.isfinite(lfilm), lfilm, corrected)
+    return usable, reason, lref, yaw, lfilm
+
+
+def _cg_errors(c: dict, scale, xh, zh, th, dhat, cfg: FilmConfig):
+    """The c.g.'s standard errors in x and z (m) and the correlations of x, z, theta per frame: from
+    the reader's resolved errors (:func:`cg_covariance`) where it gave them, else the tail's
+    per-coordinate sigma in both channels, the axis's lever at d-hat, independent."""
+    n = len(th)
+    sr = np.nan_to_num(c["sigma_roundel_px"])
+    stl = np.nan_to_num(c["sigma_tail_px"])
+    sth = np.radians(np.nan_to_num(c["sigma_axis_deg"]))
+    sx = scale * np.sqrt(sr**2 + stl**2 + (dhat * np.sin(th) * sth) ** 2)
+    sz = scale * np.sqrt(sr**2 + stl**2 + (dhat * np.cos(th) * sth) ** 2)
+    cov = cg_covariance(xh, zh, th, dhat, c, +1.0 if cfg.film.flight_direction == "right" else -1.0)
+    resolved = np.all(np.isfinite(cov.reshape(n, 9)), axis=1)
+    sd = np.sqrt(np.abs(np.diagonal(cov, axis1=1, axis2=2)))
+    sx = np.where(resolved, scale * sd[:, 0], sx)
+    sz = np.where(resolved, scale * sd[:, 1], sz)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = {k: np.where(resolved, cov[:, i, j] / (sd[:, i] * sd[:, j]), np.nan)
+                for k, (i, j) in (("corr_x_z", (0, 1)), ("corr_x_theta", (0, 2)), ("corr_z_theta", (1, 2)))}
+    return sx, sz, corr
 
 
 def cg_covariance(xh, zh, th, dhat, c: dict, sgn: float) -> np.ndarray:
