@@ -228,6 +228,7 @@ def _cmd_synth(args) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The parser of ``dropfilm``: the common options, then one subparser a command (``_add_<command>``)."""
     parser = argparse.ArgumentParser(
         prog="dropfilm",
         description="Store trajectories, lift and pitching moment from drop-test film "
@@ -236,7 +237,14 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"dropfilm {__version__}")
     _add_common(parser, top=True)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for add in (_add_extract, _add_init, _add_check, _add_inspect, _add_identify, _add_diagnose, _add_run,
+                _add_batch, _add_report, _add_synth):
+        add(sub)
+    return parser
 
+
+def _add_extract(sub) -> None:
+    """``dropfilm extract``."""
     p = sub.add_parser("extract", help="measure every frame of a film folder into trajectory.csv",
                        description="Find the roundel, the aircraft axis and the store in every frame of FILM "
                                    "(a folder with film.toml and one image per frame) and write trajectory.csv.")
@@ -255,6 +263,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.set_defaults(func=_cmd_extract)
 
+
+def _add_init(sub) -> None:
+    """``dropfilm init``."""
     p = sub.add_parser("init", help="write a commented film.toml for a folder of frames, to fill in",
                        description="For a new film (a folder of scanned frames, one image each, numbered in "
                                    "their names): write FILM/film.toml with every key commented (its unit, "
@@ -268,6 +279,10 @@ def build_parser() -> argparse.ArgumentParser:
                                                 "in each name)")
     _add_common(p)
     p.set_defaults(func=_cmd_init)
+
+
+def _add_check(sub) -> None:
+    """``dropfilm check``."""
     p = sub.add_parser("check", help="validate a film folder's film.toml and frames, as extract reads them",
                        description="Read FILM/film.toml as extract does (every key and its range, the release "
                                    "frame against the frames on disk) and the frames' headers, and print what "
@@ -276,6 +291,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("film", metavar="FILM", help="film folder (film.toml + frame images)")
     _add_common(p)
     p.set_defaults(func=_cmd_check)
+
+
+def _add_inspect(sub) -> None:
+    """``dropfilm inspect``."""
     p = sub.add_parser("inspect", help="draw what the reader found in one frame (the fits, every candidate)",
                        description="Measure FILM's frames in order up to frame N (the reader tracks from frame to "
                                    "frame, as extract measures them) and write DIR/inspect.png: that frame with the "
@@ -295,14 +314,21 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.set_defaults(func=_cmd_inspect)
 
+
+def _add_drops(p, help: str) -> None:
+    """The trajectories pooled in one fit, and the one film.toml for all of them (identify, diagnose)."""
+    p.add_argument("trajectories", nargs="+", metavar="TRAJ.csv", help=help)
+    p.add_argument("--config", metavar="film.toml", help="one film.toml for all the CSVs")
+
+
+def _add_identify(sub) -> None:
+    """``dropfilm identify``."""
     p = sub.add_parser("identify", help="identify C_L and C_M (Eqs. 9, 11) from one or more trajectory.csv",
                        description="Fit the seed's polynomial models of C_L and C_M to one or several drops "
                                    "(pooled) and re-simulate. film.toml is read from beside each CSV unless "
                                    "--config is given.")
-    p.add_argument("trajectories", nargs="+", metavar="TRAJ.csv",
-                   help="trajectory.csv of each drop (dropfilm extract's), pooled in one fit; film.toml "
-                        "beside each unless --config")
-    p.add_argument("--config", metavar="film.toml", help="one film.toml for all the CSVs")
+    _add_drops(p, "trajectory.csv of each drop (dropfilm extract's), pooled in one fit; film.toml "
+                  "beside each unless --config")
     p.add_argument("--method", choices=("output-error", "equation-error"), default="output-error",
                    help="output-error (default: integrate Eq. 5, fit positions) or equation-error (the seed's)")
     p.add_argument("-o", "--output", required=True, metavar="JSON",
@@ -315,12 +341,13 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.set_defaults(func=_cmd_identify)
 
+
+def _add_diagnose(sub) -> None:
+    """``dropfilm diagnose``."""
     p = sub.add_parser("diagnose", help="locate model/film mismatches and test candidate physics",
                        description="Identify, then test each effect of the catalog (drag, interference, "
                                    "ejection, frame-rate, aircraft-motion, apparent-mass) against the residuals.")
-    p.add_argument("trajectories", nargs="+", metavar="TRAJ.csv",
-                   help="trajectory.csv of each drop, pooled; film.toml beside each unless --config")
-    p.add_argument("--config", metavar="film.toml", help="one film.toml for all the CSVs")
+    _add_drops(p, "trajectory.csv of each drop, pooled; film.toml beside each unless --config")
     p.add_argument("-o", "--output", required=True, metavar="JSON",
                    help="diagnosis.json to write (- or /dev/stdout: to standard output)")
     p.add_argument("--workers", type=int, default=None, metavar="N",
@@ -329,6 +356,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.set_defaults(func=_cmd_diagnose)
 
+
+def _add_run(sub) -> None:
+    """``dropfilm run``."""
     p = sub.add_parser("run", help="extract, identify, diagnose and report one or more films",
                        description="The whole job: OUT/trajectory.csv (OUT/<film>/ when several), "
                                    "identification.json, diagnosis.json, report.html and plots.")
@@ -350,6 +380,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.set_defaults(func=_cmd_run)
 
+
+def _add_batch(sub) -> None:
+    """``dropfilm batch``."""
     p = sub.add_parser("batch", help="extract every film folder under ROOT in parallel",
                        description="Every folder under ROOT holding a film.toml is extracted to "
                                    "OUT/<film>/trajectory.csv; OUT/batch.csv lists each film's status. "
@@ -365,6 +398,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.set_defaults(func=_cmd_batch)
 
+
+def _add_report(sub) -> None:
+    """``dropfilm report``."""
     p = sub.add_parser("report", help="(re)write report.html and the plots of a run's OUT folder",
                        description="Draw the figures (OUT/plots/*.png) and write OUT/report.html again from "
                                    "the records dropfilm run left in OUT (run.json, trajectory.csv, "
@@ -373,6 +409,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_common(p)
     p.set_defaults(func=_cmd_report)
 
+
+def _add_synth(sub) -> None:
+    """``dropfilm synth``."""
     p = sub.add_parser("synth", help="render a synthetic drop-test film with its truth",
                        description="Render a film folder (film.toml + frames) and its truth (truth.csv, "
                                    "truth.json) from a scenario of synth/scenarios.")
@@ -391,7 +430,6 @@ def build_parser() -> argparse.ArgumentParser:
                         "for the random scenario")
     _add_common(p)
     p.set_defaults(func=_cmd_synth)
-    return parser
 
 
 def _quiet_opencv(verbose: bool) -> None:
