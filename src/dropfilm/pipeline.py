@@ -40,12 +40,11 @@ from typing import Sequence
 from dropfilm import __version__
 from dropfilm.config import load_config
 from dropfilm.errors import InputError, check_distinct, why_missing
-from dropfilm.trajectory import atomic_write_text, check_output_dir
+from dropfilm.trajectory import CHANNELS, atomic_write_text, check_output_dir
 from dropfilm.workers import check_workers
 
 log = logging.getLogger(__name__)
 
-CHANNELS = ("x_m", "z_m", "theta_deg")
 RESIM_COLUMNS = ("film", "frame", "t_s") + tuple(f"{c}_{k}" for c in CHANNELS for k in ("measured", "simulated"))
 
 

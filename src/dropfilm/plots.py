@@ -33,10 +33,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
 from dropfilm.aero import PolynomialAero, cl_max  # noqa: E402
-from dropfilm.trajectory import atomic_write_bytes  # noqa: E402
+from dropfilm.trajectory import CHANNELS, atomic_write_bytes  # noqa: E402
 
 CHANNEL_LABELS = {"x_m": "x - U t (m)", "z_m": "z (m, down)", "theta_deg": "theta (deg, nose-down)"}
-CHANNELS = ("x_m", "z_m", "theta_deg")
 DPI = 100
 
 

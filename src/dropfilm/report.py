@@ -33,11 +33,10 @@ from dropfilm import __version__
 from dropfilm.aero import COEFF_NAMES, PolynomialAero
 from dropfilm.config import FilmConfig, load_config
 from dropfilm.errors import InputError
-from dropfilm.trajectory import Trajectory, atomic_write_text, read_trajectory_csv
+from dropfilm.trajectory import CHANNELS, Trajectory, atomic_write_text, read_trajectory_csv
 
 log = logging.getLogger(__name__)
 
-CHANNELS = ("x_m", "z_m", "theta_deg")
 OVERLAY_SUFFIXES = (".png", ".jpg", ".jpeg")
 
 
@@ -286,7 +285,7 @@ def _e(v) -> str:
     return html.escape(str(v), quote=True)
 
 
-def _num(v, digits: int = 4) -> str:
+def _shown(v, digits: int = 4) -> str:
     if v is None:
         return "n/a"
     try:
@@ -392,8 +391,8 @@ def _identification_section(ident: dict | None) -> str:
     c, se = ident.get("coefficients", {}), ident.get("std_errors", {})
     det = ident.get("determination") or {}
     undetermined = set(det.get("not_determined") or [])
-    rows = [(_e(k), _num(c.get(k), 6), _num(se.get(k), 3),
-             _num(abs(se[k] / c[k]) * 100 if c.get(k) and se.get(k) is not None else None, 3),
+    rows = [(_e(k), _shown(c.get(k), 6), _shown(se.get(k), 3),
+             _shown(abs(se[k] / c[k]) * 100 if c.get(k) and se.get(k) is not None else None, 3),
              f'<b class="undetermined">{_e(NOT_DETERMINED_MARK)}</b>' if k in undetermined else "")
             for k in COEFF_NAMES]
     if not undetermined:
@@ -413,11 +412,11 @@ def _identification_section(ident: dict | None) -> str:
     # x's deviation in metres beside its travel (x - U t moves only mm without much drag: a per cent of
     # that says nothing about the fit); z's and theta's as the seed checks them, per cent of travel
     rs = [(_e(r.get("film")), _e(r.get("frames_reached")),
-           *[_num((r.get("rms") or {}).get(ch), 3) for ch in CHANNELS],
-           _num((r.get("max") or {}).get("x_m"), 3), _num((r.get("travel") or {}).get("x_m"), 3),
-           *[_num(((r.get("percent_of_travel") or {}).get(ch) or {}).get("max"), 3) for ch in CHANNELS[1:]])
+           *[_shown((r.get("rms") or {}).get(ch), 3) for ch in CHANNELS],
+           _shown((r.get("max") or {}).get("x_m"), 3), _shown((r.get("travel") or {}).get("x_m"), 3),
+           *[_shown(((r.get("percent_of_travel") or {}).get(ch) or {}).get("max"), 3) for ch in CHANNELS[1:]])
           for r in ident.get("resim", [])]
-    rs.append(("all (rms)", "", *[_num(rms.get(ch), 3) for ch in CHANNELS], "", "", "", ""))
+    rs.append(("all (rms)", "", *[_shown(rms.get(ch), 3) for ch in CHANNELS], "", "", "", ""))
     t2 = _table(("film", "frames reached", "rms x (m)", "rms z (m)", "rms theta (deg)",
                  "max x (m)", "travel of x - U t (m)", "max z / travel (%)", "max theta / travel (%)"), rs)
     return txt + t + "<h3>Re-simulation against the measurements</h3>" + t2
@@ -486,8 +485,8 @@ def _diagnosis_section(diag: dict | None) -> str:
 
     def rms_text(d):
         r = d.get("rms") or {}
-        return (f"x {_num(r.get('x_m'), 3)} m, z {_num(r.get('z_m'), 3)} m, theta {_num(r.get('theta_deg'), 3)} deg; "
-                f"AICc {_num(d.get('aicc'), 6)}")
+        return (f"x {_shown(r.get('x_m'), 3)} m, z {_shown(r.get('z_m'), 3)} m, theta {_shown(r.get('theta_deg'), 3)} deg; "
+                f"AICc {_shown(d.get('aicc'), 6)}")
     say = _SaidOnce()
     parts = [f"<p>Baseline (the seed's model): {rms_text(base)}.<br>Final: {rms_text(final)}.</p>"]
     mm = diag.get("mismatches") or []
@@ -509,8 +508,8 @@ def _diagnosis_section(diag: dict | None) -> str:
     cands = diag.get("candidates") or []
     if cands:
         rows = [(_e(c.get("id")), _e(c.get("name")), _e(c.get("explanation")),
-                 _e(", ".join(f"{k} = {_num(v)}" for k, v in (c.get("parameters") or {}).items())),
-                 _num(c.get("delta_aicc"), 4), "yes" if c.get("significant") else "no") for c in cands]
+                 _e(", ".join(f"{k} = {_shown(v)}" for k, v in (c.get("parameters") or {}).items())),
+                 _shown(c.get("delta_aicc"), 4), "yes" if c.get("significant") else "no") for c in cands]
         parts.append("<h3>Candidate physics</h3>")
         parts.append(_table(("id", "effect", "explanation", "parameters", "delta AICc", "significant"), rows))
     conf = diag.get("confounded") or []
@@ -532,10 +531,10 @@ def _per_frame_section(f: FilmRecords, per_frame: dict) -> str:
     for i in range(len(t)):
         p = lookup.get(int(t.frame[i]), {})
         cls = "" if t.usable[i] else ' class="rej"'
-        rows.append((f"<span{cls}>{int(t.frame[i])}</span>", _e(t.file[i]), _num(t.t_s[i], 4),
-                     "yes" if t.usable[i] else "no", _e(t.reason[i]), _num(t.x_m[i], 5), _num(t.z_m[i], 4),
-                     _num(t.theta_deg[i], 4), _num(p.get("alpha_deg"), 4), _num(p.get("alpha_dot_rad_s"), 3),
-                     _num(p.get("CL"), 3), _num(p.get("CM"), 3)))
+        rows.append((f"<span{cls}>{int(t.frame[i])}</span>", _e(t.file[i]), _shown(t.t_s[i], 4),
+                     "yes" if t.usable[i] else "no", _e(t.reason[i]), _shown(t.x_m[i], 5), _shown(t.z_m[i], 4),
+                     _shown(t.theta_deg[i], 4), _shown(p.get("alpha_deg"), 4), _shown(p.get("alpha_dot_rad_s"), 3),
+                     _shown(p.get("CL"), 3), _shown(p.get("CM"), 3)))
     return (f"<details open><summary>{_e(f.name)}: {len(t)} frames</summary>"
             + _table(("frame", "file", "t (s)", "usable", "reason", "x (m)", "z (m)", "theta (deg)",
                       "alpha (deg)", "alpha-dot (rad/s)", "C_L", "C_M"), rows, "frames") + "</details>")

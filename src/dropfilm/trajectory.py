@@ -33,6 +33,9 @@ import numpy as np
 
 from dropfilm.errors import InputError
 
+# The trajectory channels the identification fits and the diagnosis tests (m, m, deg).
+CHANNELS = ("x_m", "z_m", "theta_deg")
+
 REQUIRED_COLUMNS = ("frame", "t_s", "usable", "reason", "roundel_u_px", "roundel_v_px",
                     "tail_u_px", "tail_v_px", "axis_deg", "length_px", "x_m", "z_m", "theta_deg")
 # Written after the required ones; optional when reading.

@@ -7,7 +7,7 @@ from typing import Sequence
 
 import numpy as np
 
-CHANNELS = ("x_m", "z_m", "theta_deg")
+from dropfilm.trajectory import CHANNELS
 
 
 def _third_differences(t: np.ndarray, frame: np.ndarray, y: np.ndarray) -> np.ndarray:

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 from dropfilm.diagnose.text import CHANNEL_UNITS, CHANNEL_WORDS, SHAPE_WORDS
 from dropfilm.diagnose.thresholds import CONFOUNDED_R, DELTA_AICC, P_STRUCTURE, RIVAL_AICC, Z_MIN, Z_SEPARATE
+from dropfilm.identify.result import _num
 
 
 @dataclass(frozen=True)
@@ -51,13 +52,6 @@ class ChannelResidual:
                 "shape_fraction": _num(self.shape_fraction),
                 "shape_fractions": {k: _num(v) for k, v in self.shape_fractions.items()},
                 "frames": list(self.frames) if self.frames else None, "structured": self.structured}
-
-
-def _num(v):
-    if v is None:
-        return None
-    v = float(v)
-    return v if math.isfinite(v) else None
 
 
 # ----------------------------------------------------------------- records

@@ -16,10 +16,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dropfilm.aero import CL_NAMES, CM_NAMES, COEFF_NAMES, PolynomialAero, cl_regressors, cm_regressors
+from dropfilm.trajectory import CHANNELS
 
 log = logging.getLogger(__name__)
 
-CHANNELS = ("x_m", "z_m", "theta_deg")
 CL_TERMS = ("1", "alpha", "alpha_dot", "alpha^3", "alpha_dot^3", "alpha^2*alpha_dot")
 CM_TERMS = CL_TERMS + ("alpha*alpha_dot^2",)
 # Regressor pairs more correlated than this cannot be told apart well by the data.
@@ -48,7 +48,9 @@ def json_safe(obj):
 
 
 def _num(v):
-    """A JSON-safe float (None for NaN/inf)."""
+    """A JSON-safe float: None for None, NaN and inf."""
+    if v is None:
+        return None
     v = float(v)
     return v if math.isfinite(v) else None
 
