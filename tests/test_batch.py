@@ -138,7 +138,7 @@ def test_batch_killed_midway_resumes_to_identical_outputs(tmp_path):
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(HERE), os.environ.get("PYTHONPATH", "")]),
                DROPFILM_STANDIN_DELAY_S="0.1")                    # 0.8 s per film
     proc = subprocess.Popen([sys.executable, "-c", code, str(root), str(out)], env=env,
-                            start_new_session=True)
+                            process_group=0)
     try:
         deadline = time.monotonic() + 60
         while not list(out.glob("*/manifest.json")) and time.monotonic() < deadline:

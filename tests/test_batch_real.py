@@ -50,7 +50,7 @@ def test_batch_killed_after_first_film_resumes_identically(tmp_path_factory, tmp
     assert main(["batch", str(root), "-o", str(ref), "--workers", "1", "-q"]) == 1
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "dropfilm", "batch", str(root), "-o", str(out),
-                             "--workers", "1", "-q"], start_new_session=True,
+                             "--workers", "1", "-q"], process_group=0,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 120

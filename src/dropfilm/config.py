@@ -13,7 +13,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from dropfilm.errors import ConfigError, InputError
+from dropfilm.errors import ConfigError, InputError, read_text
 
 
 @dataclass(frozen=True)
@@ -263,14 +263,7 @@ def hint_from_option(items, default_frame: int, where: str = "--hint") -> Hint:
 def load_config(path: str | Path) -> FilmConfig:
     """Read and validate a film.toml file."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: film.toml not found") from None
-    except UnicodeDecodeError:
-        raise ConfigError(f"{path}: cannot read (not UTF-8 text)") from None
-    except OSError as exc:               # (a symlink loop, a folder, no permission: the system's reason)
-        raise ConfigError(f"{path}: cannot read ({exc.strerror or exc.__class__.__name__})") from None
+    text = read_text(path, ConfigError, "film.toml not found")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

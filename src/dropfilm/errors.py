@@ -1,5 +1,9 @@
 """Errors that mean "the user's input is wrong" (the CLI prints one line, exits 2)."""
 
+from __future__ import annotations
+
+from pathlib import Path
+
 
 class InputError(Exception):
     """Bad input: a missing file, a malformed film.toml or CSV, too few frames.
@@ -30,6 +34,20 @@ def why_missing(path, what: str = "file") -> str:
             return f"no such {what} (a part of the path is a file)"
         return f"no such {what}"
     return f"no such {what}"
+
+
+def read_text(path: Path, error: type = InputError, missing: str | None = None) -> str:
+    """The UTF-8 text of ``path`` (a leading BOM dropped: a spreadsheet's "CSV UTF-8" starts with one),
+    or ``error`` in one line: ``missing`` (default :func:`why_missing`'s words) when there is no such
+    file, else why it cannot be read."""
+    try:
+        return path.read_text(encoding="utf-8-sig")
+    except FileNotFoundError:
+        raise error(f"{path}: {missing or why_missing(path)}") from None
+    except UnicodeDecodeError:
+        raise error(f"{path}: cannot read (not UTF-8 text)") from None
+    except OSError as exc:               # (a symlink loop, a folder, no permission: the system's reason)
+        raise error(f"{path}: cannot read ({exc.strerror or exc.__class__.__name__})") from None
 
 
 def check_distinct(paths, what: str, prefix: str = "") -> None:

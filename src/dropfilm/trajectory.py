@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dropfilm.errors import InputError
+from dropfilm.errors import InputError, read_text
 
 # The trajectory channels the identification fits and the diagnosis tests (m, m, deg).
 CHANNELS = ("x_m", "z_m", "theta_deg")
@@ -239,6 +239,17 @@ def _write_stdout(data: bytes) -> None:
     out.flush()
 
 
+def _stat_or_none(path: Path, failed: str):
+    """``os.stat(path)``, or None where nothing is there yet (or it is under a file: the caller says
+    so); any other failure is InputError, ``failed`` and the system's reason."""
+    try:
+        return os.stat(path)
+    except (FileNotFoundError, NotADirectoryError):
+        return None
+    except OSError as exc:
+        raise InputError(f"{failed} ({exc.strerror or type(exc).__name__})") from None
+
+
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     """Write ``data`` to ``path`` atomically: a temporary file beside the target, then a rename.
 
@@ -254,12 +265,7 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> None:
     path = Path(path)
     if path.is_symlink():
         path = Path(os.path.realpath(path))        # (the link's final target; made if it is dangling)
-    try:
-        st = os.stat(path)
-    except (FileNotFoundError, NotADirectoryError):     # (not there yet, or under a file: said below)
-        st = None
-    except OSError as exc:
-        raise InputError(f"{path}: cannot write ({exc.strerror or type(exc).__name__})") from None
+    st = _stat_or_none(path, f"{path}: cannot write")
     if st is not None and not stat.S_ISREG(st.st_mode):
         if stat.S_ISDIR(st.st_mode):
             raise InputError(f"{path}: is a folder, not a file to write")
@@ -367,12 +373,7 @@ def check_output_dir(path: str | Path, option: str = "-o") -> None:
     if is_stdout(path):
         raise InputError(f"{option} {path}: this command writes a folder of files; name the folder")
     path = Path(path)
-    try:
-        st = os.stat(path)
-    except (FileNotFoundError, NotADirectoryError):     # (not there yet, or under a file: said below)
-        st = None
-    except OSError as exc:
-        raise InputError(f"{option} {path}: cannot be used ({exc.strerror or type(exc).__name__})") from None
+    st = _stat_or_none(path, f"{option} {path}: cannot be used")
     if st is not None and not stat.S_ISDIR(st.st_mode):
         raise InputError(f"{option} {path}: is a file, not a folder")
     anc = _file_in_the_way(path)
@@ -481,13 +482,4 @@ def parse_trajectory_csv(text: str, name: str = "trajectory.csv") -> Trajectory:
 
 def read_trajectory_csv(path: str | Path) -> Trajectory:
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8-sig")     # (a spreadsheet's "CSV UTF-8" starts with a BOM)
-    except FileNotFoundError:
-        from dropfilm.errors import why_missing
-        raise InputError(f"{path}: {why_missing(path)}") from None
-    except UnicodeDecodeError:
-        raise InputError(f"{path}: cannot read (not UTF-8 text)") from None
-    except OSError as exc:               # (a symlink loop, a folder, no permission: the system's reason)
-        raise InputError(f"{path}: cannot read ({exc.strerror or exc.__class__.__name__})") from None
-    return parse_trajectory_csv(text, str(path))
+    return parse_trajectory_csv(read_text(path), str(path))

@@ -48,7 +48,7 @@ INIT_NAMES = ("x0_m", "z0_m", "theta0_deg")
 # the motion stiff or explode: it counts as not reaching the frames (a large residual).
 # So does one whose implicit alpha-dot equation comes within 0.1 of singular (f' = 1 +
 # k dC_L/d(alpha-dot), 0.97 for the seed's model; see dynamics.simulate): such trial
-# steps of the minimiser (e.g. a4 ~ -350) used to run into the evaluation cap, at ~1 s each.
+# steps of the minimiser (e.g. a4 ~ -350) would otherwise run into the evaluation cap, at ~1 s each.
 FIT_INTEGRATOR = dict(rtol=1e-6, atol=1e-6, method="RK45", max_evaluations=3000, singular_margin=0.1)
 NONFINITE_RESIDUAL = 1e4   # stands for a frame the model never reached (the store tumbled)
 FD_STEP = 1e-3         # forward-difference step in scaled parameters (C_L ~1e-4, C_M ~1e-5)

@@ -429,9 +429,9 @@ def _restart_if_misfit(sol, prob: _Problem, model: _Model, free: np.ndarray, n_s
     The first pass weights the channels by the smoothing residuals, which are the data's noise
     within a factor of about 1.5: a fit whose chi^2 per degree of freedom then exceeds RESTART_CHI2
     has stopped in a local minimum (or the model misses something large), and the noise refinement
-    that follows would take its residuals for noise and keep it (seen: a campaign of three drops
-    whose first fit ended at chi^2 89 per degree of freedom, C_L 0.4 off everywhere, while the
-    same campaign's data a reader revision apart fitted at 1.2). The lowest cost over the starts
+    that follows would take its residuals for noise and keep it (fixtures/identify-restart: from the
+    best start the first fit ends at chi^2 89 per degree of freedom, C_L 0.4 off everywhere; from the
+    next it ends at 1.2; tests/test_identify_restart.py). The lowest cost over the starts
     of :func:`_safe_start` is kept. Only for a cold start (``output_error(start=None)``): the
     diagnosis refits its working model from its own fit, and there every refit of a candidate
     that does not explain the misfit would probe every start (a 40-frame film's diagnosis, in one
