@@ -16,10 +16,10 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from dropfilm.aero import CL_NAMES, CM_NAMES, COEFF_NAMES, PolynomialAero, cl_regressors, cm_regressors
+from dropfilm.trajectory import CHANNELS
 
 log = logging.getLogger(__name__)
 
-CHANNELS = ("x_m", "z_m", "theta_deg")
 CL_TERMS = ("1", "alpha", "alpha_dot", "alpha^3", "alpha_dot^3", "alpha^2*alpha_dot")
 CM_TERMS = CL_TERMS + ("alpha*alpha_dot^2",)
 # Regressor pairs more correlated than this cannot be told apart well by the data.
@@ -48,7 +48,9 @@ def json_safe(obj):
 
 
 def _num(v):
-    """A JSON-safe float (None for NaN/inf)."""
+    """A JSON-safe float: None for None, NaN and inf."""
+    if v is None:
+        return None
     v = float(v)
     return v if math.isfinite(v) else None
 
@@ -447,6 +449,18 @@ class Identification:
                 vals = [float(pf[k][i]) for k in ("t_s", "alpha_deg", "alpha_dot", "CL", "CD", "CM")]
                 w.writerow([name, int(pf["frame"][i])] + ["" if not math.isfinite(v) else repr(v) for v in vals])
         return buf.getvalue()
+
+
+def fitted(drops, log, quiet: bool, **fields) -> Identification:
+    """The :class:`Identification` of a fit over ``drops`` (its films and frames counted from them).
+    Unless ``quiet``, what the drops leave undetermined (``determination``) is warned about once, on
+    the fitting module's ``log``, under the method's name."""
+    ident = Identification(films=tuple(d.name for d in drops), frames_used=int(sum(len(d) for d in drops)),
+                           **fields)
+    note = ident.determination["text"]
+    if note and not quiet:
+        log.warning("%s: %s", ident.method, note)
+    return ident
 
 
 __all__ = ["CHANNELS", "CL_NAMES", "CM_NAMES", "NOT_DETERMINED", "NOT_DETERMINED_MARK", "Identification", "ResimCheck", "collinearity", "resim_check"]
