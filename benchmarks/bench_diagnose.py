@@ -2,7 +2,7 @@
 
     .venv/bin/python benchmarks/bench_diagnose.py [--seeds 5] [--scenarios drag,ejection,...]
 
-Data: tests/diagnose_scenarios.py (three drops pooled, 40 frames at 64 frames/s,
+Data: tests/helpers/diagnose_scenarios.py (three drops pooled, 40 frames at 64 frames/s,
 1 mm / 0.05 deg Gaussian noise; each effect implemented there independently of
 dropfilm.effects). For every scenario and seed it runs the full diagnosis (all
 candidates) and prints a markdown table: what was selected (first), what was
@@ -24,8 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from diagnose_scenarios import KEY, SCENARIOS, coefficient_errors, key_estimate, make_scenario, quick_fit  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tests.helpers.diagnose_scenarios import KEY, SCENARIOS, coefficient_errors, key_estimate, make_scenario, quick_fit  # noqa: E402
 
 from dropfilm.diagnose import CHANNELS, diagnose  # noqa: E402
 

@@ -3,7 +3,7 @@
     .venv/bin/python benchmarks/bench_diagnose_single.py [--seeds 0,1,2,3,4] [--drops 1,3]
         [--scenarios pull-up,push-over,camera-rising,camera-falling,clean] [--workers N] [--manoeuvre]
 
-Data: tests/diagnose_scenarios.py (each effect implemented there independently of
+Data: tests/helpers/diagnose_scenarios.py (each effect implemented there independently of
 dropfilm.effects), 40 frames at a nominal 64 frames/s, white noise of 0.3 mm and 0.01 deg
 (about what the product's reader achieves), one drop released at 2.25 deg or three at
 1.8, 2.25, 2.75 deg. The scenarios of issue 25:
@@ -31,8 +31,8 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from diagnose_scenarios import make_scenario  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tests.helpers.diagnose_scenarios import make_scenario  # noqa: E402
 
 from dropfilm.aero import COEFF_NAMES  # noqa: E402
 from dropfilm.diagnose import NESTED_TOLERANCE, diagnose  # noqa: E402

@@ -3,7 +3,7 @@
 Run: .venv/bin/python benchmarks/bench_extract.py [--frames 40] [--quick] [--speed-only]
 
 Films (1600 x 1200 PNG) are rendered by ``synth.render_film`` when the renderer
-is installed, else drawn by the test scene of tests/test_locate_scene.py (rings,
+is installed, else drawn by the test scene of tests/helpers/scene.py (rings,
 fuselage edge, limb-shaded store; supersampled, blurred, grained). Prints:
 1. speed: a plain cv2.imread loop over the same files (the baseline, same run)
    and extract_film, median of 3 runs each, and their ratio (target <= 1.25);
@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT))
 
 from dropfilm.extract import extract_film  # noqa: E402
 
@@ -52,7 +52,7 @@ roundel_diameter_m = 0.6
 
 def draw_film(out: Path, n: int, *, left=False, blur=1.0, grain=0.02, zoom=0.05, roll=1.5, seed=0):
     """A drawn 1600 x 1200 film (falling, pitching store; jitter; zoom drift) and its truth."""
-    from test_locate_scene import Scene, draw, to_uint
+    from tests.helpers.scene import Scene, draw, to_uint
     out.mkdir(parents=True, exist_ok=True)
     (out / "film.toml").write_text(TOML.format(d="left" if left else "right"))
     rng = np.random.default_rng(seed)

@@ -6,7 +6,7 @@ For each seed the cloudy clean-a/b/c campaign of ``bench_reader_identify.py`` is
 taken from ``--workdir``, where an earlier run left it); then, ``--draws`` times, each drop's x, z and
 theta are replaced by synth's truth at the same frames plus independent Gaussian noise of the reader's
 own per-frame sigmas (its frames, times and weights kept), identified by output-error and scored as
-``tests/test_reader_identify.py`` scores the film: the coefficient-function errors against the white
+``tests/validation/test_reader_identify.py`` scores the film: the coefficient-function errors against the white
 and the coloured-residual bounds, pooled. What the film's figures add to these is the reader's; what
 these are above 1 is the identification's (a nonlinear fit of 22 parameters to 3 x 40 frames) and, for
 the coloured bound, the coloured-residual estimator's own bias on white residuals.

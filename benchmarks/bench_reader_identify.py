@@ -10,7 +10,7 @@ bounds are the RMS over the same points of the C_L, C_M standard deviation the
 identification reports, from ``covariance`` (Cramer-Rao, white residuals with the
 reader's per-frame sigmas as relative weights, scaled by the residual noise) and from
 ``covariance_alt`` (corrected for coloured residuals). The ratio is pooled over seeds
-as sqrt(mean err^2) / sqrt(mean bound^2), as tests/test_identify.py does.
+as sqrt(mean err^2) / sqrt(mean bound^2), as tests/identify/test_identify.py does.
 
     .venv/bin/python benchmarks/bench_reader_identify.py --seeds 4 --size 1600x1200 [--store-colour both]
 

@@ -6,7 +6,7 @@ Speed: 40 frames at 1600 x 1200 (target: under 20 s, median of 3), for a mildly 
 colour PNG film (clean-b), the heavy one (harsh, JPEG) and the 16-bit TIFF one (gray16);
 the truth alone (trajectory + camera, no drawing) is the baseline in the same run.
 Accuracy: every 3rd frame of noise-free 1600 x 1200 renders measured independently
-(tests/test_synth_measure.py) against truth.csv; target 0.3 px.
+(tests/helpers/synth_measure.py) against truth.csv; target 0.3 px.
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ import numpy as np
 
 import synth
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
-from test_synth_truth import QUIET, check_film  # noqa: E402
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from tests.synth.test_synth_truth import QUIET, check_film  # noqa: E402
 
 
 def timed(fn, repeats):

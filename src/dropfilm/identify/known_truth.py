@@ -111,7 +111,7 @@ def write_drop(drop: Drop, folder, *, px_per_m: float = 40.0) -> "Path":
     """Write ``folder/trajectory.csv`` (through project -> reduce) and ``folder/film.toml``.
 
     Returns the CSV path. The reduction reproduces the drop's x, z, theta to
-    rounding (the round trip is tested in tests/test_reduce.py).
+    rounding (the round trip is tested in tests/reduce/test_reduce.py).
     """
     from pathlib import Path
 

@@ -1,0 +1,1 @@
+"""The diagnosis (dropfilm.diagnose): noise floor, residual tests, candidate refits, workers."""

@@ -1,0 +1,1 @@
+"""Frame listing and decoding (dropfilm.frames) and frames unlike the film's."""

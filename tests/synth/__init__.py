@@ -1,0 +1,1 @@
+"""synth, the renderer of test films, against its truth."""
