@@ -72,8 +72,8 @@ def test_drag_is_selected_first_and_the_fit_improves():
 
 
 def test_the_reference_fitter_agrees_on_drag():
-    # The tests' independent reference fitter (tests/helpers/diagnose_scenarios.py) through the
-    # same effect hooks finds the same effect: a check on the product's fitter.
+    # Another minimiser of the product's model (tests/helpers/diagnose_scenarios.py: known noise held,
+    # its own scaling and stopping) finds the same effect: a check on the product's fitter.
     sc, dg = _run("drag", 1, ("drag", "ejection"), fit=quick_fit)
     assert dg.selected and dg.selected[0] == "drag", dg.finding
     assert key_estimate(dg, "drag") == pytest.approx(sc.truth["CD0"], rel=0.20)

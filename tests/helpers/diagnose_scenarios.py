@@ -165,7 +165,7 @@ def key_estimate(diag, name: str) -> float:
     return float(np.mean(vals)) if vals else float("nan")
 
 
-# ----------------------------------------------------------------- a compact reference fitter
+# ----------------------------------------------------------------- another minimiser of the product's model
 @dataclass(frozen=True)
 class _Resim:
     frame: np.ndarray
@@ -205,105 +205,56 @@ class QuickFit:
 
 
 def quick_fit(drops, *, effects=(), start=None):
-    """Output-error fit through the effects' hooks (a test stand-in for identify.output_error).
+    """Another minimiser of the product's model (a test stand-in for identify.output_error).
 
-    Same parametrisation as dropfilm.identify.output_error (13 coefficients, each
-    drop's x0, z0, theta0, effect parameters ``<id>.<name>[@drop]``), weighted by
-    the known noise (1 mm, 0.05 deg), Levenberg-Marquardt with a batched
-    forward-difference Jacobian. Started from ``start`` (a fit, or a dict name -> value)
-    or the seed's model.
+    The model is output_error's own (:class:`dropfilm.identify.PooledModel`: its parameter
+    names, Eq. 5 through the effects' hooks with their time maps chained, its residuals); only
+    the fit differs: weighted by the scenarios' known noise (1 mm, 0.05 deg) held fixed,
+    trust-region reflective on parameters scaled by the seed's coefficients and the effects'
+    bounds, a forward-difference Jacobian integrated one batch per drop, at most 40 evaluations.
+    Started from ``start`` (a fit, or a dict name -> value) or the seed's model.
     """
     from scipy.optimize import least_squares
 
-    from dropfilm.aero import COEFF_NAMES, PolynomialAero
-    effects = list(effects)
-    names = list(COEFF_NAMES)
-    for d in drops:
-        names += [f"x0_m@{d.name}", f"z0_m@{d.name}", f"theta0_deg@{d.name}"]
-    owner = {}
-    for e in effects:
-        for i, n in enumerate(e.param_names):
-            if e.shared:
-                names.append(f"{e.id}.{n}")
-            else:
-                names += [f"{e.id}.{n}@{d.name}" for d in drops]
-    idx = {n: i for i, n in enumerate(names)}
+    from dropfilm.identify import PooledModel
+    model = PooledModel(drops, list(effects), np.ones(len(SEED_TRUTH.vector())))
+    sigma = np.array([SIGMA_POS_M, SIGMA_POS_M, SIGMA_THETA_DEG])[:, None]
+    model.sigma = [sigma * np.ones((3, len(d))) for d in drops]
+    names = list(model.names)
+    n_coef = SEED_TRUTH.vector().size
     theta = np.zeros(len(names))
-    theta[:13] = SEED_TRUTH.vector()
-    for d in drops:
-        theta[idx[f"theta0_deg@{d.name}"]] = d.theta_deg[0]
-    lo = np.full(len(names), -np.inf)
-    hi = np.full(len(names), np.inf)
-    for e in effects:
-        for i, n in enumerate(e.param_names):
-            keys = [f"{e.id}.{n}"] if e.shared else [f"{e.id}.{n}@{d.name}" for d in drops]
-            for k in keys:
-                theta[idx[k]], lo[idx[k]], hi[idx[k]] = e.guess[i], e.lower[i], e.upper[i]
+    theta[:n_coef] = SEED_TRUTH.vector()
+    scale = np.ones(len(names))
+    scale[:n_coef] = np.maximum(np.abs(SEED_TRUTH.vector()), 1e-3)
+    lo = np.array([p.lower for p in model.params])
+    hi = np.array([p.upper for p in model.params])
+    for i, p in enumerate(model.params):
+        if p.kind == "init" and p.name.startswith("theta0_deg@"):
+            theta[i] = drops[p.drop].theta_deg[0]
+        elif p.kind == "effect":
+            theta[i] = model.effects[p.effect].guess[p.index]
+            scale[i] = max(abs(p.upper - p.lower) / 20.0, 1e-3)
     if start is not None:
         pairs = start.items() if isinstance(start, dict) else zip(start.param_names, start.estimate)
-        for n, v in pairs:
-            if n in idx:
-                theta[idx[n]] = v
-    scale = np.ones(len(names))
-    scale[:13] = np.maximum(np.abs(SEED_TRUTH.vector()), 1e-3)
-    for e in effects:
-        for i, n in enumerate(e.param_names):
-            for k in ([f"{e.id}.{n}"] if e.shared else [f"{e.id}.{n}@{d.name}" for d in drops]):
-                scale[idx[k]] = max(abs(e.upper[i] - e.lower[i]) / 20.0, 1e-3)
-    U = CONFIG.flight.airspeed_m_s
-    sig = np.array([SIGMA_POS_M, SIGMA_POS_M, SIGMA_THETA_DEG])[:, None]
-
-    def sim_drop(k, TH):
-        """TH (P, n_params) -> (P, 3, n) measured-model channels of drop k."""
-        d = drops[k]
-        P = TH.shape[0]
-        y0 = np.zeros((P, 6))
-        y0[:, 0] = TH[:, idx[f"x0_m@{d.name}"]]
-        y0[:, 1] = TH[:, idx[f"z0_m@{d.name}"]]
-        y0[:, 2] = U
-        y0[:, 4] = np.radians(TH[:, idx[f"theta0_deg@{d.name}"]])
-        effp = []
-        for e in effects:
-            cols = [idx[f"{e.id}.{n}" if e.shared else f"{e.id}.{n}@{d.name}"] for n in e.param_names]
-            effp.append(TH[:, cols])
-        for e, p in zip(effects, effp):
-            y0 = e.initial(y0, p)
-        terms = [PolynomialAero(TH[:, :6], TH[:, 6:13])]
-        for e, p in zip(effects, effp):
-            terms += e.terms(p)
-        tt = np.broadcast_to(d.t_s, (P, d.t_s.size)).copy()
-        for e, p in zip(effects, effp):
-            if type(e).time_map is not type(e).__mro__[-2].time_map:
-                tt = np.asarray(e.time_map(d.t_s, p), float)
-        t_all = np.unique(np.clip(tt, 0, None))
-        try:
-            s = simulate(CONFIG.store, CONFIG.flight, terms, y0, t_all, rtol=1e-7, atol=1e-7, method="RK45",
-                         max_evaluations=3000, singular_margin=0.1)
-        except RuntimeError:                      # a trial model outside any store's range: not reached
-            return np.full((P, 3, d.t_s.size), np.nan)
-        pos = np.searchsorted(t_all, np.clip(tt, 0, None))
-        rows = np.arange(P)[:, None]
-        x, z, th = s.x_m[rows, pos], s.z_m[rows, pos], s.theta_deg[rows, pos]
-        for e, p in zip(effects, effp):
-            x, z, th = e.measure(d.t_s, tt, x, z, th, p, U)
-        return np.stack([x, z, th], axis=1)
+        values = dict(pairs)
+        theta = np.array([values.get(n, v) for n, v in zip(names, theta)], float)
+    integrator = dict(rtol=1e-7, atol=1e-7, method="RK45", max_evaluations=3000, singular_margin=0.1)
+    h = 1e-5
 
     def resid(TH):
+        """Rows of parameter vectors -> their weighted residuals over all drops, one row each
+        (each drop's rows integrated as one batch of the model's)."""
         out = []
-        for k, d in enumerate(drops):
-            m = sim_drop(k, TH)
-            r = (m - np.stack([d.x_m, d.z_m, d.theta_deg])[None]) / sig[None]
-            out.append(np.where(np.isfinite(r), r, 1e4).reshape(TH.shape[0], -1))
+        for d in range(len(drops)):
+            sims = model.simulate([(d, th) for th in TH], integrator=integrator)
+            out.append(np.array([model.residual(d, s) for s in sims]))
         return np.concatenate(out, axis=1)
-
-    h = 1e-5
 
     def fun(s):
         return resid((theta0 + s * scale)[None])[0]
 
     def jac(s):
-        base = theta0 + s * scale
-        TH = np.repeat(base[None], len(names) + 1, axis=0)
+        TH = np.repeat((theta0 + s * scale)[None], len(names) + 1, axis=0)
         TH[1:] += np.diag(h * scale)
         R = resid(TH)
         return ((R[1:] - R[0]) / h).T
@@ -317,11 +268,9 @@ def quick_fit(drops, *, effects=(), start=None):
     r = sol.fun
     s2 = float(r @ r) / max(r.size - len(names), 1)
     cov = np.linalg.pinv(J.T @ J, rcond=1e-12, hermitian=True) * s2
-    resim = []
-    for k, d in enumerate(drops):
-        m = sim_drop(k, est[None])[0]
-        resim.append(_Resim(frame=d.frame, t_s=d.t_s,
-                            measured={"x_m": d.x_m, "z_m": d.z_m, "theta_deg": d.theta_deg},
-                            simulated={"x_m": m[0], "z_m": m[1], "theta_deg": m[2]}))
+    sims = [model.simulate([(k, est)], integrator=integrator)[0] for k in range(len(drops))]
+    resim = tuple(_Resim(frame=d.frame, t_s=d.t_s, measured={"x_m": d.x_m, "z_m": d.z_m, "theta_deg": d.theta_deg},
+                         simulated={c: m[c] for c in ("x_m", "z_m", "theta_deg")})
+                  for d, m in zip(drops, sims))
     return QuickFit(param_names=tuple(names), estimate=est, covariance=cov,
-                    free=np.ones(len(names), bool), resim=tuple(resim))
+                    free=np.ones(len(names), bool), resim=resim)

@@ -12,6 +12,10 @@ Public API
     Integrate Eq. 5 and fit the coefficients, each drop's release state and the
     effects' parameters to the measured x, z, theta (the default method; see
     :mod:`dropfilm.identify.output` for the parameter names and the hooks).
+``PooledModel(drops, effects, visited_rms)``
+    output_error's model: the parameters (``.names``, ``.params``), the batched simulation of
+    (drop, parameter vector) members through the effects' hooks (``.simulate``) and the
+    weighted residuals (``.residual``, by ``.sigma``); for a test's own minimiser of it.
 ``Identification``, ``ResimCheck``, ``collinearity``
     The records (:mod:`dropfilm.identify.result`).
 ``identify(drops, method="output-error") -> Identification``
@@ -31,7 +35,7 @@ from typing import Sequence
 from dropfilm.errors import InputError
 from dropfilm.identify.drops import MIN_FRAMES_PER_DROP, MIN_FRAMES_TOTAL, Drop, check_drops, load_drops
 from dropfilm.identify.equation import equation_error
-from dropfilm.identify.output import output_error
+from dropfilm.identify.output import PooledModel, output_error
 from dropfilm.identify.result import (CHANNELS, NOT_DETERMINED_MARK, Identification, ResimCheck, collinearity,
                                       json_safe)
 from dropfilm.trajectory import atomic_write_text, is_stdout

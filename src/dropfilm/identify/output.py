@@ -285,6 +285,9 @@ class _Model:
         return p.drop is None or p.drop == d
 
 
+# The model under its public name (dropfilm.identify.PooledModel): for a caller that minimises it its own way.
+PooledModel = _Model
+
 class _Problem:
     """least_squares callbacks on scaled free parameters s: theta = theta0 + scale * s.
 
