@@ -25,9 +25,13 @@ import logging
 import os
 import resource
 import shutil
+import sys
 import tempfile
 import time
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _record import Figures, write as write_record  # noqa: E402
 
 SCENARIOS = ("clean-a", "clean-b", "clean-c")
 
@@ -75,6 +79,7 @@ def main() -> None:
     ap.add_argument("--films", type=int, default=8)
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--repeat", type=int, default=1, help="timings per worker count (the best is kept)")
+    ap.add_argument("--json", help="write the figures, the commit and the machine to this file")
     args = ap.parse_args()
     logging.basicConfig(level=logging.ERROR)
     tmp = Path(tempfile.mkdtemp(prefix="bench_batch_"))
@@ -110,6 +115,15 @@ def main() -> None:
               + (f" (differ: {', '.join(differ)}; was the source edited during the run?)" if differ else ""))
         print(f"# target: speed-up >= 1.70 with 2 workers: {'met' if speedup >= 1.7 else 'NOT met'} "
               f"({speedup:.2f}); over one process with decode-ahead: {seq[0] / times[2]:.2f}")
+        if args.json:
+            fig = Figures()
+            fig.add(f"{args.films} films x {args.frames} frames 1600 x 1200, 1 worker", round(times[1], 2), "s")
+            fig.add("the same, 2 workers", round(times[2], 2), "s")
+            fig.add("the same, one process with decode-ahead", round(seq[0], 2), "s")
+            fig.add("speed-up with 2 workers (target >= 1.70)", round(speedup, 2))
+            fig.add("outputs identical with 1 worker, 2 workers and one process", "no" if differ else "yes")
+            fig.add("1-min load average before", round(load0[0], 2))
+            write_record(args.json, "bench_batch", fig)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 

@@ -1,6 +1,6 @@
 """The diagnosis study: concealed effects over seeds, and the speed of one diagnosis.
 
-    .venv/bin/python benchmarks/bench_diagnose.py [--seeds 5] [--scenarios drag,ejection,...]
+    .venv/bin/python benchmarks/bench_diagnose.py [--seeds 5] [--scenarios drag,ejection,...] [--speed-only] [--json PATH]
 
 Data: tests/helpers/diagnose_scenarios.py (three drops pooled, 40 frames at 64 frames/s,
 1 mm / 0.05 deg Gaussian noise; each effect implemented there independently of
@@ -25,9 +25,11 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from tests.helpers.diagnose_scenarios import KEY, SCENARIOS, coefficient_errors, key_estimate, make_scenario, quick_fit  # noqa: E402
-
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _record import Figures, write as write_record  # noqa: E402
 from dropfilm.diagnose import CHANNELS, diagnose  # noqa: E402
+from tests.helpers.diagnose_scenarios import (KEY, SCENARIOS, coefficient_errors, key_estimate,  # noqa: E402
+                                              make_scenario, quick_fit)
 
 
 FIT = {"product": None, "quick": quick_fit}
@@ -67,10 +69,12 @@ def main(argv=None) -> int:
     ap.add_argument("--fitter", choices=tuple(FIT), default="product",
                     help="product: dropfilm.identify.output_error (default); quick: the tests' reference fitter")
     ap.add_argument("--speed-only", action="store_true")
+    ap.add_argument("--json", help="write the figures, the commit and the machine to this file")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
     warnings.simplefilter("ignore")
     rows = []
+    fig = Figures()
     if not args.speed_only:
         print("| scenario | seed | selected | confounded | key est / true | RMS/noise after | "
               "C_L err before -> after | C_M err before -> after | time s | pass |")
@@ -88,6 +92,8 @@ def main(argv=None) -> int:
             rs = [r for r in rows if r["name"] == name]
             print(f"{name}: {sum(r['ok'] for r in rs)}/{len(rs)} pass; wrong effects claimed: "
                   f"{sum(bool(r['wrong']) for r in rs)}")
+            fig.add(f"{name}: diagnoses that pass", f"{sum(r['ok'] for r in rs)} of {len(rs)}")
+            fig.add(f"{name}: wrong effects claimed", sum(bool(r["wrong"]) for r in rs))
     # speed: one 40-frame film, all candidates
     # (each round's candidates in worker processes, the default, against all in this process)
     sc = make_scenario("drag", 0, thetas_deg=(2.25,))
@@ -100,6 +106,14 @@ def main(argv=None) -> int:
           f"40-frame film (drag concealed), all {len(dg.candidates)} candidates, {sum(len(r) for r in dg.rounds) + 1} "
           f"fits: {times[None]:.1f} s with the default workers (target < 30 s), {times[1]:.1f} s in one process "
           f"({times[1] / times[None]:.2f}x); the same diagnosis: {out[None] == out[1]}; selected {list(dg.selected)}")
+    fig.add(f"one 40-frame drop (drag concealed), {args.fitter} fitter, default workers (target < 30 s)",
+            round(times[None], 1), "s")
+    fig.add("the same, in one process", round(times[1], 1), "s")
+    fig.add("the same diagnosis either way", "yes" if out[None] == out[1] else "no")
+    fig.add("1-min load average after timing", round(os.getloadavg()[0], 2))
+    fig.add("selected", ", ".join(dg.selected) or "-")
+    if args.json:
+        write_record(args.json, "bench_diagnose", fig, {"rows": rows}, argv=argv)
     return 0
 
 

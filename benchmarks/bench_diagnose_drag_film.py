@@ -1,6 +1,6 @@
 """The issue's single drag film end to end, over seeds: synth -> run (extract, identify, diagnose).
 
-    .venv/bin/python benchmarks/bench_diagnose_drag_film.py [--seeds 0,1,2,3,4] [--workers N] [--keep DIR]
+    .venv/bin/python benchmarks/bench_diagnose_drag_film.py [--seeds 0,1,2,3,4] [--workers N] [--keep DIR] [--json PATH]
 
 For each seed: `dropfilm synth D --scenario drag --seed S --size 800x600 --frames 36`, then
 `dropfilm run D -o OUT` (the command line, as a user runs it), and from OUT/diagnosis.json:
@@ -26,6 +26,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+from _record import Figures, write as write_record  # noqa: E402
 DROPFILM = [sys.executable, "-m", "dropfilm"]
 
 
@@ -57,6 +59,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", default="0,1,2,3,4")
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--keep", type=Path, default=None, help="keep the films and outputs in this folder")
+    ap.add_argument("--json", help="write the figures, the commit and the machine to this file")
     a = ap.parse_args(argv)
     seeds = [int(s) for s in a.seeds.split(",")]
     with tempfile.TemporaryDirectory() as tmp:
@@ -73,6 +76,13 @@ def main(argv=None) -> int:
               f"{','.join(r['worse']) or 'none'} | {r['headline']} | {r['time']:.0f} | {'yes' if r['ok'] else 'NO'} |")
     n = sum(r["ok"] for r in rows)
     print(f"\n{n}/{len(rows)} seeds pass")
+    if a.json:
+        fig = Figures()
+        fig.add("seeds that pass (drag selected, C_D0 within 20 %, no refit worse than nested)", f"{n} of {len(rows)}")
+        for r in rows:
+            fig.add(f"seed {r['seed']}: C_D0 (truth {r.get('truth', 0.3)})", round(r.get("est", float("nan")), 4))
+        fig.add("run time, median", round(sorted(r["time"] for r in rows)[len(rows) // 2], 0), "s")
+        write_record(a.json, "bench_diagnose_drag_film", fig, {"rows": rows}, argv=argv)
     return 0 if n == len(rows) else 1
 
 

@@ -154,6 +154,7 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=1, help="processes rendering and extracting")
     ap.add_argument("--drops", type=int, default=3, choices=(1, 3), help="films per campaign (pooled)")
     ap.add_argument("--reextract", action="store_true", help="extract the cached frames again")
+    ap.add_argument("--json", help="write the figures, the commit and the machine to this file")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.ERROR)
     warnings.simplefilter("ignore")
@@ -185,9 +186,20 @@ def main(argv=None) -> int:
         rs = [r for r in rows if r["name"] == name]
         print(f"{name}: {sum(r['ok'] for r in rs)}/{len(rs)} pass; wrong effects claimed: "
               f"{sum(bool(r['wrong']) for r in rs)}; diagnosis time median {np.median([r['time'] for r in rs]):.1f} s")
+    if args.json:
+        from _record import Figures, write as write_record
+        fig = Figures()
+        fig.add("films", f"{len(films)} ({args.drops} per campaign), {args.width} x {args.width * 3 // 4}")
+        for name in names:
+            rs = [r for r in rows if r["name"] == name]
+            fig.add(f"{name}: campaigns that pass", f"{sum(r['ok'] for r in rs)} of {len(rs)}")
+            fig.add(f"{name}: wrong effects claimed", sum(bool(r["wrong"]) for r in rs))
+            fig.add(f"{name}: diagnosis time, median", round(float(np.median([r["time"] for r in rs])), 1), "s")
+        write_record(args.json, "bench_diagnose_film", fig, {"rows": rows}, argv=argv)
     return 0 if all(r["ok"] for r in rows) else 1
 
 
 if __name__ == "__main__":
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
     raise SystemExit(main())

@@ -1,7 +1,7 @@
 """The diagnosis on single drops and small campaigns of simulated trajectories (no film).
 
     .venv/bin/python benchmarks/bench_diagnose_single.py [--seeds 0,1,2,3,4] [--drops 1,3]
-        [--scenarios pull-up,push-over,camera-rising,camera-falling,clean] [--workers N] [--manoeuvre]
+        [--scenarios pull-up,push-over,camera-rising,camera-falling,clean] [--workers N] [--manoeuvre] [--json PATH]
 
 Data: tests/helpers/diagnose_scenarios.py (each effect implemented there independently of
 dropfilm.effects), 40 frames at a nominal 64 frames/s, white noise of 0.3 mm and 0.01 deg
@@ -32,10 +32,11 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from tests.helpers.diagnose_scenarios import make_scenario  # noqa: E402
-
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _record import Figures, write as write_record  # noqa: E402
 from dropfilm.aero import COEFF_NAMES  # noqa: E402
 from dropfilm.diagnose import NESTED_TOLERANCE, diagnose  # noqa: E402
+from tests.helpers.diagnose_scenarios import make_scenario  # noqa: E402
 
 DRIFT = 6.0 / (39.0 / 60.0)          # 6 Hz over the 39 frame intervals at a mean of 60 frames/s
 SCENARIOS = {
@@ -91,6 +92,7 @@ def main(argv=None) -> int:
     ap.add_argument("--workers", type=int, default=None)
     ap.add_argument("--manoeuvre", action="store_true",
                     help="aircraft-motion with the steady manoeuvre (catalog(manoeuvre=True))")
+    ap.add_argument("--json", help="write the figures, the commit and the machine to this file")
     a = ap.parse_args(argv)
     logging_quiet()
     rows = []
@@ -107,6 +109,14 @@ def main(argv=None) -> int:
                       flush=True)
     n = sum(r["ok"] for r in rows)
     print(f"\n{n}/{len(rows)} pass; refits left worse than nested: {sum(bool(r['worse']) for r in rows)} rows")
+    if a.json:
+        fig = Figures()
+        for label in a.scenarios.split(","):
+            for nd in (int(k) for k in a.drops.split(",")):
+                rs = [r for r in rows if r["label"] == label and r["drops"] == nd]
+                fig.add(f"{label}, {nd} drop{'s' if nd > 1 else ''}: diagnoses that pass", f"{sum(r['ok'] for r in rs)} of {len(rs)}")
+        fig.add("rows with a refit left worse than nested", sum(bool(r["worse"]) for r in rows))
+        write_record(a.json, "bench_diagnose_single", fig, {"rows": rows}, argv=argv)
     return 0 if n == len(rows) else 1
 
 

@@ -1,6 +1,6 @@
 """Frame-reader benchmark: speed against a plain decode loop, peak memory, accuracy against truth.
 
-Run: .venv/bin/python benchmarks/bench_extract.py [--frames 40] [--quick] [--speed-only]
+Run: .venv/bin/python benchmarks/bench_extract.py [--frames 40] [--quick] [--speed-only] [--json PATH]
 
 Films (1600 x 1200 PNG) are rendered by ``synth.render_film`` when the renderer
 is installed, else drawn by the test scene of tests/helpers/scene.py (rings,
@@ -29,6 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from _record import Figures, write as write_record  # noqa: E402
 from dropfilm.extract import extract_film  # noqa: E402
 
 W, H = 1600, 1200
@@ -266,7 +267,15 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=40)
     ap.add_argument("--quick", action="store_true", help="fewer frames for the accuracy films")
     ap.add_argument("--speed-only", action="store_true", help="section 1 (speed) only")
+    ap.add_argument("--json", help="write the figures, the commit and the machine to this file")
     args = ap.parse_args()
+    fig = Figures()
+    _run(args, fig)
+    if args.json:
+        write_record(args.json, "bench_extract", fig)
+
+
+def _run(args, fig) -> None:
     load0 = os.getloadavg()[0]          # before the films are rendered (which loads both cores)
     use_synth = have_synth()
     print(f"films: {'synth.render_film' if use_synth else 'drawn test scene'}, {W}x{H} PNG")
@@ -285,6 +294,11 @@ def main() -> None:
         how = "edge fits compiled" if edges.USE_COMPILED else "edge fits in NumPy: dropfilm.locate._erfgn not built"
         print(f"   extract_film              {ext:7.2f} s  {1e3 * ext / n:6.1f} ms/frame  ({how})")
         print(f"   ratio extract / decode    {ext / dec:7.2f}   (target <= 1.25)")
+        fig.add(f"decode loop, {n} frames {W} x {H} (median of 3)", round(1e3 * dec / n, 1), "ms/frame")
+        fig.add(f"extract_film, same frames ({'compiled' if edges.USE_COMPILED else 'NumPy'} edge fits)",
+                round(1e3 * ext / n, 1), "ms/frame")
+        fig.add("ratio extract / decode (target <= 1.25)", round(ext / dec, 2))
+        fig.add("1-min load average before rendering", round(load0, 2))
         if ext_np is not None:
             print(f"   (edge fits in NumPy       {ext_np:7.2f} s  ratio {ext_np / dec:.2f}: as installed without a C compiler)")
         if args.speed_only:
@@ -292,6 +306,8 @@ def main() -> None:
         m1, m2 = peak_memory(film, max(n // 4, 2)), peak_memory(film, n)
         print("\n2. peak traced memory")
         print(f"   {max(n // 4, 2):3d} frames: {m1:7.1f} MB   {n:3d} frames: {m2:7.1f} MB   ratio {m2 / m1:.2f}")
+        fig.add(f"peak traced memory, {max(n // 4, 2)} frames", round(m1, 1), "MB")
+        fig.add(f"peak traced memory, {n} frames", round(m2, 1), "MB")
 
         nf = 8 if args.quick else 16
         print(f"\n3. accuracy, {nf} frames each (RMS vs truth; CR = Cramer-Rao reference; ratio = RMS/CR)")
@@ -317,6 +333,7 @@ def main() -> None:
                     rows.append((name + " [luma]", synth_accuracy(f, use_colour=False)))
                 for label, a in rows:
                     cr = a["cr"]
+                    _accuracy_figures(fig, label, a)
                     print(f"   {label:24s} {a['usable']:3d}/{a['n']:<3d} {a['lost']:3d}  "
                           f"{a['rc']:.4f} ({cr[0]:.4f},{a['rc'] / cr[0]:4.1f})  "
                           f"{a['tl']:.4f} ({cr[1]:.4f},{a['tl'] / cr[1]:4.1f})  "
@@ -330,6 +347,7 @@ def main() -> None:
                 truth = draw_film(f, nf, left=left, blur=blur, grain=grain, seed=7)
                 a = accuracy(f, truth, blur, grain, contrast=0.40)
                 cr = a["cr"]
+                _accuracy_figures(fig, name, a)
                 print(f"   {name:16s} {a['usable']:3d}/{a['n']:<3d}  -   "
                       f"{a['rc']:.4f} ({cr[0]:.4f},{a['rc'] / cr[0]:4.1f})  "
                       f"{a['tl']:.4f} ({cr[1]:.4f},{a['tl'] / cr[1]:4.1f})  "
@@ -342,8 +360,17 @@ def main() -> None:
             print("   (the CR columns above are white-noise formulas; grain is ~2 px correlated)")
             for name, bl, gr, no in (("mild", 1.0, 3.0, 0.3), ("heavy", 1.6, 6.0, 2.0)):
                 known, free = tail_vertex_cr(bl, gr, no)
+                fig.add(f"tail vertex Cramer-Rao bound, {name} grain, cap shape known", round(known, 3), "px")
+                fig.add(f"tail vertex Cramer-Rao bound, {name} grain, cap shape free", round(free, 3), "px")
                 print(f"   {name:6s} blur {bl} grain {gr} % noise {no} %: {known:.3f} px (cap shape known), "
                       f"{free:.3f} px (free)")
+
+
+def _accuracy_figures(fig, label: str, a: dict) -> None:
+    fig.add(f"{label}: usable frames", f"{a['usable']} of {a['n']}")
+    for key, what, unit in (("rc", "roundel centre", "px"), ("tl", "tail", "px"), ("ax", "axis", "deg"),
+                            ("ln", "length", "px")):
+        fig.add(f"{label}: {what} RMS error", round(float(a[key]), 5), unit)
 
 
 if __name__ == "__main__":

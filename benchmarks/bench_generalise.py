@@ -33,7 +33,7 @@ settings, when neither ``--dev`` nor ``--seeds`` is given. Development runs:
 
     .venv/bin/python benchmarks/bench_generalise.py --dev [--campaigns] [--json out.json]
     .venv/bin/python benchmarks/bench_generalise.py --seeds 100 101 --size 800x600 --scenario harsh --class heavy
-    .venv/bin/python benchmarks/bench_generalise.py [--campaigns] --json acceptance.json   # the acceptance set
+    .venv/bin/python benchmarks/bench_generalise.py [--campaigns] --json benchmarks/results/bench_generalise.json   # the acceptance set
 
 Films run in parallel over ``--workers`` processes (default 2), each held to one thread
 (:func:`dropfilm.workers.init_film_worker`: BLAS and OpenCV on one thread, no decode-ahead
@@ -48,9 +48,7 @@ import json
 import math
 import multiprocessing
 import os
-import platform
 import statistics
-import subprocess
 import sys
 import tempfile
 import time
@@ -64,6 +62,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(Path(__file__).resolve().parent))   # bench_reader_identify, when imported from tests
 
 import synth  # noqa: E402
+from _record import Figures, write as write_record  # noqa: E402
 from bench_reader_identify import _score, _truth, pooled  # noqa: E402
 from dropfilm.aero import PolynomialAero  # noqa: E402
 from dropfilm.extract import extract_film  # noqa: E402
@@ -452,42 +451,11 @@ def print_campaigns(runs: list[dict], pool: dict) -> None:
     print(f"  campaigns: {'pass' if pool['passed'] else 'FAIL'}")
 
 
-def git_commit() -> dict:
-    """The checkout's commit, whether its tracked files differ from it, and where dropfilm and synth were
-    imported from (another tree than the checkout's when PYTHONPATH puts one first)."""
+def imported_from() -> dict:
+    """Where dropfilm and synth were imported from (another tree than the checkout's when PYTHONPATH
+    puts one first); the commit and the machine are the record's (benchmarks/_record.py)."""
     import dropfilm
-
-    def git(*a):
-        return subprocess.run(["git", *a], cwd=ROOT, capture_output=True, text=True, check=False).stdout.strip()
-    return {"commit": git("rev-parse", "HEAD") or None,
-            "dirty": bool(git("status", "--porcelain", "--untracked-files=no")),
-            "dropfilm": str(Path(dropfilm.__file__).parent), "synth": str(Path(synth.__file__).parent)}
-
-
-def machine() -> dict:
-    """What the figures were measured on (the speed ratio depends on it, and on the load)."""
-    return {"platform": platform.platform(), "machine": platform.machine(), "processor": platform.processor(),
-            "cpu_count": os.cpu_count(), "python": platform.python_version(), "numpy": np.__version__,
-            "cv2": cv2.__version__, "load_average": list(os.getloadavg())}
-
-
-def _jsonable(x):
-    """NaN and infinities as null (JSON has neither); numpy scalars as Python numbers."""
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (np.floating, float)):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    if isinstance(x, np.bool_):
-        return bool(x)
-    return x
-
-
-def write_json(path: str | Path, doc: dict) -> None:
-    Path(path).write_text(json.dumps(_jsonable(doc), indent=1, allow_nan=False) + "\n")
+    return {"dropfilm": str(Path(dropfilm.__file__).parent), "synth": str(Path(synth.__file__).parent)}
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -562,7 +530,8 @@ def main(argv=None) -> int:
     doc = {"acceptance": acceptance,
            "settings": {"seeds": list(seeds), **kw, "workers": args.workers, "repeats": args.repeats,
                         "campaign_seeds": [list(c) for c in camps] if (args.campaigns or args.campaigns_only) else []},
-           "targets": TARGETS, "false_tail_px": FALSE_TAIL_PX, "git": git_commit(), "machine": machine()}
+           "targets": TARGETS, "false_tail_px": FALSE_TAIL_PX, "imported_from": imported_from(),
+           "load_average": list(os.getloadavg())}
     t0 = time.perf_counter()
     passed = True
     if not args.campaigns_only:
@@ -583,9 +552,39 @@ def main(argv=None) -> int:
     doc["wall_s"] = time.perf_counter() - t0
     print(f"\noverall: {'PASS' if passed else 'FAIL'} ({doc['wall_s']:.0f} s)")
     if args.json:
-        write_json(args.json, doc)
-        print(f"figures written to {args.json}")
+        write_record(args.json, "bench_generalise", figures(doc), doc, argv=argv)
     return 0
+
+
+def figures(doc: dict) -> Figures:
+    """The pooled figures of a run, for the record (every per-film figure is in its details)."""
+    fig = Figures()
+    fig.add("set", "acceptance" if doc["acceptance"] else "development")
+    s = doc["settings"]
+    fig.add("films", f"{len(s['seeds'])} of {s['scenario']}, {s['width']} x {s['height']}, {s['frames']} frames")
+    pool = doc.get("pooled")
+    if pool:
+        fig.add(f"usable fraction, pooled (target {TARGETS['usable_fraction']} on every film)",
+                round(pool["usable_fraction"], 4))
+        fig.add("usable fraction, lowest film", round(pool["min_usable_fraction"], 4))
+        fig.add("false detections, all films", pool["false_detections"])
+        for k in RMS_KEYS:
+            name, unit = k.rsplit("_", 1)
+            fig.add(f"{name} RMS error, pooled (target {TARGETS['rms'][k]} on a mild film)", round(pool["rms"][k], 4),
+                    unit)
+        fig.add(f"extraction / decode loop, pooled (target <= {TARGETS['speed_ratio']})", round(pool["speed_ratio"], 3))
+        fig.add("films passing every target", f"{pool['passed_films']} of {pool['films']}")
+    cpool = doc.get("campaigns_pooled")
+    if cpool:
+        fig.add("campaigns identified", f"{cpool['identified']} of {cpool['campaigns']}")
+        oe = cpool.get("output_error") or {}
+        for f in ("cl", "cm"):
+            if f + "_err" in oe:
+                fig.add(f"{f.upper()} error / white bound, pooled (target <= {TARGETS['bound_ratio']})",
+                        round(oe[f + "_white"], 3))
+                fig.add(f"{f.upper()} error / coloured bound, pooled", round(oe[f + "_coloured"], 3))
+    fig.add("passed", "yes" if doc["passed"] else "no")
+    return fig
 
 
 if __name__ == "__main__":

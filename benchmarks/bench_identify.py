@@ -1,6 +1,6 @@
 """Output-error against equation-error against the Cramer-Rao bound, and the speed of `dropfilm identify`.
 
-    .venv/bin/python benchmarks/bench_identify.py [--seeds 20] [--levels good,seed] [--speed-runs 5]
+    .venv/bin/python benchmarks/bench_identify.py [--seeds 20] [--levels good,seed] [--speed-runs 5] [--json PATH]
 
 Accuracy: three drops simulated with SEED_TRUTH (C_L Eq. 13, C_M Eq. 12b), full tank,
 theta0 = 1.8, 2.25, 2.75 deg, 40/38/36 frames at 64 fps, for each noise seed:
@@ -31,8 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
-from dropfilm.aero import cl_regressors, cm_regressors
-from dropfilm.identify import equation_error, load_drops, output_error
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _record import Figures, write as write_record  # noqa: E402
+from dropfilm.aero import cl_regressors, cm_regressors  # noqa: E402
+from dropfilm.identify import equation_error, load_drops, output_error  # noqa: E402
 from dropfilm.identify.known_truth import (SEED_ANGLE_HALF_WIDTH_DEG, SEED_POSITION_HALF_WIDTH_M,
                                            coefficient_function_errors, make_drops)
 
@@ -111,7 +113,10 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--levels", default="good,seed")
     ap.add_argument("--speed-runs", type=int, default=5)
+    ap.add_argument("--json", help="write the figures, the commit and the machine to this file")
     args = ap.parse_args(argv)
+    fig = Figures()
+    details = {}
     logging.disable(logging.WARNING)       # the collinearity warnings are expected here
     print(f"# bench_identify on {os.uname().nodename}, {os.cpu_count()} CPUs, load {os.getloadavg()[0]:.1f}")
     if args.speed_runs:
@@ -122,6 +127,12 @@ def main(argv=None) -> int:
         print(f"  CLI CPU time (user + sys) median: {s['cli_cpu_median_s']:.2f} s  (what the wall time is on an idle "
               f"machine; wall exceeds it when other processes share the 2 cores)")
         print(f"  in-process fit median: {s['fit_median_s']:.2f} s; python + imports: {s['import_s']:.2f} s")
+        fig.add(f"dropfilm identify, 3 drops of {s['frames']} frames: wall time, median of {args.speed_runs} "
+                "(target < 2 s)", round(s["cli_median_s"], 2), "s")
+        fig.add("the same: CPU time (user + sys), median", round(s["cli_cpu_median_s"], 2), "s")
+        fig.add("the fit alone, in process, median", round(s["fit_median_s"], 2), "s")
+        fig.add("1-min load average after timing", round(os.getloadavg()[0], 2))
+        details["speed"] = s
     for level in [l for l in args.levels.split(",") if l]:
         a = accuracy(level, range(args.seeds))
         print(f"\naccuracy at '{level}' noise ({LEVELS[level]}), {a['n']} seeds, "
@@ -134,6 +145,15 @@ def main(argv=None) -> int:
                   f" {cc:9.4f} {oe / cc:7.2f}")
         print("  goal: OE/CR <= 1.2 and OE/EE < 1 on both; 'coloured': the bound corrected for coloured residuals "
               "(std_errors_coloured), which on these white-noise drops should equal the CR bound")
+        fig.add(f"'{level}' noise: output-error fits converged", f"{a['converged']} of {a['n']}")
+        for j, f in enumerate(("C_L", "C_M")):
+            oe, ee, cr = a["oe"][j], a["ee"][j], a["bound"][j]
+            fig.add(f"'{level}' noise: {f} output-error RMS error", round(oe, 5))
+            fig.add(f"'{level}' noise: {f} output-error / Cramer-Rao bound (goal <= 1.2)", round(oe / cr, 2))
+            fig.add(f"'{level}' noise: {f} output-error / equation-error (goal < 1)", round(oe / ee, 2))
+        details[level] = a
+    if args.json:
+        write_record(args.json, "bench_identify", fig, details, argv=argv)
     return 0
 
 

@@ -1,6 +1,6 @@
 """The identification's own floor in the rendered-campaign regime: the reader's errors replaced by white noise.
 
-    .venv/bin/python benchmarks/bench_identify_floor.py [--seeds 12] [--draws 8] [--workdir DIR]
+    .venv/bin/python benchmarks/bench_identify_floor.py [--seeds 12] [--draws 8] [--workdir DIR] [--json PATH]
 
 For each seed the cloudy clean-a/b/c campaign of ``bench_reader_identify.py`` is rendered and read (or
 taken from ``--workdir``, where an earlier run left it); then, ``--draws`` times, each drop's x, z and
@@ -65,6 +65,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, default=12)
     ap.add_argument("--draws", type=int, default=8)
     ap.add_argument("--workdir", type=Path, default=None, help="keep (and reuse) the rendered campaigns here")
+    ap.add_argument("--json", help="write the figures, the commit and the machine to this file")
     args = ap.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         root = args.workdir or Path(tmp)
@@ -79,6 +80,17 @@ def main(argv=None) -> int:
     print(f"white noise of the reader's sigmas ({len(white)}): {fmt(pooled(white))}")
     ratio = np.sqrt(np.mean([r["cl_coloured"] ** 2 for r in white]) / np.mean([r["cl_white"] ** 2 for r in white]))
     print(f"coloured / white bound on the white residuals: C_L {ratio:.2f}")
+    if args.json:
+        from _record import Figures, write as write_record
+        fig = Figures()
+        for label, runs in (("film", films), ("white noise of the reader's sigmas", white)):
+            p = pooled(runs)
+            fig.add(f"{label} ({len(runs)}): C_L error", round(p["cl_err"], 4))
+            fig.add(f"{label}: C_L error / white bound", round(p["cl_white"], 2))
+            fig.add(f"{label}: C_M error", round(p["cm_err"], 5))
+            fig.add(f"{label}: C_M error / white bound", round(p["cm_white"], 2))
+        fig.add("coloured / white bound on the white residuals, C_L", round(float(ratio), 2))
+        write_record(args.json, "bench_identify_floor", fig, {"films": films, "white": white}, argv=argv)
     return 0
 
 

@@ -12,7 +12,7 @@ reader's per-frame sigmas as relative weights, scaled by the residual noise) and
 ``covariance_alt`` (corrected for coloured residuals). The ratio is pooled over seeds
 as sqrt(mean err^2) / sqrt(mean bound^2), as tests/identify/test_identify.py does.
 
-    .venv/bin/python benchmarks/bench_reader_identify.py --seeds 4 --size 1600x1200 [--store-colour both]
+    .venv/bin/python benchmarks/bench_reader_identify.py --seeds 4 --size 1600x1200 [--store-colour both] [--json PATH]
 
 Each campaign is read twice by default: as extract_film does (``auto``: colour films'
 stores in their colour projection where it helps) and in luma (the baseline), from the
@@ -148,6 +148,7 @@ def main(argv=None) -> int:
     ap.add_argument("--correlated", action="store_true",
                     help="also identify with the reader's per-frame channel correlations (identify "
                          "--correlated-errors) and report it beside the default fit")
+    ap.add_argument("--json", help="write the figures, the commit and the machine to this file")
     args = ap.parse_args(argv)
     w, h = (int(x) for x in args.size.lower().split("x"))
     modes = ("auto", "luma") if args.store_colour == "both" else (args.store_colour,)
@@ -186,6 +187,18 @@ def main(argv=None) -> int:
         a, b = pooled(runs["auto"]), pooled(runs["luma"])
         print(f"auto / luma pooled coefficient error: C_L {a['cl_err'] / b['cl_err']:.2f}, "
               f"C_M {a['cm_err'] / b['cm_err']:.2f}")
+    if args.json:
+        sys.path.insert(0, str(Path(__file__).resolve().parent))
+        from _record import Figures, write as write_record
+        fig = Figures()
+        fig.add("campaigns", f"{args.seeds} of 3 drops, {w} x {h}, {args.frames} frames")
+        for mode in modes:
+            p = pooled(runs[mode])
+            fig.add(f"[{mode}] C_L error, pooled", round(p["cl_err"], 4))
+            fig.add(f"[{mode}] C_L error / white bound (target <= 1.5)", round(p["cl_white"], 2))
+            fig.add(f"[{mode}] C_M error, pooled", round(p["cm_err"], 5))
+            fig.add(f"[{mode}] C_M error / white bound (target <= 1.5)", round(p["cm_white"], 2))
+        write_record(args.json, "bench_reader_identify", fig, {"runs": runs}, argv=argv)
     return 0
 
 

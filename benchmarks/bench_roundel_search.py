@@ -27,6 +27,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import bench_generalise as bg  # noqa: E402
+from _record import Figures, write as write_record  # noqa: E402
 import synth  # noqa: E402
 from dropfilm.frames import to_gray  # noqa: E402
 from dropfilm.locate import roundel  # noqa: E402
@@ -59,7 +60,7 @@ def main(argv=None) -> int:
     ap.add_argument("--seeds", type=int, nargs=2, metavar=("FIRST", "LAST"), required=True,
                     help="an inclusive range of development seeds")
     ap.add_argument("--size", default="1600x1200", help="frame size WxH (default 1600x1200)")
-    ap.add_argument("--json", type=Path, help="write the figures here too")
+    ap.add_argument("--json", type=Path, help="write the figures, the commit and the machine to this file")
     args = ap.parse_args(argv)
     seeds = list(range(args.seeds[0], args.seeds[1] + 1))
     held = sorted(set(seeds) & set(bg.ACCEPTANCE_SEEDS))
@@ -83,7 +84,13 @@ def main(argv=None) -> int:
         print(f"{key:6s}: found within {FOUND_PX:g} px on {found.sum()}/{len(rows)} films, median error of the "
               f"found {summary[key]['median_err_px']:.3f} px, {summary[key]['mean_s']:.2f} s a frame")
     if args.json:
-        args.json.write_text(json.dumps({"films": rows, "summary": summary}, indent=1))
+        fig = Figures()
+        for key in ("colour", "luma"):
+            sm = summary[key]
+            fig.add(f"{key}: films whose roundel is found within {FOUND_PX:g} px", f"{sm['found']} of {sm['films']}")
+            fig.add(f"{key}: median error of the found", round(sm["median_err_px"], 3), "px")
+            fig.add(f"{key}: mean search time", round(sm["mean_s"], 2), "s/frame")
+        write_record(args.json, "bench_roundel_search", fig, {"films": rows, "summary": summary}, argv=argv)
     return 0
 
 

@@ -118,11 +118,14 @@ def test_json_written(tmp_path, capsys):
     out = tmp_path / "g.json"
     assert bg.main(["--seeds", str(SEED), "--scenario", FILM["scenario"], "--size", "640x480", "--frames", "12",
                     "--workers", "1", "--repeats", "1", "--json", str(out)]) == 0
-    doc = json.loads(out.read_text())
-    assert {"acceptance", "settings", "targets", "git", "machine", "films", "pooled", "passed", "wall_s"} <= set(doc)
+    record = json.loads(out.read_text())            # the benchmarks' record (benchmarks/_record.py)
+    assert record["benchmark"] == "bench_generalise" and "--json" in record["command"]
+    assert {"cpu", "cores", "python", "numpy", "opencv"} <= set(record["machine"])
+    assert record["commit"]["hash"] is None or len(record["commit"]["hash"]) == 40
+    assert any(f["name"].startswith("usable fraction, pooled") for f in record["figures"])
+    doc = record["details"]
+    assert {"acceptance", "settings", "targets", "imported_from", "films", "pooled", "passed", "wall_s"} <= set(doc)
     assert doc["acceptance"] is False and doc["settings"]["seeds"] == [SEED]
-    assert {"platform", "cpu_count", "python", "numpy", "cv2"} <= set(doc["machine"])
-    assert doc["git"]["commit"] is None or len(doc["git"]["commit"]) == 40
     (f,) = doc["films"]
     assert {"seed", "class", "usable_fraction", "false_detections", "rms", "speed_ratio", "decode_s",
             "extract_s", "passed"} <= set(f)

@@ -16,7 +16,7 @@ import bench_roundel_search as brs  # noqa: E402
 def test_one_film_is_searched_with_and_without_colour(tmp_path, capsys):
     out = tmp_path / "r.json"
     assert brs.main(["--seeds", "201", "201", "--size", "800x600", "--json", str(out)]) == 0
-    got = json.loads(out.read_text())
+    got = json.loads(out.read_text())["details"]
     (row,) = got["films"]
     assert row["seed"] == 201 and row["rings"] >= 2
     # seed 201: a three-ring marking in colours, its outer ring unlike the fuselage: found either way
