@@ -12,7 +12,7 @@ For each seed: `dropfilm synth D --scenario drag --seed S --size 800x600 --frame
 * the run's summary does not say "the seed model suffices" while anything is left unexplained.
 
 Prints a markdown table and the pass count; the test's fast version is
-tests/diagnose/test_diagnose_global.py (seed 4's trajectory, extracted once, in fixtures/diagnose-drag-s4).
+tests/validation/test_diagnose_global.py (seed 4's trajectory, extracted once, in fixtures/diagnose-drag-s4).
 """
 
 from __future__ import annotations

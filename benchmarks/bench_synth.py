@@ -26,7 +26,7 @@ import synth
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _record import Figures, write as write_record  # noqa: E402
-from tests.synth.test_synth_truth import QUIET, check_film  # noqa: E402
+from tests.validation.test_synth_truth import QUIET, check_film  # noqa: E402
 
 
 def timed(fn, repeats):

@@ -4,7 +4,7 @@ The store is rigid: where a frame's apparent length agrees with its neighbours',
 minus the film's length is a second measurement of the tail along the axis. Checked on
 synthetic fits with known errors (the combination's precision, yawing frames left alone)
 and on rendered film against the renderer's truth (the yaw film's gated frames keep their
-measured tail; the gate itself is tests/locate/test_extract_synth.py::test_yaw_film_gate_matches_truth).
+measured tail; the gate itself is tests/validation/test_extract_synth.py::test_yaw_film_gate_matches_truth).
 """
 
 from __future__ import annotations

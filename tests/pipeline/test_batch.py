@@ -2,7 +2,7 @@
 
 Most tests use the stand-in reader of tests/helpers/standin.py (deterministic, cheap)
 because they check the scheduling and bookkeeping, not the measurement; the real
-reader on rendered films is run by test_batch_real_films when it exists.
+reader on rendered films is run by tests/validation/test_batch_real.py.
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """synth: scenarios, the truth's physics and conventions, determinism, the damaged film.
 
 The truth-against-image checks (independent measurements of rendered frames) are in
-test_synth_truth.py.
+tests/validation/test_synth_truth.py.
 """
 
 from __future__ import annotations
