@@ -1,1 +1,2 @@
-"""The diagnosis (dropfilm.diagnose): noise floor, residual tests, candidate refits, workers."""
+"""The diagnosis's parts (dropfilm.diagnose): the noise floor, residual tests and shapes (the end-to-end
+diagnoses are in tests/validation/)."""

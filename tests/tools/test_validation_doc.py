@@ -69,12 +69,14 @@ def test_a_rerun_changes_only_the_figures(tmp_path):
     rerun = copy.deepcopy(RECORDS)
     rerun[0]["figures"][0]["value"] = 23.25
     rerun[1]["figures"][0]["value"] = 0.98
-    rerun[0]["machine"]["load_average_1min"] = 1.75          # the load is not part of the text
+    rerun[0]["machine"] = dict(MACHINE, load_average_1min=1.75)      # the load is a figure of the run
     second = validation.render(validation.load_records(_write(tmp_path / "b", rerun)))
     changed = [line for line in difflib.ndiff(first.splitlines(), second.splitlines()) if line[:2] in ("- ", "+ ")]
     assert changed == [
         "- | decode loop, 40 frames 1600 x 1200 (median of 3) | 21.5 ms/frame |",
         "+ | decode loop, 40 frames 1600 x 1200 (median of 3) | 23.25 ms/frame |",
+        "- | 1-min load average when the record was written | 0.5 |",
+        "+ | 1-min load average when the record was written | 1.75 |",
         "- | 'good' noise: C_L output-error / Cramer-Rao bound (goal <= 1.2) | 1.03 |",
         "+ | 'good' noise: C_L output-error / Cramer-Rao bound (goal <= 1.2) | 0.98 |",
     ]
