@@ -115,7 +115,7 @@ def inadequate_channels(fit, drops: Sequence, noise: dict) -> list[str]:
     carries fewer independent samples), p < P_STRUCTURE. A model that already fits
     every channel to within the noise has no mismatch for an effect to explain;
     whatever structure its residual has is at the level of the measurement's own
-    errors (tests/test_diagnose.py, the bundled 640 x 480 films).
+    errors (tests/validation/test_diagnose.py, the bundled 640 x 480 films).
     """
     w, n = _channel_ssr(fit, drops, noise)
     frac = effective_fraction(fit, drops, noise)

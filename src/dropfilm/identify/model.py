@@ -255,3 +255,7 @@ def _start_vector(model: _Model, drops, start, ee, smooths) -> np.ndarray:
             if n in values:
                 theta[i] = float(values[n])
     return theta
+
+
+# The model under its public name (dropfilm.identify.PooledModel): for a caller that minimises it its own way.
+PooledModel = _Model
