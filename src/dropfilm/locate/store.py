@@ -323,7 +323,7 @@ def _edges_of_store(gray, pose: StorePose, half: int, s_lo: float, s_hi: float, 
 
 
 LIMB_SEARCH_RANGE = (0.8, 1.25)   # a searched pose's radius (from the reference area) is the body's to about 25 %
-USE_LIMBS = True                  # measure_store retries a failed fit with the limbs found as lines (docs/decisions/limb-lines.md)
+USE_LIMBS = False                 # measure_store retries a failed fit with the limbs found as lines (off: docs/decisions/limb-lines.md)
 LIMB_SNAP_PX = 2.0                # a limb found this near where the pose puts it is looked for there
 LIMB_SIGN_AGREEMENT = 0.8         # a limb's sign overrides the profiles' own where fewer than this fraction agree
 LIMB_TRACK_TOLERANCE = 0.1        # a tracked pose's radius is the store's to a few per cent
