@@ -9,41 +9,31 @@ so the store's expected size (3.0 m, 0.30 m) is 240 x 24 px as drawn.
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
+from tests.helpers.full_tank import CONFIG
 from tests.helpers.scene import Scene, draw, to_uint
 from dropfilm.cli import main
+from dropfilm.config import config_to_toml
 from dropfilm.extract import extract_film
 from dropfilm.trajectory import read_trajectory_csv
 
-FILM_TOML = """[store]
-length_m = 3.0
-mass_kg = 199.5
-cg_from_tail_m = 1.815
-pitch_inertia_kg_m2 = 55.58
-reference_area_m2 = 0.0707
-
-[flight]
-airspeed_m_s = 110.0
-air_density_kg_m3 = 1.112
-
-[film]
-frame_rate_hz = 64.0
-release_frame = 1
-flight_direction = "{direction}"
-roundel_diameter_m = 0.75
-"""
+def _film_toml(left: bool) -> str:
+    """The shared full tank's film.toml, flying left or right, with the drawn roundel's 0.75 m."""
+    film = replace(CONFIG.film, flight_direction="left" if left else "right", roundel_diameter_m=0.75)
+    return config_to_toml(replace(CONFIG, film=film))
 
 
 def make_film(out: Path, n: int = 6, *, left=False, bits=8, colour=False, suffix=".png", yaw_deg=None,
               seed=0, blur=1.0, grain=0.02, skip=(), no_store=()):
     """Write a drawn film and return its truth (dict of per-frame arrays, frames on disk)."""
     out.mkdir(parents=True, exist_ok=True)
-    (out / "film.toml").write_text(FILM_TOML.format(direction="left" if left else "right"))
+    (out / "film.toml").write_text(_film_toml(left))
     rng = np.random.default_rng(seed)
     rows = []
     for i in range(n):

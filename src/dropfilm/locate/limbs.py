@@ -73,14 +73,13 @@ class Limbs:
 
 
 def _strip(gray: np.ndarray, pose, s0: float, s1: float, nmax: float) -> tuple[np.ndarray, np.ndarray]:
-    e = pose.e
-    nv = np.array([-e[1], e[0]])
+    """The frame sampled at s in [s0, s1) along the pose's axis (1 px apart) and n in [-nmax, nmax] across it
+    (STEP_N apart): (strip (n, s), n)."""
+    from dropfilm.locate.store import _axis_points      # (here: store imports this module)
     s = np.arange(s0, s1, 1.0)
     n = np.arange(-nmax, nmax + 0.5 * STEP_N, STEP_N)
-    t0 = np.array([pose.tail_u, pose.tail_v])
-    P = t0[None, None, :] + s[None, :, None] * e[None, None, :] + n[:, None, None] * nv[None, None, :]
-    strip = cv2.remap(np.asarray(gray, np.float32), P[..., 0].astype(np.float32), P[..., 1].astype(np.float32),
-                      cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    mu, mv = _axis_points(pose, s[None, :], n[:, None])
+    strip = cv2.remap(np.asarray(gray, np.float32), mu, mv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return strip, n
 
 
