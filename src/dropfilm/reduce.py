@@ -57,14 +57,23 @@ residuals could not show a frame it does not describe, and the first usable fram
 origin. The summary line of ``dropfilm extract`` says when the origin was not measured
 (:class:`~dropfilm.trajectory.ReleaseOrigin`, ``Trajectory.origin``). A film whose release
 frame (or one before it) is measured is reduced exactly as before, that frame the origin.
+
+A released store falls (:func:`falls_as_released`): relative to the aircraft it accelerates
+downward at g less its lift over its weight and less the aircraft's own normal acceleration, at
+least RELEASED_MIN_G of g in a clearance drop. Where the body measured falls by less than that
+over the measured frames, it is not the released store (one still carried on its pylon, or a
+part of the aircraft, taken for it) and no frame is usable (reason ``not-released``). A film too
+short to tell (that least fall under RELEASED_MIN_FALL_M) is not judged.
 """
 
 from __future__ import annotations
 
+import logging
 from typing import Sequence
 
 import numpy as np
 
+from dropfilm import G
 from dropfilm.config import FilmConfig
 from dropfilm.smooth import fit_polynomial, local_line
 from dropfilm.trajectory import FrameMeasurement, ReleaseOrigin, Trajectory
@@ -82,6 +91,10 @@ SLOW_FALLBACK = 2.0              # ... unless its residuals exceed this many tim
 ORIGIN_FRAMES = 8                # an unmeasured release frame's origin: extrapolated from the first this many usable frames
 ORIGIN_DEGREE = 2                # ... a polynomial in t of this degree (constant acceleration) per axis
 ORIGIN_MIN_FRAMES = 6            # ... with at least this many (twice the quadratic's terms: 3 degrees of freedom to judge it)
+RELEASED_MIN_G = 0.25            # a released store falls away from the aircraft at no less than this fraction of g
+RELEASED_MIN_FALL_M = 0.1        # ... judged where that least fall over the measured frames is at least this (m)
+
+log = logging.getLogger(__name__)
 
 
 def frame_times(frames, cfg: FilmConfig) -> np.ndarray:
@@ -272,6 +285,8 @@ def reduce(measurements: Sequence[FrameMeasurement], cfg: FilmConfig, name: str 
         if origin.method == "extrapolated":
             x = cfg.flight.airspeed_m_s * t + scale * xh - origin.x0_m          # Eq. 2a
             z = scale * zh - origin.z0_m                                       # Eq. 2b
+    if measured.any():
+        usable, reason = _released(t, np.where(measured, z, np.nan), measured, usable, reason, frame, name)
     return Trajectory(
         frame=frame, t_s=t, usable=usable, reason=reason,
         roundel_u_px=c["roundel_u_px"], roundel_v_px=c["roundel_v_px"],
@@ -286,6 +301,48 @@ def reduce(measurements: Sequence[FrameMeasurement], cfg: FilmConfig, name: str 
         sigma_tail_along_px=c["sigma_tail_along_px"], sigma_tail_across_px=c["sigma_tail_across_px"],
         corr_tail_axis=c["corr_tail_axis"], sigma_aircraft_axis_deg=c["sigma_aircraft_axis_deg"],
         name=name, origin=origin, **corr)
+
+
+def falls_as_released(t, z, measured) -> tuple[bool | None, float, float]:
+    """Whether the body measured falls away from the aircraft as a released store must: (verdict, its fall
+    and the least fall of a released store, m). None where the film is too short to tell.
+
+    Released, a store accelerates away from the aircraft at g less its lift over its weight (a few
+    per cent of g for a drop tank at the seed's C_L) and less the aircraft's own normal acceleration
+    in a push-over (a few tenths of g at most in a clearance drop): at least RELEASED_MIN_G of g. Over
+    the measured frames (t from release) its c.g. then falls by at least 0.5 g_min (t_late^2 -
+    t_early^2), the early and late times the means of the first and last quarter of the measured
+    frames, and the fall measured is the difference of those quarters' median z. A body that falls
+    by less is not the released store: a store still carried on another pylon, or a part of the
+    aircraft, which the reader took for it. The test applies where that least fall is at least
+    RELEASED_MIN_FALL_M, some hundred times the reader's noise, so that a short film is not judged."""
+    idx = np.flatnonzero(measured & np.isfinite(z) & np.isfinite(t))
+    if len(idx) < 4:
+        return None, float("nan"), float("nan")
+    k = max(1, len(idx) // 4)
+    early, late = idx[:k], idx[-k:]
+    te, tl = float(np.mean(np.maximum(t[early], 0.0))), float(np.mean(t[late]))
+    least = 0.5 * RELEASED_MIN_G * G * (tl * tl - te * te)
+    fall = float(np.median(z[late]) - np.median(z[early]))
+    if not least >= RELEASED_MIN_FALL_M:
+        return None, fall, least
+    return bool(fall >= least), fall, least
+
+
+def _released(t, z, measured, usable, reason, frame, name: str):
+    """The usable flags and reasons once the film's body is judged (:func:`falls_as_released`): a body
+    that does not fall leaves no frame usable (reason ``not-released``), with a warning."""
+    ok, fall, least = falls_as_released(t, z, measured)
+    if ok is not False:
+        return usable, reason
+    idx = np.flatnonzero(measured)
+    log.warning("%sthe body measured does not fall away from the aircraft as a released store does: its c.g. "
+                "falls %.3g m from frame %d to frame %d, where a released store falls at least %.3g m; it is "
+                "not the released store (one still carried on its pylon, or a part of the aircraft?): no frame "
+                "is usable; point the reader at the store with a hint (extract --hint)",
+                f"{name}: " if name else "", fall, int(frame[idx[0]]), int(frame[idx[-1]]), least)
+    reason = np.where(usable, "not-released", reason)
+    return np.zeros_like(usable), reason
 
 
 def _zoom(frame, c: dict, measured, usable, reason, i0: int):

@@ -203,3 +203,43 @@ def test_zoom_step_keeps_the_frames_own_diameter():
     assert float(err.max()) < bound, (float(err.max()), bound)
     # the frames away from the step (their +-12 frames all on one side) within 5e-5 (the reference length)
     assert float(err[:3].max()) < 5e-5 and float(err[-2:].max()) < 5e-5, err
+
+
+def _drop(frames, cfg, hold_at_release=False):
+    """A simulated drop projected to pixels; ``hold_at_release``: the body stays where the store was at
+    release (a store still carried, or a part of the aircraft, taken for the released one)."""
+    t = frame_times(frames, cfg)
+    sim = simulate(STORE, FLIGHT, [SEED_TRUTH], InitialState(x_m=0.0, z_m=0.0, theta_deg=1.8), t)
+    n = len(frames)
+    psi = np.zeros(n)
+    roundel = np.tile([800.0, 300.0], (n, 1))
+    px = project(t, sim.x_m, sim.z_m, sim.theta_deg, cfg, px_per_m=60.0, roundel_uv=roundel,
+                 aircraft_axis_deg=psi)
+    if hold_at_release:
+        # the same body at the release frame's pixels in every frame (its x relative to the aircraft too)
+        px = {k: np.full(n, v[0]) if k in ("tail_u_px", "tail_v_px", "axis_deg", "length_px") else v
+              for k, v in px.items()}
+    return _measurements(frames, px, psi)
+
+
+def test_a_body_that_does_not_fall_is_not_the_released_store(caplog):
+    """A body that stays at the pylon (a carried store or a part of the aircraft taken for the store) is
+    not the released store: over 0.6 s a released store falls more than a metre, so no frame is usable."""
+    cfg = _cfg(release=1)
+    frames = np.arange(1, 41)
+    traj = reduce(_drop(frames, cfg), cfg)
+    assert traj.usable.all()                                   # the released store falls: kept
+    with caplog.at_level("WARNING", logger="dropfilm.reduce"):
+        held = reduce(_drop(frames, cfg, hold_at_release=True), cfg)
+    assert not held.usable.any()
+    assert set(held.reason) == {"not-released"}
+    assert "does not fall away from the aircraft" in caplog.text
+
+
+def test_a_short_film_is_not_judged_by_its_fall():
+    """Over the first 5 frames (0.06 s) a released store falls about 2 cm: too little to tell a held
+    body from a released one above the least fall judged, so the frames stay usable."""
+    cfg = _cfg(release=1)
+    frames = np.arange(1, 6)
+    held = reduce(_drop(frames, cfg, hold_at_release=True), cfg)
+    assert held.usable.all()

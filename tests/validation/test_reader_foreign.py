@@ -81,20 +81,24 @@ def test_outer_ring_of_the_fuselage_luma_is_read_in_colour():
     assert np.hypot(fit.u - truth["roundel_u_px"], fit.v - truth["roundel_v_px"]) < 0.1
 
 
-def test_wrong_size_prior_is_not_exclusive(tmp_path):
+@pytest.mark.parametrize("diameter_m, says", [(0.9, "is the roundel's outer ring read?"), (0.45, "")])
+def test_wrong_size_prior_is_not_exclusive(tmp_path, diameter_m, says):
     """roundel_diameter_m = 0.9 where the roundel is 0.6 m: the store expected two thirds of its size. The
-    narrow search finds nothing there, the whole frame is searched, and the disagreement is said."""
+    narrow search finds nothing there, the whole frame is searched, and the disagreement is said.
+    roundel_diameter_m = 0.45: the store expected 4/3 of its size, and so shorter than the roundel implies,
+    as a part of a store would be: a size prior that ranks such bodies low takes a longer false one (a
+    211 px fit, pylon and store, for the 168 px store). The store is kept and the disagreement said."""
     film = tmp_path / "film"
     shutil.copytree(FIX / "clean-a", film)
     cfg = load_config(film / "film.toml")
-    cfg = dataclasses.replace(cfg, film=dataclasses.replace(cfg.film, roundel_diameter_m=0.9))
+    cfg = dataclasses.replace(cfg, film=dataclasses.replace(cfg.film, roundel_diameter_m=diameter_m))
     reader, rows = _read(film, cfg)
     usable, tail, _ = _errors(film, rows)
     assert len(usable) == len(rows)
     assert np.sqrt(np.mean(tail ** 2)) < 0.1
     assert reader.prior_disagreement is not None
-    assert "roundel_diameter_m = 0.9" in reader.prior_disagreement
-    assert "is the roundel's outer ring read?" in reader.prior_disagreement
+    assert f"roundel_diameter_m = {diameter_m:g}" in reader.prior_disagreement
+    assert says in reader.prior_disagreement
 
 
 def test_hint_measures_the_store_it_points_at():
