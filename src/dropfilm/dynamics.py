@@ -200,7 +200,7 @@ class _Rhs:
         base = g u / V^2 - q and k = qbar S / (m V) (module doc); a = alpha (deg);
         st the other terms' input (None without other terms). C_L = P(ad) + O(ad):
         P the polynomial part, a cubic c + A1 ad + A3 ad^3 (A1 = a2 + a5 alpha^2,
-        A3 = a4) solved in closed form by Newton's method with its exact
+        A3 = a4) solved by Newton's method (up to 30 steps) with its exact
         derivative; O the other terms (black boxes), first held at their value at
         ad_0 = base. Then O is evaluated at that root: when its C_L has not changed
         (drag and the flow field do not depend on alpha-dot) the root is exact and

@@ -9,7 +9,7 @@ be decoded becomes a row with reason ``decode-error``; peak memory does not grow
 with the number of frames (a few decoded frames at a time). A colour film's frames
 are kept in colour beside their grey: the store is read in the colour projection
 that best separates it from the sky (:mod:`dropfilm.locate.colour`) when that
-beats luma, the roundel and the aircraft's axis in luma.
+beats luma, the roundel's rings in luma and colour together, the aircraft's axis in luma.
 """
 
 from __future__ import annotations

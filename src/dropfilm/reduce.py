@@ -81,7 +81,7 @@ from dropfilm.trajectory import FrameMeasurement, ReleaseOrigin, Trajectory
 ASSUMED_PRINT_STORE_LENGTH_MM = 100.0
 ZOOM_GATE = 4.0                  # a frame's roundel diameter within this many standard errors of the film's
 DIAMETER_PER_CENTRE_SIGMA = 3.0  # the diameter's error / the centre's sigma (measured 2.6-3.2 on rendered film)
-FILM_LENGTH_HALF_FRAMES = 12     # the film's length at a frame: a local line through the frames within +- this many
+FILM_LENGTH_HALF_FRAMES = 12     # the local line through the frames within +- this many: film_polynomial's fallback
 REFERENCE_FRAMES = 16            # the reference length: the mean length over the first this many usable frames
 REFERENCE_GATE = 2.5             # ... of those agreeing with the first frame's within this many standard errors
 REFERENCE_FLOOR = 5e-4           # ... or this fraction of the length (a 1.8 deg yaw; the cap errors' slow part)

@@ -4,8 +4,9 @@ Three steps, each on the output-error fit of :func:`dropfilm.identify.output_err
 
 1. **Locate** (:func:`analyse_residuals`). The residual (measured - re-simulated)
    of every channel (x_m, z_m, theta_deg) is compared with the measurement noise
-   estimated from the frames themselves (:func:`noise_floor`: third differences of
-   consecutive frames, which cancel any smooth trajectory), tested for structure
+   estimated from the frames themselves (:func:`noise_floor`: the larger of the third
+   differences of consecutive frames, which cancel any smooth trajectory, and the RMS of
+   the reader's per-frame standard errors), tested for structure
    (excess over the noise, Ljung-Box whiteness, Wald-Wolfowitz runs, linear
    trend) and described by projecting it on shape templates (t^2 growth, drift,
    offset, a step at release, decay with separation, oscillation). The frames

@@ -38,8 +38,9 @@ correlate by about +0.5 on rendered film, :func:`dropfilm.reduce.cg_covariance`)
 Off by default: on 65 rendered campaigns it lowered C_M's error by 8 % (95 %:
 1-14 %) and raised C_L's by 10 % (-3..+24 %, not significant): docs/decisions/measurement-log.md.
 
-Minimiser: :func:`scipy.optimize.least_squares` (trust-region reflective, so
-effect bounds are honoured) on scaled parameters. The Jacobian is by forward
+Minimiser: :func:`scipy.optimize.least_squares` on scaled parameters, trust-region
+reflective where an effect's parameter is bounded (so the bounds are honoured), else
+Levenberg-Marquardt. The Jacobian is by forward
 differences, all perturbed models of a drop (and all drops sharing a store and
 flight condition) integrated in one batched call of :func:`simulate`, so that the
 integrator takes the same steps for every member and its error cancels in the

@@ -36,8 +36,8 @@ frames' clouds still favour it (three such campaign films: 11-14 -> 9-10 mdeg).
 
 The projected region is scaled and offset so that its sky and body levels are
 luma's (contrast at least MIN_CONTRAST): every level-based rule of the store fit
-behaves as on a luma frame, with less noise. The roundel and the fuselage edge
-stay in luma (their colours are the aircraft's, not the sky's).
+behaves as on a luma frame, with less noise. The fuselage edge stays in luma; the roundel's
+rings are found and fitted in luma and colour together (:mod:`dropfilm.locate.roundel`).
 """
 
 from __future__ import annotations

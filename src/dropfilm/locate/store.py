@@ -1,6 +1,7 @@
 """The store: its silhouette's two straight edges give the axis, its end caps the tail and nose.
 
-The store is a body of revolution: an elliptic tail, a cylinder, an elliptic nose.
+The store is a body of revolution: a tail cap, a cylinder, a nose cap, each cap an ellipsoid or
+a tangent ogive (:func:`_cap_vertex`).
 In the image its silhouette is a capsule whose two long edges are parallel lines.
 
 1. Long edges: in every column over the cylinder, erf-step fits of the raw pixels
@@ -28,9 +29,10 @@ In the image its silhouette is a capsule whose two long edges are parallel lines
    Cramer-Rao bound of a known cap shape.
 3. Apparent length: nose vertex minus tail vertex along the axis.
 
-Search (first frame, recovery): an outline template of the capsule at the expected
-size is correlated with the gradient magnitude of the reduced frame over a fan of
-angles about the flight direction.
+Search: the reader searches the frame with :mod:`dropfilm.locate.search` and verifies its
+candidates with :func:`locate_store`; :func:`search_store` here (an outline template of the
+capsule at one size correlated with the reduced frame's gradient magnitude over a fan of
+angles) is the simple single-size search kept for tests and scripts.
 """
 
 from __future__ import annotations

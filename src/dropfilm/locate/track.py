@@ -2,8 +2,9 @@
 
 The roundel and the fuselage edge are fixed on the parent aircraft, so the
 roundel's shift between frames is the view's jitter; it is applied to the
-predictions of the fuselage edge and of the store (whose own motion is
-extrapolated at constant velocity from the last two measured frames). Only
+predictions of the fuselage edge and of the store (whose own motion relative to the
+roundel is extrapolated from the last measured frames: a quadratic through three, a line
+through two, the last position after a gap of more than four frames). Only
 regions of interest around the predictions are examined; the whole frame is
 searched at the first frame and whenever a prediction fails (recovery).
 """
@@ -55,7 +56,7 @@ CONFIDENT_VALUE = 0.3        # a search at the prior's size is trusted at this v
 PRIOR_LENGTH_TOLERANCE = 0.1  # ... with its fitted length within this fraction of the prior's
 PRIOR_PREFERENCE = 1.5       # a store of another size is taken over the prior's only if it holds this much better
 CAP_KINDS_AFTER = 5          # the film's cap shapes decided by its first this many measured frames (then fitted alone)
-FULL_SEARCHES, FULL_SEARCH_EVERY = 2, 10   # frames searched at every size: the first two, then every 10th
+FULL_SEARCHES, FULL_SEARCH_EVERY = 2, 10   # frames searched at every size: the first two, then frame numbers divisible by 10
 HINT_GATE_PX, HINT_GATE_LENGTHS = 10.0, 0.03   # a hinted store's fitted tail within this of the hint's
 HINT_RADII = (0.025, 0.035, 0.05, 0.07, 0.1, 0.14)   # a hinted store's radius tried at these fractions of its length
 RING_RATIO_TOLERANCE = 0.03  # a measured ring ratio agrees with film.toml's roundel_rings_m within this
