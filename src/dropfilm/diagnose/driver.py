@@ -150,7 +150,9 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
         referred to the baseline fit's C_M).
     fit : ``fit(drops, effects=..., start=...) -> Identification``; default
         :func:`dropfilm.identify.output_error`.
-    baseline : an already computed baseline fit (no effects), to save one fit.
+    baseline : an already computed baseline fit (no effects), to save one fit. An equation-error
+        fit is not one: the candidates are output-error refits, compared with the baseline's
+        re-simulation, so the diagnosis then fits its own output-error baseline.
     max_rounds : at most this many effects join the model.
     workers : processes for each round's candidate refits (default :data:`DIAGNOSE_WORKERS`,
         the CPU count; 1: all in this process). The result does not depend on it.
@@ -164,6 +166,12 @@ def diagnose(drops: Sequence, *, candidates: Sequence[Effect] | None = None, fit
         raise InputError("diagnose: no trajectories given")
     fit_fn = fit or _default_fit
     noise = _checked_noise_floor(drops)
+    if baseline is not None and getattr(baseline, "method", "output-error") != "output-error":
+        # (an equation-error fit re-simulated misses the film by more than the output-error minimum:
+        # every candidate refitted by output-error would seem to explain the difference)
+        log.info("diagnose: the baseline given is an %s fit; the diagnosis fits its own output-error baseline",
+                 baseline.method)
+        baseline = None
     base = baseline if baseline is not None else fit_fn(drops, effects=(), start=None)
     wssr, n = weighted_ssr(base, drops, noise)
     base_aicc = aicc(wssr, n, _n_free(base))
