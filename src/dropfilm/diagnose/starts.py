@@ -266,12 +266,12 @@ def _fit_from_starts(drops, fit_fn, effects, current_fit, effect: Effect, noise:
 
     Returns (best fit, reference, note, the best fit's -2 ln L excess over the reference).
 
-    The first fits: from the working model with the effect at its guess (warm), or from
+    The first fits: from the working model with the effect at its guess (warm) and from
     the located residual projected on the effect's sensitivities
-    (:func:`_projection_start`) where that start fits better; from each of the
-    effect's ``starts`` with the coefficients started afresh; and from a start read
-    off the film (:data:`DATA_STARTS`). The lowest weighted sum of squares that
-    reaches every frame is kept.
+    (:func:`_projection_start`), both; from each of the effect's ``starts`` with the
+    coefficients started afresh; and from a start read off the film
+    (:data:`DATA_STARTS`). The lowest weighted sum of squares that reaches every frame
+    is kept.
 
     The reference is the model without ``effect`` to compare it with: ``current_fit``,
     or, when the best fit came from a fresh start, the current model refitted from
@@ -280,24 +280,24 @@ def _fit_from_starts(drops, fit_fn, effects, current_fit, effect: Effect, noise:
 
     A best fit that ends worse than its reference (beyond :data:`NESTED_TOLERANCE`) has
     failed, which a model containing the reference cannot do where its minimiser worked.
-    It is then retried from the starts not yet fitted (the other of warm and projected,
-    the effect's ``grid`` with fresh coefficients) and last from the reference itself
+    It is then retried from the starts not yet fitted (the effect's ``grid`` with fresh
+    coefficients) and last from the reference itself
     with the effect at "absent" (:func:`_absent`), the reference's noise held. If it still ends worse,
     ``note`` says so (else it is empty), and the caller reports the candidate as failed, not as
     evidence either way.
     """
-    first, n_warm, later, grid = _candidate_starts(drops, current_fit, current_effects, effect, noise)
+    first, n_warm, grid = _candidate_starts(drops, current_fit, current_effects, effect, noise)
     run = _StartFits(drops, fit_fn, effects, current_fit, current_effects, effect, noise)
     run.fit_all(first, n_warm)
     if run.best is None:
-        run.fit_all(later + grid, len(later))
+        run.fit_all(grid, 0)
     if run.best is None:
         raise run.errors[-1] if run.errors else RuntimeError(f"no start of {effect.id}'s refit could be fitted")
     reference = run.reference_for(run.best, run.best_fresh)
     excess = run.excess_of(run.best, reference)
-    if not excess <= NESTED_TOLERANCE and (later or grid):
+    if not excess <= NESTED_TOLERANCE and grid:
         # the retry: the global stage's other starts
-        run.fit_all(later + grid, len(later))
+        run.fit_all(grid, 0)
         reference = run.reference_for(run.best, run.best_fresh)
         excess = run.excess_of(run.best, reference)
     best = run.best
@@ -316,16 +316,18 @@ def _fit_from_starts(drops, fit_fn, effects, current_fit, effect: Effect, noise:
 
 def _candidate_starts(drops, current_fit, current_effects, effect: Effect, noise: dict):
     """The global stage's starts (see :func:`_fit_from_starts`): (first, how many of them are warm-derived,
-    later, grid). Warm-derived starts need no fresh-start reference."""
+    grid). Warm-derived starts need no fresh-start reference."""
     data = DATA_STARTS[effect.id](effect, drops) if effect.id in DATA_STARTS and not effect.shared else None
     proj = _projection_start(drops, current_fit, current_effects, effect, noise)
+    # Both the warm and the projected start are fitted, the one that starts better first. Which of
+    # them ends better is not told by where they start: on the drag film's seed 1 as read at 9af086e
+    # (fixtures/diagnose-drag-s1) the projected start begins at 1.6 times the warm one's weighted sum
+    # of squares (6.4 times on seed 4: its one step moves every coefficient at once) and ends at C_D0
+    # 0.299, -2 ln L 486 below the baseline, while the warm fit stops at C_D0 0.13, 3.9 below it:
+    # within NESTED_TOLERANCE, so no retry ran and the diagnosis missed the drag.
     first: list = [current_fit]
-    later: list = []
     if proj is not None:
-        if proj[1]:
-            first, later = [proj[0]], [current_fit]
-        else:
-            later = [proj[0]]
+        first = [proj[0], current_fit] if proj[1] else [current_fit, proj[0]]
     n_warm = len(first)
     for g in effect.starts:
         st = _start_with(current_fit, effect, g, drops)
@@ -335,7 +337,7 @@ def _candidate_starts(drops, current_fit, current_effects, effect: Effect, noise
     if data is not None:
         first.append(_start_with_per_drop(current_fit, effect, data, drops))
     grid = [_start_with(current_fit, effect, g, drops) for g in effect.grid]
-    return first, n_warm, later, grid
+    return first, n_warm, grid
 
 
 _FIT_ERRORS = (RuntimeError, ValueError, np.linalg.LinAlgError, FloatingPointError, InputError)
