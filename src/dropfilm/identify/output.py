@@ -104,15 +104,20 @@ class _Problem:
     perturbations in one batch (a batch of 50 costs little more than one of 3,
     the integrator's overhead dominates), so the Jacobian at an accepted point is
     already there when the minimiser asks for it.
+
+    ``alone``: the residuals are those of the base models integrated alone (the Jacobian still
+    from the batch), so that a point is accepted only where the model reaches the frames as it
+    is reported (:func:`_identification` integrates it alone): see :func:`_refit_alone`.
     """
 
-    def __init__(self, model: _Model, theta0: np.ndarray, free: np.ndarray):
+    def __init__(self, model: _Model, theta0: np.ndarray, free: np.ndarray, alone: bool = False):
         self.m = model
         self.theta0 = theta0.copy()
         self.free = np.flatnonzero(free)
         self.scale = np.array([model.params[i].scale for i in self.free])
         self._cache: dict = {}
         self.n_sim = 0
+        self.alone = alone
         self.others: list[np.ndarray] = []     # other starts to retry from (_safe_start, _restart_if_misfit)
 
     def theta(self, s: np.ndarray) -> np.ndarray:
@@ -160,6 +165,9 @@ class _Problem:
         for k, (d, c) in enumerate(where):
             if c is not None:
                 J[rows[d]:rows[d + 1], c] = (self.m.residual(d, sims[k]) - base[d]) / FD_STEP
+        if self.alone:
+            base_sims = self.m.simulate([members[k] for k in base_at])
+            base = {where[k][0]: self.m.residual(where[k][0], sim) for k, sim in zip(base_at, base_sims)}
         r = np.concatenate([base[d] for d in range(len(self.m.drops))])
         if len(self._cache) > 4:
             self._cache.clear()
@@ -324,6 +332,9 @@ def _fit_refining_noise(model: _Model, prob: _Problem, free: np.ndarray, rel: li
             # starts it tries itself)
             sol, prob, n_sim = _restart_if_misfit(sol, prob, model, free, n_sim, quiet)
         theta = prob.theta(sol.x)
+        if kept is None and not prob.alone and not np.isfinite(_start_cost(model, theta)):
+            sol, prob, n_sim, continued = _refit_alone(sol, prob, model, free, n_sim, continued, quiet)
+            theta = prob.theta(sol.x)
         if kept is not None and not np.isfinite(_start_cost(model, theta)):
             # this pass's model reaches every frame only in the batch that fitted it (the pitch has stiffened:
             # a noise estimate that made one channel's weight run away): the previous pass's is kept
@@ -342,7 +353,7 @@ def _fit_refining_noise(model: _Model, prob: _Problem, free: np.ndarray, rel: li
         if np.all(np.abs(np.log(ratio)) < np.log(1.2)) or passes == MAX_NOISE_PASSES:
             break
         kept = (sol, theta, J, r, model.sigma, prob)
-        prob = _Problem(model, theta, free)
+        prob = _Problem(model, theta, free, alone=prob.alone)
     return _Fit(sol=sol, theta=theta, J=J, r=r, prob=prob, passes=passes, n_sim=n_sim, continued=continued)
 
 
@@ -421,6 +432,31 @@ def _warn_not_converged(sol, effects: tuple) -> None:
                 f"it was still improving after {sol.nfev} evaluations"
                 + (f" ({sol.continuations} restarts from where it stopped)" if sol.continuations else "")
                 if capped else str(sol.message))
+
+
+def _refit_alone(sol, prob: _Problem, model: _Model, free: np.ndarray, n_sim: int, continued: int,
+                 quiet: bool):
+    """The first pass again from its start, each trial point's residuals from its models integrated
+    alone, where the first pass ended in a model that reaches every frame only in the batch that fitted it.
+
+    The members of a batch share the integrator's steps and its error norm (the RMS over all their
+    states), so that a stiff member takes the others' larger steps: near FIT_INTEGRATOR's evaluation cap
+    the batch reaches every frame where the model alone (as :func:`_identification` reports it and the
+    diagnosis reads it) gives up at the first. Refitted, a step is accepted only where the model alone
+    reaches the frames. The refit is kept if its model reaches them alone, or if the start did not
+    either (nothing is lost then); else the first pass's fit is."""
+    start_reaches = np.isfinite(_start_cost(model, prob.theta0))
+    p2 = _Problem(model, prob.theta0, free, alone=True)
+    s2 = _minimise(p2)
+    n_sim += p2.n_sim
+    continued += s2.continuations
+    reaches = np.isfinite(_start_cost(model, p2.theta(s2.x)))
+    log.log(logging.DEBUG if quiet else logging.INFO,
+            "output-error: the fit ended in a model that reaches every frame only in the batch that fitted it; "
+            "refitted with each trial integrated alone, it %s", "does" if reaches else "does not either")
+    if reaches or not start_reaches:
+        return s2, p2, n_sim, continued
+    return sol, prob, n_sim, continued
 
 
 def _restart_if_misfit(sol, prob: _Problem, model: _Model, free: np.ndarray, n_sim: int, quiet: bool):
