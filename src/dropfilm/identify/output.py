@@ -316,7 +316,18 @@ def _fit_refining_noise(model: _Model, prob: _Problem, free: np.ndarray, rel: li
                         refine_noise: bool, quiet: bool) -> _Fit:
     """Minimise, re-estimate the noise from the residuals, and again, until it settles (by 20 %) or
     MAX_NOISE_PASSES; a cold start's first fit that ends far from the data is retried from the other
-    starts (:func:`_restart_if_misfit`)."""
+    starts (:func:`_restart_if_misfit`). Where the fit ends in a model that reaches every frame only
+    in the batch that fitted it, it is repeated with each trial integrated alone (:func:`_refit_alone`)."""
+    sigma0 = [s.copy() for s in model.sigma]
+    fit = _noise_passes(model, prob, free, rel, cold=cold, refine_noise=refine_noise, quiet=quiet)
+    if np.isfinite(_start_cost(model, fit.theta)) or not np.isfinite(_start_cost(model, prob.theta0)):
+        return fit
+    return _refit_alone(model, fit, prob.theta0, sigma0, free, rel, refine_noise=refine_noise, quiet=quiet)
+
+
+def _noise_passes(model: _Model, prob: _Problem, free: np.ndarray, rel: list, *, cold: bool,
+                  refine_noise: bool, quiet: bool) -> _Fit:
+    """The minimisations and noise re-estimates of :func:`_fit_refining_noise`."""
     drops = model.drops
     n_sim = 0
     continued = 0      # minimisations continued after stopping at the evaluation cap (_minimise)
@@ -332,9 +343,6 @@ def _fit_refining_noise(model: _Model, prob: _Problem, free: np.ndarray, rel: li
             # starts it tries itself)
             sol, prob, n_sim = _restart_if_misfit(sol, prob, model, free, n_sim, quiet)
         theta = prob.theta(sol.x)
-        if kept is None and not prob.alone and not np.isfinite(_start_cost(model, theta)):
-            sol, prob, n_sim, continued = _refit_alone(sol, prob, model, free, n_sim, continued, quiet)
-            theta = prob.theta(sol.x)
         if kept is not None and not np.isfinite(_start_cost(model, theta)):
             # this pass's model reaches every frame only in the batch that fitted it (the pitch has stiffened:
             # a noise estimate that made one channel's weight run away): the previous pass's is kept
@@ -434,29 +442,34 @@ def _warn_not_converged(sol, effects: tuple) -> None:
                 if capped else str(sol.message))
 
 
-def _refit_alone(sol, prob: _Problem, model: _Model, free: np.ndarray, n_sim: int, continued: int,
-                 quiet: bool):
-    """The first pass again from its start, each trial point's residuals from its models integrated
-    alone, where the first pass ended in a model that reaches every frame only in the batch that fitted it.
+def _refit_alone(model: _Model, fit: _Fit, theta0: np.ndarray, sigma0: list, free: np.ndarray, rel: list, *,
+                 refine_noise: bool, quiet: bool) -> _Fit:
+    """The fit again from its start ``theta0`` and starting noise ``sigma0``, each trial point's residuals
+    from its models integrated alone, where ``fit`` ended in a model that reaches every frame only in the
+    batch that fitted it.
 
     The members of a batch share the integrator's steps and its error norm (the RMS over all their
-    states), so that a stiff member takes the others' larger steps: near FIT_INTEGRATOR's evaluation cap
-    the batch reaches every frame where the model alone (as :func:`_identification` reports it and the
-    diagnosis reads it) gives up at the first. Refitted, a step is accepted only where the model alone
-    reaches the frames. The refit is kept if its model reaches them alone, or if the start did not
-    either (nothing is lost then); else the first pass's fit is."""
-    start_reaches = np.isfinite(_start_cost(model, prob.theta0))
-    p2 = _Problem(model, prob.theta0, free, alone=True)
-    s2 = _minimise(p2)
-    n_sim += p2.n_sim
-    continued += s2.continuations
-    reaches = np.isfinite(_start_cost(model, p2.theta(s2.x)))
+    states): near FIT_INTEGRATOR's evaluation cap a batch can reach every frame where its base model
+    alone (as :func:`_identification` reports it and the diagnosis reads it) gives up at the first. On
+    the drag film's seed 1 (fixtures/diagnose-drag-s1) the working model after drag has a stiff pitch
+    (C_M0 7.9, b4 -2811), and the aircraft-motion refits of it ended so: reported with no frames, they
+    counted as ending worse than the model they nest. Refitted, a step is accepted only where the model
+    alone reaches the frames. The refit is kept if its model reaches them alone; else ``fit`` is."""
+    sigma_end = model.sigma
+    model.sigma = [s.copy() for s in sigma0]
+    again = _noise_passes(model, _Problem(model, theta0, free, alone=True), free, rel, cold=False,
+                          refine_noise=refine_noise, quiet=quiet)
+    reaches = np.isfinite(_start_cost(model, again.theta))
     log.log(logging.DEBUG if quiet else logging.INFO,
             "output-error: the fit ended in a model that reaches every frame only in the batch that fitted it; "
             "refitted with each trial integrated alone, it %s", "does" if reaches else "does not either")
-    if reaches or not start_reaches:
-        return s2, p2, n_sim, continued
-    return sol, prob, n_sim, continued
+    if not reaches:
+        model.sigma = sigma_end
+        fit.n_sim += again.n_sim
+        return fit
+    again.n_sim += fit.n_sim
+    again.continued += fit.continued
+    return again
 
 
 def _restart_if_misfit(sol, prob: _Problem, model: _Model, free: np.ndarray, n_sim: int, quiet: bool):
