@@ -105,15 +105,20 @@ class _Problem:
     perturbations in one batch (a batch of 50 costs little more than one of 3,
     the integrator's overhead dominates), so the Jacobian at an accepted point is
     already there when the minimiser asks for it.
+
+    ``alone``: the residuals are those of the base models integrated alone (the Jacobian still
+    from the batch), so that a point is accepted only where the model reaches the frames as it
+    is reported (:func:`_identification` integrates it alone): see :func:`_refit_alone`.
     """
 
-    def __init__(self, model: _Model, theta0: np.ndarray, free: np.ndarray):
+    def __init__(self, model: _Model, theta0: np.ndarray, free: np.ndarray, alone: bool = False):
         self.m = model
         self.theta0 = theta0.copy()
         self.free = np.flatnonzero(free)
         self.scale = np.array([model.params[i].scale for i in self.free])
         self._cache: dict = {}
         self.n_sim = 0
+        self.alone = alone
         self.others: list[np.ndarray] = []     # other starts to retry from (_safe_start, _restart_if_misfit)
 
     def theta(self, s: np.ndarray) -> np.ndarray:
@@ -161,6 +166,9 @@ class _Problem:
         for k, (d, c) in enumerate(where):
             if c is not None:
                 J[rows[d]:rows[d + 1], c] = (self.m.residual(d, sims[k]) - base[d]) / FD_STEP
+        if self.alone:
+            base_sims = self.m.simulate([members[k] for k in base_at])
+            base = {where[k][0]: self.m.residual(where[k][0], sim) for k, sim in zip(base_at, base_sims)}
         r = np.concatenate([base[d] for d in range(len(self.m.drops))])
         if len(self._cache) > 4:
             self._cache.clear()
@@ -309,7 +317,18 @@ def _fit_refining_noise(model: _Model, prob: _Problem, free: np.ndarray, rel: li
                         refine_noise: bool, quiet: bool) -> _Fit:
     """Minimise, re-estimate the noise from the residuals, and again, until it settles (by 20 %) or
     MAX_NOISE_PASSES; a cold start's first fit that ends far from the data is retried from the other
-    starts (:func:`_restart_if_misfit`)."""
+    starts (:func:`_restart_if_misfit`). Where the fit ends in a model that reaches every frame only
+    in the batch that fitted it, it is repeated with each trial integrated alone (:func:`_refit_alone`)."""
+    sigma0 = [s.copy() for s in model.sigma]
+    fit = _noise_passes(model, prob, free, rel, cold=cold, refine_noise=refine_noise, quiet=quiet)
+    if np.isfinite(_start_cost(model, fit.theta)) or not np.isfinite(_start_cost(model, prob.theta0)):
+        return fit
+    return _refit_alone(model, fit, prob.theta0, sigma0, free, rel, refine_noise=refine_noise, quiet=quiet)
+
+
+def _noise_passes(model: _Model, prob: _Problem, free: np.ndarray, rel: list, *, cold: bool,
+                  refine_noise: bool, quiet: bool) -> _Fit:
+    """The minimisations and noise re-estimates of :func:`_fit_refining_noise`."""
     drops = model.drops
     n_sim = 0
     continued = 0      # minimisations continued after stopping at the evaluation cap (_minimise)
@@ -343,7 +362,7 @@ def _fit_refining_noise(model: _Model, prob: _Problem, free: np.ndarray, rel: li
         if np.all(np.abs(np.log(ratio)) < np.log(1.2)) or passes == MAX_NOISE_PASSES:
             break
         kept = (sol, theta, J, r, model.sigma, prob)
-        prob = _Problem(model, theta, free)
+        prob = _Problem(model, theta, free, alone=prob.alone)
     return _Fit(sol=sol, theta=theta, J=J, r=r, prob=prob, passes=passes, n_sim=n_sim, continued=continued)
 
 
@@ -422,6 +441,36 @@ def _warn_not_converged(sol, effects: tuple) -> None:
                 f"it was still improving after {sol.nfev} evaluations"
                 + (f" ({sol.continuations} restarts from where it stopped)" if sol.continuations else "")
                 if capped else str(sol.message))
+
+
+def _refit_alone(model: _Model, fit: _Fit, theta0: np.ndarray, sigma0: list, free: np.ndarray, rel: list, *,
+                 refine_noise: bool, quiet: bool) -> _Fit:
+    """The fit again from its start ``theta0`` and starting noise ``sigma0``, each trial point's residuals
+    from its models integrated alone, where ``fit`` ended in a model that reaches every frame only in the
+    batch that fitted it.
+
+    The members of a batch share the integrator's steps and its error norm (the RMS over all their
+    states): near FIT_INTEGRATOR's evaluation cap a batch can reach every frame where its base model
+    alone (as :func:`_identification` reports it and the diagnosis reads it) gives up at the first. On
+    the drag film's seed 1 (fixtures/diagnose-drag-s1) the working model after drag has a stiff pitch
+    (C_M0 7.9, b4 -2811), and the aircraft-motion refits of it ended so: reported with no frames, they
+    counted as ending worse than the model they nest. Refitted, a step is accepted only where the model
+    alone reaches the frames. The refit is kept if its model reaches them alone; else ``fit`` is."""
+    sigma_end = model.sigma
+    model.sigma = [s.copy() for s in sigma0]
+    again = _noise_passes(model, _Problem(model, theta0, free, alone=True), free, rel, cold=False,
+                          refine_noise=refine_noise, quiet=quiet)
+    reaches = np.isfinite(_start_cost(model, again.theta))
+    log.log(logging.DEBUG if quiet else logging.INFO,
+            "output-error: the fit ended in a model that reaches every frame only in the batch that fitted it; "
+            "refitted with each trial integrated alone, it %s", "does" if reaches else "does not either")
+    if not reaches:
+        model.sigma = sigma_end
+        fit.n_sim += again.n_sim
+        return fit
+    again.n_sim += fit.n_sim
+    again.continued += fit.continued
+    return again
 
 
 def _restart_if_misfit(sol, prob: _Problem, model: _Model, free: np.ndarray, n_sim: int, quiet: bool):
