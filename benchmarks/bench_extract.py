@@ -21,6 +21,7 @@ import sys
 import tempfile
 import time
 import tracemalloc
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -30,32 +31,20 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from _record import Figures, write as write_record  # noqa: E402
+from dropfilm.config import config_to_toml  # noqa: E402
 from dropfilm.extract import extract_film  # noqa: E402
 
 W, H = 1600, 1200
 PX_PER_M = 120.0            # store 3 m -> 360 px, roundel 0.6 m -> 72 px
-TOML = """[store]
-length_m = 3.0
-mass_kg = 199.5
-cg_from_tail_m = 1.815
-pitch_inertia_kg_m2 = 55.58
-reference_area_m2 = 0.0707
-[flight]
-airspeed_m_s = 110.0
-air_density_kg_m3 = 1.112
-[film]
-frame_rate_hz = 64.0
-release_frame = 1
-flight_direction = "{d}"
-roundel_diameter_m = 0.6
-"""
 
 
 def draw_film(out: Path, n: int, *, left=False, blur=1.0, grain=0.02, zoom=0.05, roll=1.5, seed=0):
     """A drawn 1600 x 1200 film (falling, pitching store; jitter; zoom drift) and its truth."""
     from tests.helpers.scene import Scene, draw, to_uint
     out.mkdir(parents=True, exist_ok=True)
-    (out / "film.toml").write_text(TOML.format(d="left" if left else "right"))
+    from tests.helpers.full_tank import CONFIG
+    film = replace(CONFIG.film, flight_direction="left" if left else "right", roundel_diameter_m=0.6)
+    (out / "film.toml").write_text(config_to_toml(replace(CONFIG, film=film)))
     rng = np.random.default_rng(seed)
     k = PX_PER_M
     truth = []

@@ -286,7 +286,7 @@ def reduce(measurements: Sequence[FrameMeasurement], cfg: FilmConfig, name: str 
             x = cfg.flight.airspeed_m_s * t + scale * xh - origin.x0_m          # Eq. 2a
             z = scale * zh - origin.z0_m                                       # Eq. 2b
     if measured.any():
-        usable, reason = _released(t, np.where(measured, z, np.nan), measured, usable, reason, frame, name)
+        usable, reason = _released(t, z, measured, usable, reason, frame, name)
     return Trajectory(
         frame=frame, t_s=t, usable=usable, reason=reason,
         roundel_u_px=c["roundel_u_px"], roundel_v_px=c["roundel_v_px"],

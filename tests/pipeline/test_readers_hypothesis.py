@@ -8,23 +8,12 @@ from pathlib import Path
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from dropfilm.config import load_config
+from dropfilm.config import config_to_toml, load_config
 from dropfilm.errors import InputError
 from dropfilm.trajectory import REQUIRED_COLUMNS, parse_trajectory_csv
+from tests.helpers.full_tank import CONFIG
 
-GOOD_TOML = """[store]
-length_m = 3.0
-mass_kg = 199.5
-cg_from_tail_m = 1.815
-pitch_inertia_kg_m2 = 55.58
-reference_area_m2 = 0.0707
-[flight]
-airspeed_m_s = 110.0
-air_density_kg_m3 = 1.112
-[film]
-frame_rate_hz = 64.0
-release_frame = 1
-"""
+GOOD_TOML = config_to_toml(CONFIG)     # the shared full tank as film.toml text, mutated line by line below
 
 toml_scalars = st.one_of(st.integers(-10**20, 10**20).map(str), st.floats(allow_nan=True).map(repr),
                          st.booleans().map(lambda b: str(b).lower()), st.text(max_size=8).map(repr),
